@@ -37,18 +37,20 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
 5. Hidden landings. The 20 cm walls hide a strip of floor along the camera-side walls of boxes far from
    the camera's axis (up to ~8 cm for the simulated cell's boxes 0, 5, 6, 11), and a ball that rolls into it
    leaves no trace in the final image. If the final image shows no new object, the frames ``during`` the
-   fall (captured after the release, e.g. every 50 ms) are searched from the last to the first for a new
-   object inside a box opening below its rim (which excludes the arm and the object in flight); the last
-   one seen gives the box (``Landing.source == "during"``). A region overlapping pixels where an older
+   fall (``during_times``: every 50 ms for 1 s from 0.8 x the planned flight time after the release) are
+   searched from the last to the first for a new object inside a box opening below its rim (which excludes
+   the arm and the object in flight; ``min_pixels_during``, as it is often half hidden); the last one seen
+   gives the box (``Landing.source == "during"``). A region overlapping pixels where an older
    object was seen moving in any of these frames is that object (one that rocks can show only its risen
    part in some frames, with nothing vanished to explain it), not the thrown one. Without ``during`` frames
    such a landing is "not seen" (box None).
 6. p_hat, the estimated landing point for the residual label. In a box: (rest x, rest y, box-top z).
    Elsewhere: (rest x, rest y, table height), or the visible top if the object rests high (on a rim).
-   Against the object's true rest position it is within a few mm to 2 cm (measured by ``landing_accuracy``);
+   Against the object's true rest position it is 0.5 cm median, 1.4-2.8 cm p90 (``landing_accuracy``, 200 throws);
    as an estimate of where the object crossed the target height it is off by how far the object bounced
-   and rolled (about 10 cm median in a box, also measured there), so the paper's box-resolution estimate,
-   the landed box's target ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median).
+   and rolled (about 10 cm median in a box, biased outward along the throw by ~4 cm on average, also
+   measured there), so the paper's box-resolution estimate, the landed box's target
+   ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median).
 """
 
 from __future__ import annotations
@@ -74,6 +76,8 @@ class LandingThresholds:
         recede_tolerance: m a colour-changed pixel's depth may recede and still count as appeared.
         smooth: px, median-filter size (1, 3 or 5) applied to the depth and colour differences.
         min_pixels: px, smallest connected region accepted as an object.
+        min_pixels_during: px, the same inside a box in a frame during the fall (a falling object is often
+            partly hidden by the walls: the 4 cm ball shows ~150 px whole, 20-40 px half hidden).
         ceiling: m above the box tops: changed points higher than this (the arm) are ignored.
         floor_margin: m below the table: points lower than this are ignored as outliers.
         rim_margin: m the rest point's visible top must be below a box top to count as inside it.
@@ -96,6 +100,7 @@ class LandingThresholds:
     recede_tolerance: float = 0.008
     smooth: int = 5
     min_pixels: int = 40
+    min_pixels_during: int = 20
     ceiling: float = 0.15
     floor_margin: float = 0.05
     rim_margin: float = 0.005
@@ -122,8 +127,10 @@ class LandingThresholds:
             raise ValueError(f"LandingThresholds.shift_radius = {self.shift_radius!r} must be an integer >= 0 (px)")
         if self.brightness_ratio < 1:
             raise ValueError(f"LandingThresholds.brightness_ratio = {self.brightness_ratio!r} must be >= 1")
-        if not (isinstance(self.min_pixels, int) and self.min_pixels >= 1):
-            raise ValueError(f"LandingThresholds.min_pixels = {self.min_pixels!r} must be an integer >= 1 (px)")
+        for k in ("min_pixels", "min_pixels_during"):
+            v = getattr(self, k)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"LandingThresholds.{k} = {v!r} must be an integer >= 1 (px)")
 
 
 @dataclass(frozen=True)
@@ -360,9 +367,10 @@ class LandingTracker:
             appeared = np.zeros_like(appeared)
             appeared.reshape(-1)[idx[keep]] = True
         n_changed = int(appeared.sum())
-        if n_changed < th.min_pixels:
+        min_pixels = th.min_pixels_during if in_box_only else th.min_pixels
+        if n_changed < min_pixels:
             return _Detection([], [], n_changed)
-        regions = _regions(appeared, m["points_after"], m["color_after"], th.min_pixels)
+        regions = _regions(appeared, m["points_after"], m["color_after"], min_pixels)
         if not regions:
             return _Detection([], [], n_changed)
         gone = _regions(m["vanished"], m["points_before"], m["color_before"], max(1, th.min_pixels // 2))
