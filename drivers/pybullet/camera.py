@@ -31,9 +31,12 @@ def camera_pose(spec: CameraSpec) -> np.ndarray:
 
 
 def opengl_projection(K: CameraIntrinsics, near: float, far: float) -> list[float]:
-    """Column-major OpenGL projection for pinhole intrinsics (image row 0 at the top)."""
+    """Column-major OpenGL projection for pinhole intrinsics (image row 0 at the top), for ER_TINY_RENDERER."""
     w, h = K.width, K.height
-    cx, cy = K.cx + 0.5, K.cy + 0.5  # OpenGL samples pixel centres at half-integers
+    # TinyRenderer samples pixel (column i, row j) at window coordinates (i, h - 1 - j), the pixel's corner, not
+    # its centre (i + 0.5, h - 0.5 - j) as OpenGL does; so OpenCV's cx, cy (centres at integers) map to cx, cy + 1.
+    # Checked against the rendered ChArUco board of calibration/: corners land within 0.1 px of K's projection.
+    cx, cy = K.cx, K.cy + 1.0
     P = np.array([[2 * K.fx / w, 0.0, 1.0 - 2 * cx / w, 0.0],
                   [0.0, 2 * K.fy / h, 2 * cy / h - 1.0, 0.0],
                   [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],

@@ -43,7 +43,8 @@ class SimCell:
                                     deterministicOverlappingPairs=1, physicsClientId=c)
         p.setGravity(0, 0, -spec.gravity, physicsClientId=c)
         self.scene = build_scene(c, spec)
-        self.body = p.loadURDF(str(robot_urdf(spec.gripper)), [0, 0, 0], p.getQuaternionFromEuler([0, 0, np.pi]),
+        urdf = robot_urdf(spec.gripper, plate=spec.plate)
+        self.body = p.loadURDF(str(urdf), [0, 0, 0], p.getQuaternionFromEuler([0, 0, np.pi]),
                                useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         names = {p.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
                  for j in range(p.getNumJoints(self.body, physicsClientId=c))}
@@ -64,7 +65,12 @@ class SimCell:
             p.setCollisionFilterPair(self.body, self.scene["riser"][0], base_link, -1, 0, physicsClientId=c)
         self.objects: dict[int, str] = {}
         self.drag_coefficient = float(drag_coefficient)
-        self.robot = SimRobot(c, self.body, spec, joints, links["tcp"], [links[n] for n in COLLIDING_LINKS],
+        if spec.plate is not None:  # the calibration board: its image on the plate's face; it collides like the arm
+            tex = p.loadTexture(str(spec.plate.texture), physicsClientId=c)
+            p.changeVisualShape(self.body, links["calibration_plate"], textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
+                                physicsClientId=c)
+        colliding = [*COLLIDING_LINKS, *(("calibration_plate",) if spec.plate is not None else ())]
+        self.robot = SimRobot(c, self.body, spec, joints, links["tcp"], [links[n] for n in colliding],
                               self._static_bodies)
         self.gripper = SimGripper(c, self.body, fingers, spec.gripper, self.robot)
         self.cameras = {cs.name: SimCamera(c, cs, self.robot.getTimestamp, self.rng, noise) for cs in spec.cameras}

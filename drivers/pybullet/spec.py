@@ -77,6 +77,28 @@ class BoxSpec:
 
 
 @dataclass(frozen=True)
+class PlateSpec:
+    """A flat textured plate fixed to the TCP (a calibration target on a bracket beyond the fingertips).
+
+    Plate frame: its middle; z = the normal of the textured face (at z = +thickness / 2); the texture
+    spans that face with image right = +x and image up = +y. ``xyz`` (m) and ``rpy`` (rad, fixed-axis
+    roll-pitch-yaw as in URDF) place the plate frame in the TCP frame.
+    """
+
+    texture: str  # path of an image file (PNG) for the face
+    size: tuple[float, float]  # m, face extent along plate x and y
+    thickness: float = 0.004  # m
+    mass: float = 0.15  # kg (aluminium composite)
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.018)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _finite("PlateSpec", [*self.size, self.thickness, self.mass, *self.xyz, *self.rpy])
+        if len(self.size) != 2 or min(self.size) <= 0 or self.thickness <= 0 or self.mass <= 0:
+            raise ValueError(f"PlateSpec: size (2 values), thickness and mass must be > 0, got {self}")
+
+
+@dataclass(frozen=True)
 class SimCellSpec:
     """Everything the simulator needs to build the cell.
 
@@ -97,6 +119,7 @@ class SimCellSpec:
         servo_timeout (s): servoJ holds a target at most this long past its ``time`` before the
             controller stops the arm (a stalled stream).
         seed: the cell's random seed (object drops, colours, noise).
+        plate: an optional calibration plate fixed to the TCP (link ``calibration_plate``).
     """
 
     table_height: float = -0.20
@@ -118,6 +141,7 @@ class SimCellSpec:
     servo_timeout: float = 0.02
     gravity: float = 9.81
     seed: int = 0
+    plate: PlateSpec | None = None
 
     def __post_init__(self) -> None:
         _finite("SimCellSpec", [self.table_height, *self.workspace_x, *self.workspace_y, self.bin_wall_height,
