@@ -23,6 +23,7 @@ from planning.errors import InvalidInput, Unreachable
 from planning.kinematics import ArmModel, ik
 from planning.limits import JointLimits
 from planning.segments import ruckig_state_to_state, toppra_path
+from planning.tool import RG2, GripperGeometry
 from planning.trajectory import DEFAULT_DT, JointTrajectory, concatenate, hold
 
 WAYPOINT_SPACING = 0.005  # m between IK waypoints on a straight Cartesian segment
@@ -151,3 +152,49 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
     traj.events["lift_end"] = len(traj.q) - 1
     traj.validate(limits)
     return GraspPlan(traj, q_pre, q_grasp, traj.q[-1].copy(), float(th))
+
+
+def fingers_inside_walls(x: np.ndarray, y: np.ndarray, z: np.ndarray, thetas: np.ndarray,
+                         x_bounds: tuple[float, float], y_bounds: tuple[float, float], wall_top: float,
+                         gripper: GripperGeometry = RG2, margin: float = 0.01) -> np.ndarray:
+    """Which top-down grasps keep the open fingers clear of a rectangular bin's walls.
+
+    ``x``, ``y``, ``z`` (any common shape S, base frame, m) are grasp points (the TCP at the fingertips);
+    ``thetas`` (R,) grasp angles (rad, the closing axis as in ``plan_grasp``). The walls stand on the
+    inside edges ``x_bounds`` x ``y_bounds`` up to ``wall_top`` (m). A grasp whose fingertips end above
+    ``wall_top`` is always clear; below it, the footprint of both open finger pads (plus ``margin``, m)
+    must lie inside the bounds. Returns a bool array of shape (R, *S).
+    """
+    x, y, z = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(z, float))
+    th = np.asarray(thetas, float).reshape((-1,) + (1,) * x.ndim)
+    a = gripper.max_opening / 2 + gripper.finger_thickness  # half-extent along the closing axis
+    b = gripper.finger_depth / 2  # half-extent across it
+    c, s = np.abs(np.cos(th)), np.abs(np.sin(th))
+    ex, ey = a * c + b * s + margin, a * s + b * c + margin
+    inside = ((x - ex >= x_bounds[0]) & (x + ex <= x_bounds[1]) & (y - ey >= y_bounds[0]) & (y + ey <= y_bounds[1]))
+    return inside | (z >= wall_top + margin)
+
+
+def top_down_reach(arm: ArmModel, z: float, seed=None, r_lo: float = 0.2, r_hi: float = 1.2,
+                   tol: float = 1e-3) -> float:
+    """Largest horizontal distance (m) from the base axis at which a top-down TCP pose at height ``z`` (m,
+    base frame) has an IK solution inside the joint limits.
+
+    Top-down reach is symmetric about the base axis (joint 1 turns the whole arm), so one bisection along a
+    ray serves every azimuth. ``r_lo`` must be reachable. Raises ``Unreachable`` if it is not.
+    """
+    R = top_down_orientation(0.0)
+
+    def reachable(r: float) -> bool:
+        try:
+            ik(arm, _pose(R, np.array([0.0, -r, z])), seed)
+            return True
+        except Unreachable:
+            return False
+
+    if not reachable(r_lo):
+        raise Unreachable(f"top-down pose at {r_lo} m from the base axis, z = {z} m is unreachable")
+    while r_hi - r_lo > tol:
+        mid = 0.5 * (r_lo + r_hi)
+        r_lo, r_hi = (mid, r_hi) if reachable(mid) else (r_lo, mid)
+    return r_lo

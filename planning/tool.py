@@ -24,6 +24,8 @@ class GripperGeometry:
         finger_length: length of each finger from its knuckle to the tip (m).
         body_length: length of the gripper body from the flange to the finger knuckles (m);
             tcp_offset = body_length + finger_length.
+        finger_thickness: finger pad thickness along the closing axis (m), outside ``max_opening``.
+        finger_depth: finger pad extent across the closing axis (along tool0 x) (m).
         close_time: time from a close command until the fingers have closed on a 4 cm object (s).
         open_latency: time from an open command until the fingers have separated enough to
             release the object (s); the throw planner commands the opening this much early.
@@ -34,11 +36,14 @@ class GripperGeometry:
     max_opening: float = 0.110
     finger_length: float = 0.055
     body_length: float = 0.140
+    finger_thickness: float = 0.008
+    finger_depth: float = 0.022
     close_time: float = 0.20
     open_latency: float = 0.06
 
     def __post_init__(self) -> None:
-        for field in ("tcp_offset", "max_opening", "finger_length", "body_length", "close_time", "open_latency"):
+        for field in ("tcp_offset", "max_opening", "finger_length", "body_length", "finger_thickness", "finger_depth",
+                      "close_time", "open_latency"):
             v = getattr(self, field)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"GripperGeometry.{field} must be finite and >= 0, got {v!r}")

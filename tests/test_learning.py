@@ -3,8 +3,8 @@
 The cell's physics is replaced by ballistics with an injected bias (the object leaves at 85 % of the
 commanded release speed, as after a too-early release); every throw's landing point is where that biased
 flight lands. The real network, trainer, replay buffer and labels of the app learn from those landings.
-Residual-physics must cut the landing error by more than half within 50 updates; Physics-only cannot
-change its throws, so its error stays.
+Residual-physics starts as Physics-only (the fresh residual is exactly 0) and must cut the landing error
+by more than half within 100 updates; Physics-only cannot change its throws, so its error stays.
 """
 
 import tempfile
@@ -23,7 +23,7 @@ H, W = 140, 180
 ROW, COL, ROT = 70, 90, 0
 
 
-def run_method(method: str, updates: int = 50) -> list[float]:
+def run_method(method: str, updates: int = 100) -> list[float]:
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     color = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
@@ -60,5 +60,6 @@ def test_residual_physics_learns_a_speed_bias_that_physics_only_cannot():
     res = run_method("residual")
     phys = run_method("physics")
     assert np.mean(phys[:10]) > 0.1  # the bias is large: > 10 cm
+    assert np.mean(res[:10]) > 0.8 * np.mean(phys[:10])  # a fresh residual model throws as physics does
     assert np.mean(res[-10:]) < 0.5 * np.mean(res[:10])
     assert np.mean(phys[-10:]) > 0.8 * np.mean(phys[:10])

@@ -314,12 +314,27 @@ def test_xavier_initialisation():
     assert all(torch.equal(a, b) for a, b in zip(model.parameters(), other.parameters(), strict=True))
 
 
-def test_conditioning_image_changes_both_outputs(tiny_model):
-    _settle_batch_norm(tiny_model)
+def test_fresh_throw_output_is_zero_yet_trainable():
+    """The default zero last throwing layer: delta = 0 everywhere at first, and one SGD step moves it."""
+    model = build_model(width=TINY, seed=0).train()
+    x = _heightmap(*SMALL_HW, seed=2)
+    m = model.forward_rotation(x, 2.0, 3)
+    assert torch.count_nonzero(m.throw) == 0
+    F.smooth_l1_loss(m.throw[5, 7], torch.tensor(0.5)).backward()
+    assert model.throw_head[-1].weight.grad.abs().sum() > 0
+    torch.optim.SGD(model.parameters(), lr=0.1).step()
+    assert model.forward_rotation(x, 2.0, 3).throw.abs().max() > 0
+    with pytest.raises(ValueError, match="throw_output_init"):
+        build_model(width=TINY, throw_output_init="ones")
+
+
+def test_conditioning_image_changes_both_outputs():
+    model = build_model(width=TINY, seed=0, throw_output_init="xavier")
+    _settle_batch_norm(model)
     x = _heightmap(*SMALL_HW, seed=4)
     with torch.inference_mode():
-        g1, t1 = tiny_model(x, 1.0, rotations=2)
-        g2, t2 = tiny_model(x, 4.0, rotations=2)
+        g1, t1 = model(x, 1.0, rotations=2)
+        g2, t2 = model(x, 4.0, rotations=2)
     assert (g1 - g2).abs().max() > 1e-4 and (t1 - t2).abs().max() > 1e-4
 
 

@@ -35,6 +35,18 @@ def test_exploration_grasps_are_random_and_inside_candidates():
     assert len({p[0] for p in picks}) == 16
 
 
+def test_greedy_grasp_skips_infeasible_grasps_and_ignores_an_empty_mask():
+    q = np.zeros((16, 140, 180))
+    q[7, 30, 40] = 0.9
+    q[2, 100, 10] = 0.8
+    feasible = np.ones_like(q, bool)
+    feasible[7] = False
+    assert choose_grasp(q, 0.0, np.random.default_rng(0), feasible) == (2, 100, 10, False)
+    assert choose_grasp(q, 0.0, np.random.default_rng(0), np.zeros_like(q, bool)) == (7, 30, 40, False)
+    rng = np.random.default_rng(1)
+    assert all(choose_grasp(q, 1.0, rng, feasible)[0] != 7 for _ in range(200))
+
+
 @pytest.mark.parametrize("method,expected", [("physics", 2.0), ("residual", 2.3), ("regression", 0.3),
                                              ("regression-pop", 0.3)])
 def test_throw_speed_per_method(method, expected):

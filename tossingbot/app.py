@@ -23,12 +23,14 @@ from drivers.interface import DriverError, ProtectiveStop
 from drivers.streaming import StreamLimits, stream_trajectory
 from planning.ballistics import horizontal_speed_for_landing, plan_release
 from planning.errors import PlanningError
-from planning.grasp import plan_grasp, plan_transfer
+from planning.grasp import fingers_inside_walls, plan_grasp, plan_transfer, top_down_reach
 from planning.release import optimal_release
 from planning.throw import plan_throw
+from planning.tool import gripper_geometry
 from planning.trajectory import JointTrajectory
 from tossingbot.config import Cell
 from tossingbot.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_point
+from tossingbot.landing import during_times
 from tossingbot.policy import (
     Exploration,
     choose_grasp,
@@ -42,6 +44,9 @@ from tossingbot.throwing import cell_arm
 from tossingbot.trainer import ModelOwner
 
 TABLE_CLEARANCE = 0.03  # m the TCP must keep above the table during a throw
+STALL_PERIODS = 5  # a real-time stream stops the arm after a gap of this many periods (unless the cell IO says)
+REACH_SPAN = 0.30  # m above the bin floor over which top-down grasps must be reachable (grasp .. pre-grasp)
+REACH_MARGIN = 0.005  # m kept inside the top-down reach
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,7 @@ class LoopConfig:
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
     updates_per_step: int = 0  # extra synchronous training steps after each step (0: only the background)
+    reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
 
 
 @dataclass
@@ -85,13 +91,22 @@ class PickAndThrow:
                  theta_of_rotation=None, n_rotations: int = 16):
         self.io, self.cell, self.owner, self.tracker, self.cfg = io, cell, owner, tracker, cfg
         self.arm = cell_arm(cell)
+        self.gripper = gripper_geometry(cell.gripper)
         self.rng = np.random.default_rng(seed)
         self.spec = HeightmapSpec.from_workspace(cell.workspace)
         self.release_cfg = optimal_release(self.arm, cell.release.c_d, cell.release.c_h, cell.limits,
                                            cell.release.velocity_margin)
         self.v_xy_max = self.release_cfg.max_speed / np.sqrt(2.0)
         self.box_counts = [0] * len(cell.boxes.targets)
+        self.failures_in_a_row = 0
         self.theta_of_rotation = theta_of_rotation or (lambda r: r * np.pi / n_rotations)
+        self.thetas = np.array([self.theta_of_rotation(r) for r in range(n_rotations)])
+        rows, cols = np.indices(cell.workspace.shape)
+        self.pixel_xy = pixel_to_point(self.spec, rows, cols)[..., :2]
+        # top-down reach over every height the grasp primitive visits (grasp, lift, pre-grasp), less a margin
+        z_b = cell.workspace.z_bottom
+        reach = min(top_down_reach(self.arm, z, cell.grasp_seed) for z in np.linspace(z_b, z_b + REACH_SPAN, 7))
+        self.reachable = np.linalg.norm(self.pixel_xy, axis=-1) <= reach - REACH_MARGIN
         lim = cell.limits
         self.stream_limits = StreamLimits(lim.position_min, lim.position_max, lim.velocity)
 
@@ -104,7 +119,8 @@ class PickAndThrow:
                 events.setdefault(traj.events[name], []).append((name, fire))
         t0 = self.io.now()
         stream_trajectory(self.io.robot, traj.q, traj.dt, self.stream_limits, events,
-                          realtime=self.io.driver != "sim", after_tick=after_tick)
+                          realtime=self.io.driver != "sim", after_tick=after_tick,
+                          stall_periods=getattr(self.io, "stall_periods", STALL_PERIODS))
         return self.io.now() - t0
 
     def _recover(self) -> None:
@@ -135,11 +151,28 @@ class PickAndThrow:
                                                self.io.side_pose, self.spec)
         return color, height
 
+    def grasp_points(self, height: np.ndarray) -> np.ndarray:
+        """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
+        return np.maximum(height - self.cfg.grasp_depth, self.cfg.min_grasp_height)
+
+    def feasible_grasps(self, height: np.ndarray) -> np.ndarray:
+        """(R, H, W): grasps the primitive can execute: within the arm's top-down reach, the open fingers
+        clear of the bin walls (the others would fail to plan, or hit a wall and stop the robot)."""
+        ws = self.cell.workspace
+        z = ws.z_bottom + self.grasp_points(height)
+        clear = fingers_inside_walls(self.pixel_xy[..., 0], self.pixel_xy[..., 1], z, self.thetas, ws.x, ws.y,
+                                     ws.z_bottom + ws.wall_height, self.gripper)
+        return clear & self.reachable
+
     def step(self, k: int) -> tuple[StepRecord, Sample | None]:
         w0 = time.perf_counter()
         cfg, io = self.cfg, self.io
         eps = cfg.exploration.epsilon(k)
-        reset = io.reset_if_empty()
+        # the paper resets the bin when it is empty; like the authors' code (VPG), also after a run of failures,
+        # when what is left lies where the primitive cannot grasp it (a far corner, against a wall)
+        reset = io.reset_if_empty(force=self.failures_in_a_row >= cfg.reset_after_failures)
+        if reset:
+            self.failures_in_a_row = 0
         t_start = io.now()
         t_phase = {}
         w_perc = time.perf_counter()
@@ -152,9 +185,9 @@ class PickAndThrow:
         grasp_prob, throw_out = self.owner.infer(color, height, condition)
         # the robot waits for perception and inference: wall time on this machine (the simulated clock stands still)
         t_phase["perception_wall"] = time.perf_counter() - w_perc
-        r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng)
-        theta = float(self.theta_of_rotation(r))
-        z = max(float(height[i, j]) - cfg.grasp_depth, cfg.min_grasp_height)
+        r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng, self.feasible_grasps(height))
+        theta = float(self.thetas[r])
+        z = float(self.grasp_points(height)[i, j])
         x = np.asarray(pixel_to_point(self.spec, i, j, z), dtype=float)
         rec = StepRecord(step=k, method=cfg.method, epsilon=eps, target_box=box, reset=reset,
                          grasp={"rotation": r, "row": i, "col": j, "theta": theta, "position": x.tolist(),
@@ -175,6 +208,7 @@ class PickAndThrow:
             rec.error = f"protective stop during the grasp: {e}"
             self._recover()
         rec.grasp_success = holding
+        self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
         sample_condition, t_label = condition, None
         if holding:
             io.note_grasp()
@@ -198,26 +232,41 @@ class PickAndThrow:
         rec.throw = {"speed_xy": v_xy, "physics_speed_xy": rel.horizontal_speed, "network_output": float(out),
                      "explored": t_explored}
         before = io.overhead.read()
+        during: list = []
         try:
             plan = plan_throw(self.arm, self.cell.limits, p, self.cell.release.c_d, self.cell.release.c_h,
                               np.array(io.robot.getActualQ()), dt=self.cell.dt,
                               release_latency=io.gripper.actuation_latency, speed=v_xy * np.sqrt(2.0),
                               g=self.cell.release.gravity, release_cfg=self.release_cfg,
                               min_tcp_height=self.cell.table_height + TABLE_CLEARANCE)
+            t_rel: list[float] = []  # robot time of the release tick
             t_phase["throw"] = self._execute(plan.trajectory, {
-                "gripper_open_command": lambda: io.gripper.open(blocking=False)})
+                "gripper_open_command": lambda: io.gripper.open(blocking=False),
+                "release": lambda: t_rel.append(io.now())})
+            # frames of the fall for the tracker, taken while the arm already returns home
+            times = t_rel[0] + during_times(plan.release.position, plan.release.velocity, float(p[2]),
+                                            self.cell.release.gravity)
             t1 = io.now()
-            io.settle()
+
+            def capture(_k: int | None = None) -> None:
+                while len(during) < len(times) and io.now() >= times[len(during)] - 1e-9:
+                    during.append(io.overhead.read())
+
             back = plan_transfer(np.array(io.robot.getActualQ()), self.cell.home, self.cell.limits, self.cell.dt)
-            self._execute(back, {})
+            self._execute(back, {}, after_tick=capture)
+            while len(during) < len(times):
+                io.wait(max(times[len(during)] - io.now(), 0.0))
+                capture()
+            io.settle()
             t_phase["return"] = io.now() - t1
         except (PlanningError, DriverError) as e:
             rec.error = f"throw failed: {e}"
             self._recover()
             io.gripper.open(blocking=False)
             return condition, None
-        landing = self.tracker.observe(before, io.overhead.read())
-        rec.landing = {"box": landing.box, "p_hat": None if landing.p_hat is None else landing.p_hat.tolist()}
+        landing = self.tracker.observe(before, io.overhead.read(), during)
+        rec.landing = {"box": landing.box, "p_hat": None if landing.p_hat is None else landing.p_hat.tolist(),
+                       "source": landing.source}
         truth = io.truth()
         rec.truth = asdict(truth)
         rec.throw_success = landing.box == box
@@ -254,6 +303,7 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
         if progress:
             progress(rec)
         if (k + 1 - start_step) % checkpoint_every == 0 or k == start_step + steps - 1:
-            state = {"step": k + 1, "box_counts": loop.box_counts, "rng": loop.rng.bit_generator.state}
+            state = {"step": k + 1, "box_counts": loop.box_counts, "rng": loop.rng.bit_generator.state,
+                     "failures_in_a_row": loop.failures_in_a_row}
             loop.owner.checkpoint(out_dir / "checkpoint.pt", {"run_state": state, **(run_extra or {})})
     return records

@@ -51,7 +51,12 @@ class SimCellIO:
     def wait(self, seconds: float) -> None:
         self.robot.wait(seconds)
 
-    def reset_if_empty(self) -> bool:
+    def reset_if_empty(self, force: bool = False) -> bool:
+        """Refill the bin when no object is left in it (or always, with ``force``); True if it refilled."""
+        if force:
+            self.sim.clear_objects()
+            self.sim.drop_objects(self.objects, self.n_objects)
+            return True
         return self.sim.refill_if_empty(self.objects, self.n_objects)
 
     def note_grasp(self) -> None:

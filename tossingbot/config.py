@@ -32,6 +32,7 @@ class Workspace:
     y: tuple[float, float]
     z_bottom: float
     resolution: float
+    wall_height: float = 0.06  # m: the bin's low walls stand on the bounds' edges, this high above z_bottom
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -144,8 +145,11 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
     x, y = r.get("workspace.x", float, (2,)), r.get("workspace.y", float, (2,))
     if x[0] >= x[1] or y[0] >= y[1]:
         raise ConfigError(f"{path}: workspace bounds x = {x.tolist()}, y = {y.tolist()} must be increasing")
+    wall_height = r.get("workspace.wall_height", float) if "wall_height" in data.get("workspace", {}) else 0.06
+    if wall_height < 0:
+        raise ConfigError(f"{path}: 'workspace.wall_height' = {wall_height} must be >= 0 m (0: no walls)")
     ws = Workspace((float(x[0]), float(x[1])), (float(y[0]), float(y[1])), r.get("workspace.z_bottom", float),
-                   r.get("workspace.resolution", float, positive=True))
+                   r.get("workspace.resolution", float, positive=True), wall_height)
 
     rel = Release(r.get("release.c_d", float, positive=True), r.get("release.c_h", float),
                   r.get("release.velocity_margin", float), r.get("release.gravity", float, positive=True))

@@ -13,7 +13,8 @@ and ReLU (a ResNet stem), the 1 x 1 output convolutions are plain (with bias). R
 block, conv3x3-BN-ReLU-conv3x3-BN plus shortcut, then ReLU; the shortcut is a 1 x 1 projection with
 batch norm where the channel count changes, else the identity. MP: 3 x 3 max pooling, stride 2.
 UP: bilinear 2x upsampling (``align_corners=False``). Weights: Xavier (Glorot) uniform, zero biases,
-batch norm scale 1 / shift 0.
+batch norm scale 1 / shift 0 -- except the throwing head's last C(1,1), zero by default
+(``ModelConfig.throw_output_init``), so a fresh Residual-physics model throws exactly as Physics-only.
 
 Input: the normalised RGB-D heightmap, ``(4, H, W)`` float (RGB + height; rows along +y, columns
 along +x of the robot base frame; 140 x 180 at 5 mm). The first convolution therefore has 4 input
@@ -88,6 +89,7 @@ class ModelConfig:
     head: tuple[int, ...] = (256, 128, 64)              # RB(256), RB(128), RB(64)
     grasp_outputs: int = 2          # C(1,2): fail / success logits
     throw_outputs: int = 1          # C(1,1)
+    throw_output_init: str = "zeros"  # the throwing head's last C(1,1): "zeros" (delta = 0 at first) or "xavier"
 
     def channels(self, c: int) -> int:
         """A hidden channel count ``c`` of the paper at this width."""
@@ -96,6 +98,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if not self.width > 0:
             raise ValueError(f"width must be > 0, got {self.width}")
+        if self.throw_output_init not in ("zeros", "xavier"):
+            raise ValueError(f"throw_output_init must be 'zeros' or 'xavier', got {self.throw_output_init!r}")
 
 
 class Maps(NamedTuple):
@@ -211,6 +215,12 @@ class TossingNet(nn.Module):
         self.throw_head = Head(cfg, c_in, cfg.throw_outputs)
         self._grids = _GridCache()
         xavier_init(self)
+        if cfg.throw_output_init == "zeros":
+            # Deviation from "Xavier everywhere": a zero last layer makes the fresh residual delta exactly 0,
+            # so Residual-physics starts as Physics-only instead of at +-2 m/s of random residual (the
+            # gradient still reaches the layer: its input activations are not zero).
+            nn.init.zeros_(self.throw_head[-1].weight)
+            nn.init.zeros_(self.throw_head[-1].bias)
 
     @property
     def condition_channels(self) -> int:

@@ -51,18 +51,25 @@ NO_EXPLORATION = Exploration(0.0, 0.0, 1)
 
 
 def choose_grasp(grasp_prob: np.ndarray, epsilon: float, rng: np.random.Generator,
-                 candidates: np.ndarray | None = None) -> tuple[int, int, int, bool]:
-    """(rotation, row, col, explored): the best pixel over all rotations, or with probability ``epsilon`` a
-    uniformly random grasp in the workspace (among ``candidates`` (H, W) bool if given)."""
+                 feasible: np.ndarray | None = None) -> tuple[int, int, int, bool]:
+    """(rotation, row, col, explored): the best grasp over all rotations, or with probability ``epsilon`` a
+    uniformly random grasp in the workspace.
+
+    ``feasible`` ((R, H, W) or (H, W) bool, optional) restricts both choices to grasps the primitive can
+    execute (e.g. fingers clear of the bin walls); if nothing is feasible, the mask is ignored.
+    """
     R, H, W = grasp_prob.shape
+    mask = None if feasible is None else np.broadcast_to(np.asarray(feasible, bool), (R, H, W))
+    if mask is not None and not mask.any():
+        mask = None
     if rng.random() < epsilon:
-        r = int(rng.integers(R))
-        if candidates is not None and candidates.any():
-            rows, cols = np.nonzero(candidates)
-            k = int(rng.integers(len(rows)))
-            return r, int(rows[k]), int(cols[k]), True
-        return r, int(rng.integers(H)), int(rng.integers(W)), True
-    r, i, j = np.unravel_index(int(np.argmax(grasp_prob)), grasp_prob.shape)
+        if mask is not None:
+            idx = np.flatnonzero(mask)
+            r, i, j = np.unravel_index(int(idx[rng.integers(len(idx))]), (R, H, W))
+            return int(r), int(i), int(j), True
+        return int(rng.integers(R)), int(rng.integers(H)), int(rng.integers(W)), True
+    scores = grasp_prob if mask is None else np.where(mask, grasp_prob, -np.inf)
+    r, i, j = np.unravel_index(int(np.argmax(scores)), grasp_prob.shape)
     return int(r), int(i), int(j), False
 
 

@@ -28,6 +28,7 @@ from tossingbot.rotations import rotation_angle
 from tossingbot.trainer import Learner, ModelOwner, TrainerConfig, load_checkpoint
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
+DRIVERS = ("sim", "ur")  # ur: tossingbot.urcellio (a UR over ur_rtde, or its emulator drivers/ursim)
 
 
 @dataclass
@@ -52,11 +53,21 @@ class RunSettings:
     explore: bool = True
     updates_per_step: int = 0
     threads: int = 1  # torch intra-op threads: the simulator runs on the other core
+    calibration: str | None = None  # the side camera's CameraCalibration file (required with driver 'ur')
 
     def __post_init__(self) -> None:
         check_method(self.method)
-        if self.driver != "sim":
-            raise ValueError(f"driver {self.driver!r}: only 'sim' is wired into the loop so far")
+        if self.driver not in DRIVERS:
+            raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
+        if self.driver == "ur" and not self.calibration:
+            raise ValueError("driver 'ur' needs the side camera's calibration file: RunSettings.calibration "
+                             "(--calibration FILE, written by `tossingbot calibrate`)")
+        if self.driver == "ur":
+            from tossingbot.urconfig import load_ur_config
+
+            load_ur_config(self.cell)  # the cell file must say how to reach the cell (ConfigError names what's wrong)
+            if not Path(self.calibration).is_file():
+                raise ValueError(f"calibration file {self.calibration!r} (RunSettings.calibration) does not exist")
 
 
 def _progress(total: int, t0: float):
@@ -79,6 +90,11 @@ def _progress(total: int, t0: float):
 
 
 def build_io(s: RunSettings, cell, seed: int):
+    if s.driver == "ur":
+        from calibration.calibration_file import CameraCalibration
+        from tossingbot.urcellio import URCellIO
+
+        return URCellIO(cell, CameraCalibration.load(s.calibration), objects=s.objects, n_objects=s.n_objects)
     from tossingbot.cellio import SimCellIO
 
     return SimCellIO(cell, seed=seed, objects=s.objects, n_objects=s.n_objects, noise=s.noise,
@@ -124,6 +140,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                         theta_of_rotation=lambda r: rotation_angle(r, model.config.num_rotations))
     if state:
         loop.box_counts = list(state["box_counts"])
+        loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
         loop.rng.bit_generator.state = state["rng"]
     extra = {"settings": asdict(settings), "width": model.config.width, "parameters": parameter_count(model)}
     try:

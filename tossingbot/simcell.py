@@ -27,6 +27,7 @@ def sim_spec(cell: Cell, seed: int = 0) -> SimCellSpec:
                  for name, cam in cell.cameras.items())
     lim = cell.limits
     return SimCellSpec(table_height=cell.table_height, workspace_x=cell.workspace.x, workspace_y=cell.workspace.y,
+                       bin_wall_height=cell.workspace.wall_height,
                        boxes=boxes, cameras=cams, gripper=gripper, dt=cell.dt,
                        joint_position_min=tuple(lim.position_min), joint_position_max=tuple(lim.position_max),
                        joint_velocity_max=tuple(lim.velocity), home=tuple(cell.home), gravity=cell.release.gravity,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from planning.errors import InvalidInput, Unreachable
-from planning.grasp import plan_grasp, plan_transfer, top_down_orientation
+from planning.grasp import fingers_inside_walls, plan_grasp, plan_transfer, top_down_orientation
 from planning.kinematics import fk
 
 
@@ -65,3 +65,29 @@ def test_transfer_is_rest_to_rest_and_jerk_limited(cell):
     np.testing.assert_allclose(tr.q[-1], q1, atol=1e-12)
     assert np.all(tr.qd[[0, -1]] == 0)
     tr.validate(cell.limits, check_jerk=True)
+
+
+def test_fingers_inside_walls_geometry():
+    """Open RG2 fingers: half-extent 0.055 + 0.008 m along the closing axis, 0.011 m across, +1 cm margin."""
+    xb, yb, top = (-0.45, 0.45), (-0.85, -0.15), -0.14
+    a, b, m = 0.063, 0.011, 0.01
+    th = np.array([0.0, np.pi / 2, np.pi / 4])
+    # a grasp 1 mm inside the limit for theta = 0 along x, low in the bin
+    x = np.array(0.45 - a - m - 0.001)
+    assert fingers_inside_walls(x, -0.5, -0.19, th, xb, yb, top).tolist() == [True, True, True]
+    # 3 cm from the near wall (y = -0.15): only fingers closing along x fit
+    assert fingers_inside_walls(0.0, -0.18, -0.19, th, xb, yb, top).tolist() == [True, False, False]
+    assert not fingers_inside_walls(0.45 - a - m + 0.001, -0.5, -0.19, [0.0], xb, yb, top)[0]
+    assert not fingers_inside_walls(0.0, -0.15 - 0.001 + b + m, -0.19, [0.0], xb, yb, top)[0]
+    # above the walls every grasp is clear
+    assert fingers_inside_walls(0.44, -0.16, top + m, th, xb, yb, top).all()
+    # vectorised over a grid and rotations: shape (R, H, W)
+    X, Y = np.meshgrid(np.linspace(-0.45, 0.45, 5), np.linspace(-0.85, -0.15, 4))
+    assert fingers_inside_walls(X, Y, np.full_like(X, -0.19), th, xb, yb, top).shape == (3, 4, 5)
+
+
+def test_gripper_geometry_matches_the_simulated_fingers():
+    from drivers.pybullet.assets import FINGER_DEPTH, FINGER_THICKNESS
+    from planning.tool import RG2
+
+    assert (RG2.finger_thickness, RG2.finger_depth) == (FINGER_THICKNESS, FINGER_DEPTH)

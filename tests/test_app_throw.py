@@ -1,0 +1,99 @@
+"""One full step of Algorithm 1 through the throw: grasp, throw, fall frames, landing, labels.
+
+The real cell, model owner, tracker and loop; only the grasp map is steered (to the ball's centre pixel,
+as a trained model would), so the test reaches the throwing half of the step deterministically.
+"""
+
+import tempfile
+
+import numpy as np
+import pytest
+import torch
+
+from tossingbot.app import LoopConfig, PickAndThrow
+from tossingbot.cellio import SimCellIO
+from tossingbot.config import load_cell
+from tossingbot.landing import LandingTracker
+from tossingbot.model import build_model
+from tossingbot.policy import NO_EXPLORATION
+from tossingbot.replay import ReplayBuffer
+from tossingbot.rotations import rotation_angle
+from tossingbot.trainer import Learner, ModelOwner, TrainerConfig
+
+
+class SteeredOwner(ModelOwner):
+    """The real model owner whose grasp map is replaced by a peak at the highest heightmap pixel (the ball's top)."""
+
+    def infer(self, color, height, condition):
+        grasp, throw = super().infer(color, height, condition)
+        inner = height[10:-10, 10:-10]  # the wall tops show at the heightmap's edges
+        i, j = np.add(np.unravel_index(int(np.argmax(inner)), inner.shape), 10)
+        grasp = np.zeros_like(grasp)
+        grasp[0, i, j] = 1.0
+        return grasp, throw
+
+
+def make_loop(cell, io, **cfg):
+    model = build_model("cpu", width=0.0625, seed=0)
+    learner = Learner(model, lambda c, h: np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32),
+                      TrainerConfig())
+    owner = SteeredOwner(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
+    loop = PickAndThrow(io, cell, owner, LandingTracker.from_cell(cell, io.overhead),
+                        LoopConfig(method="physics", exploration=NO_EXPLORATION, **cfg), seed=0,
+                        theta_of_rotation=lambda r: rotation_angle(r, 16))
+    return loop, owner
+
+
+@pytest.fixture(scope="module")
+def step_result():
+    torch.set_num_threads(1)
+    cell = load_cell()
+    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
+    io.sim.clear_objects()
+    io.sim.place_object("ball", (0.05, -0.5))
+    loop, owner = make_loop(cell, io)
+    try:
+        rec, sample = loop.step(0)
+        q_after = np.array(io.robot.getActualQ())
+    finally:
+        owner.close()
+        io.close()
+    return cell, rec, sample, q_after
+
+
+def test_the_ball_is_grasped_thrown_and_tracked_into_the_target_box(step_result):
+    cell, rec, _, q_after = step_result
+    assert rec.error is None and rec.grasp_success
+    assert rec.throw["speed_xy"] == pytest.approx(rec.throw["physics_speed_xy"])  # Physics-only, no exploration
+    assert rec.truth["box"] == rec.target_box  # the simulator's truth: the ball is in the commanded box
+    assert rec.landing["box"] == rec.target_box and rec.throw_success
+    assert np.linalg.norm(np.subtract(rec.landing["p_hat"][:2], rec.truth["rest_point"][:2])) < 0.05
+    assert {"throw", "return", "grasp", "total"} <= set(rec.robot_time)
+    np.testing.assert_allclose(q_after, cell.home, atol=0.02)  # the arm is home, out of the side camera's view
+
+
+def test_the_stored_sample_carries_both_labels(step_result):
+    _, _, sample, _ = step_result
+    assert sample.grasp_label == 1  # supervised by the throw's success
+    assert sample.throw_label is not None and abs(sample.throw_label) < 0.3  # m/s: physics lands close
+
+
+def test_the_bin_is_reset_after_a_run_of_failed_grasps():
+    """An object where no grasp can reach it (a far corner) would stall the loop: it resets the bin."""
+    cell = load_cell()
+    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
+    io.sim.clear_objects()
+    io.sim.place_object("ball", (0.44, -0.84))
+    loop, owner = make_loop(cell, io, reset_after_failures=2)
+    try:
+        assert not loop.feasible_grasps(loop.capture()[1])[:, 0:12, -12:].any()  # nothing graspable in the corner
+        loop.failures_in_a_row = 1
+        first, _ = loop.step(0)
+        assert not first.reset and not first.grasp_success and loop.failures_in_a_row == 2
+        second, _ = loop.step(1)
+        assert second.reset and len(io.sim.objects) == 1
+        (body,) = io.sim.objects
+        assert np.linalg.norm(io.sim.object_pose(body)[0][:2] - [0.44, -0.84]) > 0.05  # a fresh drop
+    finally:
+        owner.close()
+        io.close()
