@@ -225,6 +225,23 @@ def cmd_bench_mpph(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from calibration.errors import CalibrationError
+    from tossingbot.calibrate import run_calibrate, write_board_file
+
+    if args.print_board:
+        print(f"wrote {write_board_file(args.print_board)} (print at 100 % scale)")
+        return 0
+    try:
+        rep, _ = run_calibrate(args.driver, args.cell, args.camera, args.method, args.noise, args.poses, args.seed,
+                               args.out, args.host, args.serial, args.prior_position, args.prior_look_at)
+    except CalibrationError as e:
+        print(f"tossingbot calibrate: error: {e}", file=sys.stderr)
+        return 2
+    _write_json(args.json, rep)
+    return 0
+
+
 def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     from tossingbot.policy import METHODS
 
@@ -355,6 +372,13 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--cell", default=str(DEFAULT_CELL))
     bc.add_argument("--json", metavar="PATH")
     bc.set_defaults(func=cmd_bench_control)
+    from tossingbot.calibrate import add_calibrate_options
+
+    add_calibrate_options(sub.add_parser(
+        "calibrate", help="camera-to-robot calibration: ChArUco hand-eye and the paper's depth method",
+        description="Moves the board on the gripper through automatically chosen poses, solves the camera's pose "
+                    "with each method; in the simulator, prints the errors against the true camera pose."),
+        cmd_calibrate)
     return ap
 
 

@@ -98,7 +98,29 @@ def build_io(s: RunSettings, cell, seed: int):
     from tossingbot.cellio import SimCellIO
 
     return SimCellIO(cell, seed=seed, objects=s.objects, n_objects=s.n_objects, noise=s.noise,
-                     drag_coefficient=s.drag)
+                     drag_coefficient=s.drag, side_pose=sim_side_pose(s.calibration, cell))
+
+
+def sim_side_pose(path: str | None, cell) -> np.ndarray | None:
+    """The side camera's camera-to-base pose from a calibration file (None: the simulator's truth).
+
+    Only the pose is applied in the simulator: its rendered depth is metric and its intrinsics are the cell
+    file's, so the file's intrinsics must match them (checked) and its depth scale is reported, not applied.
+    """
+    if not path:
+        return None
+    from calibration.calibration_file import CalibrationFileError, CameraCalibration
+
+    cal = CameraCalibration.load(path)
+    cam = cell.cameras.get("side")
+    K = cal.intrinsics
+    if cal.camera != "side":
+        raise CalibrationFileError(f"calibration file {path!r}: field 'camera' = {cal.camera!r}: the heightmaps "
+                                   f"need the 'side' camera's calibration")
+    if cam is not None and (K.width, K.height) != (cam.width, cam.height):
+        raise CalibrationFileError(f"calibration file {path!r}: field 'intrinsics' = {K.width} x {K.height} px: "
+                                   f"the cell's side camera streams {cam.width} x {cam.height}")
+    return cal.camera_to_base
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
