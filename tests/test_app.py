@@ -54,3 +54,30 @@ def test_resume_after_kill_minus_9_keeps_the_replay(tmp_path):
     steps = [r["step"] for r in lines]
     assert steps == list(range(len(steps)))  # no gaps, no duplicates after the resume
     assert len(ReplayBuffer(out / "replay")) == stored + 1  # nothing stored before the kill was lost
+
+
+def test_run_records_a_video_of_the_cell(tmp_path):
+    import cv2
+
+    video = tmp_path / "run.mp4"
+    args = ["run", "--steps", "1", "--out", str(tmp_path / "run"), "--seed", "2", *FAST, "--video", str(video)]
+    assert main(args) == 0
+    cap = cv2.VideoCapture(str(video))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, frame = cap.read()
+    cap.release()
+    robot_s = log_lines(tmp_path / "run")[0]["robot_time"]["total"]
+    assert ok and frame.shape == (360, 480, 3) and frame.std() > 10  # a rendered scene, not a blank image
+    assert abs(n / 15.0 - robot_s) < 3.0  # 15 frames per simulated second, bin fill and step included
+
+
+def test_video_needs_an_mp4_path_and_the_simulator(tmp_path):
+    import pytest
+
+    from tossingbot.run import RunSettings, run
+    from tossingbot.video import VideoConfig
+
+    with pytest.raises(ValueError, match="fps"):
+        VideoConfig(fps=0.0)
+    with pytest.raises(ValueError, match=r"\.mp4"):
+        run(RunSettings(width=0.0625), 1, tmp_path / "r", quiet=True, video=str(tmp_path / "v.avi"))

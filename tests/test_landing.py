@@ -1,5 +1,7 @@
 """Landing tracking from the overhead camera (Sec. VI), scored against the simulator's truth."""
 
+import json
+
 import numpy as np
 import pybullet as p
 import pytest
@@ -9,7 +11,6 @@ from tossingbot.landing import (
     LandingTracker,
     during_times,
     flight_time,
-    landing_accuracy,
 )
 from tossingbot.simcell import build_sim_cell
 
@@ -199,8 +200,13 @@ def test_during_frame_schedule():
 
 
 @pytest.mark.slow
-def test_landing_accuracy_on_real_throws(cell):
-    rep = landing_accuracy(cell, 1, seed=3)  # docs: `python -m tossingbot.landing --throws 200` for the figure
+def test_landing_accuracy_on_real_throws(tmp_path, capsys):
+    from tossingbot.cli import main
+
+    out = tmp_path / "landing.json"  # docs/BENCHMARKS.md: `tossingbot bench landing --throws 200` for the figure
+    assert main(["bench", "landing", "--throws", "1", "--seed", "3", "--json", str(out)]) == 0
+    assert "box == truth: 1/1" in capsys.readouterr().out
+    rep = json.loads(out.read_text())
     assert rep["n_throws"] == 1 and rep["box_accuracy"] == 1.0
     for r in rep["throws"]:
         assert r["correct"] and r["n_during"] > 0

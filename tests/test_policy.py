@@ -45,6 +45,13 @@ def test_greedy_grasp_skips_infeasible_grasps_and_ignores_an_empty_mask():
     assert choose_grasp(q, 0.0, np.random.default_rng(0), np.zeros_like(q, bool)) == (7, 30, 40, False)
     rng = np.random.default_rng(1)
     assert all(choose_grasp(q, 1.0, rng, feasible)[0] != 7 for _ in range(200))
+    # exploration on occupied pixels only, still among the feasible grasps; greedy ignores the explore mask
+    occupied = np.zeros((140, 180), bool)
+    occupied[10:20, 30:40] = True
+    picks = [choose_grasp(q, 1.0, rng, feasible, occupied) for _ in range(200)]
+    assert all(p[0] != 7 and 10 <= p[1] < 20 and 30 <= p[2] < 40 for p in picks)
+    assert choose_grasp(q, 0.0, rng, feasible, occupied) == (2, 100, 10, False)
+    assert choose_grasp(q, 1.0, rng, feasible, np.zeros_like(occupied))[0] != 7  # empty: the feasible set
 
 
 @pytest.mark.parametrize("method,expected", [("physics", 2.0), ("residual", 2.3), ("regression", 0.3),

@@ -60,6 +60,7 @@ class LoopConfig:
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
     updates_per_step: int = 0  # extra synchronous training steps after each step (0: only the background)
+    explore_min_height: float = 0.01  # m: random (exploration) grasps go where the heightmap shows something
     reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
 
 
@@ -185,7 +186,8 @@ class PickAndThrow:
         grasp_prob, throw_out = self.owner.infer(color, height, condition)
         # the robot waits for perception and inference: wall time on this machine (the simulated clock stands still)
         t_phase["perception_wall"] = time.perf_counter() - w_perc
-        r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng, self.feasible_grasps(height))
+        r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng, self.feasible_grasps(height),
+                                           height > cfg.explore_min_height)
         theta = float(self.thetas[r])
         z = float(self.grasp_points(height)[i, j])
         x = np.asarray(pixel_to_point(self.spec, i, j, z), dtype=float)
@@ -205,7 +207,11 @@ class PickAndThrow:
         except PlanningError as e:
             rec.error = f"grasp not planned: {e}"
         except ProtectiveStop as e:
-            rec.error = f"protective stop during the grasp: {e}"
+            why = getattr(io.robot, "protective_stop_reason", None)  # the simulator can say why; a UR cannot
+            rec.error = f"protective stop during the grasp: {e}" + (f" ({why})" if why else "")
+            self._recover()
+        except DriverError as e:  # e.g. a stalled servo stream (the executor has stopped the arm)
+            rec.error = f"grasp failed: {e}"
             self._recover()
         rec.grasp_success = holding
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1

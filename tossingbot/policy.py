@@ -51,20 +51,26 @@ NO_EXPLORATION = Exploration(0.0, 0.0, 1)
 
 
 def choose_grasp(grasp_prob: np.ndarray, epsilon: float, rng: np.random.Generator,
-                 feasible: np.ndarray | None = None) -> tuple[int, int, int, bool]:
+                 feasible: np.ndarray | None = None, explore: np.ndarray | None = None) -> tuple[int, int, int, bool]:
     """(rotation, row, col, explored): the best grasp over all rotations, or with probability ``epsilon`` a
-    uniformly random grasp in the workspace.
+    uniformly random grasp.
 
     ``feasible`` ((R, H, W) or (H, W) bool, optional) restricts both choices to grasps the primitive can
-    execute (e.g. fingers clear of the bin walls); if nothing is feasible, the mask is ignored.
+    execute (e.g. fingers clear of the bin walls); ``explore`` (same shapes) restricts the random choice
+    further (e.g. to pixels where something is). An empty mask is ignored (the next wider one is used).
     """
     R, H, W = grasp_prob.shape
-    mask = None if feasible is None else np.broadcast_to(np.asarray(feasible, bool), (R, H, W))
-    if mask is not None and not mask.any():
-        mask = None
+
+    def as_mask(m):
+        m = None if m is None else np.broadcast_to(np.asarray(m, bool), (R, H, W))
+        return m if m is not None and m.any() else None
+
+    mask = as_mask(feasible)
     if rng.random() < epsilon:
-        if mask is not None:
-            idx = np.flatnonzero(mask)
+        pool = as_mask(None if explore is None else (explore if mask is None else explore & mask))
+        pool = mask if pool is None else pool
+        if pool is not None:
+            idx = np.flatnonzero(pool)
             r, i, j = np.unravel_index(int(idx[rng.integers(len(idx))]), (R, H, W))
             return int(r), int(i), int(j), True
         return int(rng.integers(R)), int(rng.integers(H)), int(rng.integers(W)), True

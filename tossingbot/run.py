@@ -124,7 +124,7 @@ def sim_side_pose(path: str | None, cell) -> np.ndarray | None:
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
-        quiet: bool = False) -> list:
+        quiet: bool = False, video: str | None = None) -> list:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
@@ -132,6 +132,9 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         checkpoint = str(out_dir / "checkpoint.pt") if (out_dir / "checkpoint.pt").exists() else None
     else:
         (out_dir / "run.json").write_text(json.dumps(asdict(settings), indent=1))
+    if video and settings.driver != "sim":
+        raise ValueError(f"--video {video}: videos are rendered by the simulator (driver 'sim'), "
+                         f"not with driver {settings.driver!r}")
     cell = load_cell(settings.cell)
     stats_path = Path(settings.stats)
     if not stats_path.exists():
@@ -154,6 +157,11 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
     owner = ModelOwner(learner, replay, train=settings.train)
     io = build_io(settings, cell, seed=settings.seed + start)
+    recorder = None
+    if video:
+        from tossingbot.video import VideoRecorder
+
+        recorder = VideoRecorder(io.sim, video)
     tracker = LandingTracker.from_cell(cell, io.overhead)
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
     cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label, exploration=expl,
@@ -170,6 +178,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                            progress=None if quiet else _progress(steps, time.perf_counter()), run_extra=extra)
     finally:
         owner.close()
+        if recorder is not None:
+            recorder.close()
         io.close()
     write_plots(out_dir)
     return records
