@@ -55,7 +55,8 @@ class LoopConfig:
 
     method: str = "residual"
     grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
-    min_grasp_height: float = 0.008  # and at least this far above the bin floor
+    min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
+    wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
@@ -162,7 +163,7 @@ class PickAndThrow:
         ws = self.cell.workspace
         z = ws.z_bottom + self.grasp_points(height)
         clear = fingers_inside_walls(self.pixel_xy[..., 0], self.pixel_xy[..., 1], z, self.thetas, ws.x, ws.y,
-                                     ws.z_bottom + ws.wall_height, self.gripper)
+                                     ws.z_bottom + ws.wall_height, self.gripper, self.cfg.wall_margin)
         return clear & self.reachable
 
     def step(self, k: int) -> tuple[StepRecord, Sample | None]:
