@@ -1,0 +1,110 @@
+"""The whole procedure in the simulator against its true camera pose, a user's cell file, and a short run of the
+app on the estimated pose. One calibration per module (about 12 s each on two cores)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from calibration.calibration_file import CalibrationFileError, CameraCalibration
+from calibration.errors import BoardNotFound, CalibrationError
+from calibration.procedure import CalibrationView, solve_views
+from calibration.targets import BoardMount, CharucoBoardSpec
+from tossingbot.config import CONFIG_DIR
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def side(tmp_path_factory):
+    from tossingbot.calibrate import run_calibrate
+
+    out = tmp_path_factory.mktemp("cal") / "side.json"
+    rep, outcome = run_calibrate("sim", camera="side", method="both", noise=False, poses=20, seed=0, out=out,
+                                 quiet=True)
+    return rep, outcome, out
+
+
+def test_noise_free_side_camera_within_1mm_and_0_1deg(side):
+    rep, outcome, _ = side
+    assert rep["views"] == 20 and rep["views_with_board"] == 20 and not rep["failures"]
+    ch, dp = rep["methods"]["charuco"], rep["methods"]["depth"]
+    assert ch["translation_error_mm"] < 1.0 and ch["rotation_error_deg"] < 0.1
+    assert ch["reprojection_rms_px"] < 0.5 and ch["held_out_unit"] == "px" and ch["held_out"] < 0.6
+    assert dp["translation_error_mm"] < 3.0 and dp["rotation_error_deg"] < 0.3  # reported beside it
+    assert abs(dp["depth_scale"] - 1.0) < 0.005 and dp["held_out_unit"] == "mm"
+    # the estimated board mount agrees with the plate the simulator carries
+    B_true = BoardMount().board_in_tcp(CharucoBoardSpec())
+    B = np.array(ch["residuals"]["board_in_tcp"])
+    assert np.linalg.norm(B[:3, 3] - B_true[:3, 3]) < 2e-3
+    # the poses were spread: orientations about non-parallel axes, positions over the view
+    tcp = np.array([v.T_base_tcp[:3, 3] for v in outcome.views])
+    assert np.all(np.ptp(tcp, axis=0) > 0.1)
+
+
+def test_calibration_file_written_and_loadable(side):
+    rep, outcome, out = side
+    cal = CameraCalibration.load(out)
+    assert cal.camera == "side" and cal.method == "charuco" and cal.depth_scale == 1.0
+    np.testing.assert_allclose(cal.camera_to_base, outcome.results["charuco"].camera_to_base)
+    assert cal.intrinsics.width == 640 and "held_out_rms_px" in cal.residuals
+    assert rep["calibration_file"] == str(out)
+
+
+def test_board_not_seen_is_a_clear_error(side):
+    _, outcome, _ = side
+    K = outcome.intrinsics
+    blank = [CalibrationView(q=v.q, T_base_tcp=v.T_base_tcp, color=v.color, depth=v.depth, timestamp=0.0,
+                             failure="board not found: 0 ChArUco corners") for v in outcome.views]
+    with pytest.raises(BoardNotFound, match="found in 0 of 20 views"):
+        solve_views(blank, K, CharucoBoardSpec(), BoardMount())
+    with pytest.raises(CalibrationError):
+        solve_views(outcome.views[:2], K, CharucoBoardSpec(), BoardMount())
+
+
+def test_user_cell_camera_pose_with_noise(tmp_path):
+    from tossingbot.cli import main
+
+    text = (CONFIG_DIR / "sim.toml").read_text()
+    old = "position = [0.0, -1.45, 0.45]   # m\nlook_at = [0.0, -0.50, -0.20]   # m"
+    assert old in text
+    cell = tmp_path / "cell.toml"
+    cell.write_text(text.replace(old, "position = [0.35, -1.40, 0.55]\nlook_at = [0.05, -0.50, -0.20]"))
+    js = tmp_path / "cal.json"
+    assert main(["calibrate", "--cell", str(cell), "--noise", "--poses", "16", "--seed", "1", "--json", str(js),
+                 "--out", str(tmp_path / "side.json")]) == 0
+    rep = json.loads(js.read_text())
+    truth = np.array(rep["truth_camera_to_base"])
+    assert np.allclose(truth[:3, 3], [0.35, -1.40, 0.55])  # the user's camera, not the default one
+    ch = rep["methods"]["charuco"]
+    assert ch["translation_error_mm"] < 3.0 and ch["rotation_error_deg"] < 0.3
+    assert rep["methods"]["depth"]["translation_error_mm"] < 5.0
+
+
+def test_run_on_the_calibrated_pose(side, tmp_path):
+    from tossingbot.config import load_cell
+    from tossingbot.run import RunSettings, build_io, run
+
+    _, _, out = side
+    s = RunSettings(calibration=str(out), width=0.0625)
+    io = build_io(s, load_cell(s.cell), seed=0)
+    try:
+        np.testing.assert_allclose(io.side_pose, CameraCalibration.load(out).camera_to_base)
+        assert not np.allclose(io.side_pose, io.side.extrinsics, atol=1e-9, rtol=0)  # the estimate, not truth
+    finally:
+        io.close()
+    records = run(s, 2, tmp_path / "run", quiet=True)
+    assert len(records) == 2
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["calibration"] == str(out)
+
+
+def test_run_refuses_another_cameras_file(side, tmp_path):
+    from tossingbot.config import load_cell
+    from tossingbot.run import sim_side_pose
+
+    _, _, out = side
+    cal = CameraCalibration.load(out)
+    cal.camera = "overhead"
+    other = cal.save(tmp_path / "overhead.json")
+    with pytest.raises(CalibrationFileError, match="'side' camera"):
+        sim_side_pose(str(other), load_cell())
