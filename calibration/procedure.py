@@ -154,11 +154,12 @@ def clearance(arm: ArmModel, q: np.ndarray, scene: CalibrationScene, spec: Charu
     # the shoulder sits on its base: only links from the elbow outwards are checked against the floor
     far = np.linalg.norm(P[:, :2], axis=1) > 0.12
     gaps = [np.min((P[far, 2] - rad[far]) - scene.floor_z)] if far.any() else []
-    for box in scene.keep_out:
-        lo, hi = np.asarray(box.lo), np.asarray(box.hi)
-        d = np.maximum(np.maximum(lo - P, P - hi), 0.0)  # distance to the box, 0 inside
-        inside = np.all((P >= lo) & (P <= hi), axis=1)
-        dist = np.where(inside, -np.min(np.minimum(P - lo, hi - P), axis=1), np.linalg.norm(d, axis=1))
+    if scene.keep_out:
+        lo = np.array([k.lo for k in scene.keep_out])[:, None, :]  # boxes x 1 x 3
+        hi = np.array([k.hi for k in scene.keep_out])[:, None, :]
+        d = np.maximum(np.maximum(lo - P, P - hi), 0.0)  # boxes x points x 3: distance to each box, 0 inside
+        depth_inside = np.min(np.minimum(P - lo, hi - P), axis=2)  # > 0 inside: how deep
+        dist = np.where(depth_inside > 0, -depth_inside, np.linalg.norm(d, axis=2))
         gaps.append(np.min(dist - rad))
     out = float(min(gaps)) - scene.clearance if gaps else float("inf")
     if camera_position is not None:

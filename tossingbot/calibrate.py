@@ -105,6 +105,9 @@ def _ur_devices(cell_path: Path, camera: str, host: str | None, serial: str | No
     from drivers.ur.robot import URRobot, URRobotConfig
 
     data = tomllib.loads(Path(cell_path).read_text()).get("driver", {}).get("ur", {})
+    if data.get("cameras", "realsense") != "realsense":
+        raise ConfigError(f"{cell_path}: [driver.ur] cameras = {data.get('cameras')!r}: calibrating needs the real "
+                          f"RealSense cameras (the emulator's frames show no board; calibrate with --driver sim)")
     host = host or data.get("host")
     serial = serial or data.get(f"{camera}_serial")
     if not host:
@@ -198,7 +201,9 @@ def run_calibrate(driver: str = "sim", cell_path: str | Path | None = None, came
             print(f"\r  pose {i + 1}/{n}: {ok}          ", end="", flush=True)
 
     try:
-        outcome = calibrate(robot, cam, arm, spec, mount, calibration_scene(cell), prior, selection, Motion(),
+        # a real arm moves at half the simulator's speed and settles longer (cables, mount flex, camera exposure)
+        motion = Motion() if driver == "sim" else Motion(speed=0.5, acceleration=0.8, settle=1.0)
+        outcome = calibrate(robot, cam, arm, spec, mount, calibration_scene(cell), prior, selection, motion,
                             methods, truth, camera, progress=progress)
     finally:
         if not quiet:

@@ -108,3 +108,41 @@ def test_run_refuses_another_cameras_file(side, tmp_path):
     other = cal.save(tmp_path / "overhead.json")
     with pytest.raises(CalibrationFileError, match="'side' camera"):
         sim_side_pose(str(other), load_cell())
+
+
+def _cell_text(without=("[driver",)) -> str:
+    """configs/sim.toml without the tables whose headers start with any of ``without``."""
+    keep, out = True, []
+    for line in (CONFIG_DIR / "sim.toml").read_text().splitlines():
+        if line.startswith("["):
+            keep = not line.startswith(without)
+        if keep:
+            out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def test_ur_driver_devices_and_argument_checks(tmp_path, capsys):
+    from drivers.ur.realsense import RealSenseCamera
+    from drivers.ur.robot import URRobot
+    from tossingbot.calibrate import _ur_devices
+    from tossingbot.cli import main
+
+    cell = tmp_path / "ur.toml"
+    cell.write_text(_cell_text() + '\n[driver.ur]\nhost = "192.0.2.7"\nside_serial = "123456789012"\n')
+    robot, cam = _ur_devices(cell, "side", None, None)  # built, not connected: no robot here
+    assert isinstance(robot, URRobot) and robot.config.host == "192.0.2.7"
+    assert isinstance(cam, RealSenseCamera) and cam.config.serial == "123456789012"
+    robot, cam = _ur_devices(cell, "side", "10.0.0.2", "999")
+    assert robot.config.host == "10.0.0.2" and cam.config.serial == "999"
+    no_robot = tmp_path / "no_robot.toml"
+    no_robot.write_text(_cell_text())
+    assert main(["calibrate", "--driver", "ur", "--cell", str(no_robot)]) == 2
+    assert "no robot address" in capsys.readouterr().err
+    emulated = tmp_path / "emulated.toml"
+    emulated.write_text(_cell_text() + '\n[driver.ur]\nhost = "127.0.0.2"\ncameras = "ursim"\n')
+    assert main(["calibrate", "--driver", "ur", "--cell", str(emulated)]) == 2
+    assert "RealSense" in capsys.readouterr().err
+    bare = tmp_path / "bare.toml"
+    bare.write_text(_cell_text(without=("[driver", "[cameras")))
+    assert main(["calibrate", "--driver", "ur", "--cell", str(bare)]) == 2
+    assert "--prior-position" in capsys.readouterr().err
