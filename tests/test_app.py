@@ -10,7 +10,7 @@ import time
 from tossingbot.cli import main
 from tossingbot.replay import ReplayBuffer
 
-FAST = ["--width", "0.0625", "--threads", "1"]
+FAST = ["--width", "0.0625", "--threads", "1", "--from-scratch"]
 
 
 def log_lines(out):

@@ -89,13 +89,14 @@ def cmd_throw(args: argparse.Namespace) -> int:
 
 def cmd_ursim(args: argparse.Namespace) -> int:
     from drivers.ursim import serve
+    from drivers.ursim.sim_service import DEFAULT_SIM_PORT
     from tossingbot.simcell import build_sim_robot
 
     robot = build_sim_robot(args.cell, seed=args.seed)
-    print(f"UR controller emulator on {args.host} (RTDE 30004, dashboard 29999, script 30003); Ctrl-C to stop",
-          flush=True)
+    print(f"UR controller emulator on {args.host} (RTDE 30004, dashboard 29999, script 30003; sim service "
+          f"{DEFAULT_SIM_PORT}: camera frames, bin refills); Ctrl-C to stop", flush=True)
     try:
-        serve(robot, args.host)
+        serve(robot, args.host, sim_port=DEFAULT_SIM_PORT)
     except KeyboardInterrupt:
         pass
     return 0
@@ -147,6 +148,20 @@ def cmd_bench_throws(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_landing(args: argparse.Namespace) -> int:
+    from tossingbot.landing import landing_accuracy, print_report
+
+    def progress(k: int, n: int, row: dict) -> None:
+        print(f"\r{k}/{n} throws", end="", file=sys.stderr, flush=True)
+
+    report = landing_accuracy(load_cell(args.cell), args.throws, args.seed, args.noise, tuple(args.objects),
+                              args.aim_spread, capture_during=not args.no_during, progress=progress)
+    print(file=sys.stderr)
+    print_report(report)
+    _write_json(args.json, report)
+    return 0
+
+
 def cmd_bench_control(args: argparse.Namespace) -> int:
     from drivers.ursim.process import emulator_process
     from tossingbot.bench.control import bench_control, print_report
@@ -167,15 +182,31 @@ def _settings_from(args: argparse.Namespace):
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
-                                          "updates_per_step", "threads") if getattr(args, k, None) is not None}
+                                          "updates_per_step", "threads", "calibration")
+          if getattr(args, k, None) is not None}
     return RunSettings(**kw)
+
+
+def _checkpoint_from(args: argparse.Namespace) -> str | None:
+    """--checkpoint, else the shipped weights for --method (tossingbot.pretrained) unless --from-scratch."""
+    if args.checkpoint:
+        if args.from_scratch:
+            raise ConfigError("--checkpoint and --from-scratch exclude each other")
+        return args.checkpoint
+    if args.from_scratch or getattr(args, "resume", None):
+        return None
+    from tossingbot.pretrained import default_weights
+
+    path = default_weights(args.method)
+    return str(path) if path else None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from tossingbot.run import run, summarize
 
     out = Path(args.resume or args.out)
-    records = run(_settings_from(args), args.steps, out, checkpoint=args.checkpoint, resume=bool(args.resume))
+    records = run(_settings_from(args), args.steps, out, checkpoint=_checkpoint_from(args), resume=bool(args.resume),
+                  video=args.video)
     from dataclasses import asdict
 
     summary = summarize([asdict(r) for r in records])
@@ -193,7 +224,7 @@ def _eval_records(args: argparse.Namespace):
     from tossingbot.run import eval_settings, run
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
-    records = run(eval_settings(_settings_from(args)), args.steps, out, checkpoint=args.checkpoint)
+    records = run(eval_settings(_settings_from(args)), args.steps, out, checkpoint=_checkpoint_from(args))
     return [asdict(r) for r in records], out
 
 
@@ -225,6 +256,16 @@ def cmd_bench_mpph(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export_weights(args: argparse.Namespace) -> int:
+    from tossingbot.pretrained import export_weights
+
+    info = export_weights(args.checkpoint, args.out)
+    print(f"wrote {info['path']} ({info['bytes'] / 1e6:.1f} MB): width {info['width']}, {info['run_steps']} steps, "
+          f"{info['train_steps']} training updates, method {info['settings'].get('method')}")
+    _write_json(args.json, info)
+    return 0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from calibration.errors import CalibrationError
     from tossingbot.calibrate import run_calibrate, write_board_file
@@ -249,9 +290,15 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     p.add_argument("--method", choices=METHODS, default="residual")
     p.add_argument("--objects", nargs="+", default=["seen"], help="named sets (seen, unseen, balls, ...) or URDF paths")
     p.add_argument("--cell", default=str(DEFAULT_CELL))
-    p.add_argument("--checkpoint", help="start from this checkpoint")
-    p.add_argument("--driver", choices=("sim",), default="sim",
-                   help="sim (the real cell's loop is wired with the calibration issue)")
+    p.add_argument("--checkpoint", help="start from this checkpoint (default: the shipped weights for --method)")
+    p.add_argument("--from-scratch", dest="from_scratch", action="store_true",
+                   help="start from a freshly initialised network, not the shipped weights")
+    p.add_argument("--driver", choices=("sim", "ur"), default="sim",
+                   help="sim: the simulated cell; ur: a UR over ur_rtde with RealSense cameras, or the emulator "
+                        "(`tossingbot ursim`), as the cell file's [driver.ur] section says (needs --calibration)")
+    p.add_argument("--calibration", metavar="FILE", type=lambda x: str(Path(x).resolve()),
+                   help="the side camera's calibration file (JSON from `tossingbot calibrate`); required with "
+                        "--driver ur")
     p.add_argument("--device", default="cpu")
     p.add_argument("--width", type=float, help="network width multiplier (default: 0.25 on CPU, 1.0 on CUDA)")
     p.add_argument("--seed", type=int, default=0)
@@ -273,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(r, steps=1000)
     r.add_argument("--out", default="runs/latest", help="run directory (default runs/latest)")
     r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    r.add_argument("--video", metavar="FILE.mp4", help="record the simulated cell to this MP4 (slows the run)")
     r.add_argument("--anneal-steps", dest="anneal_steps", type=int, help="epsilon 0.5 -> 0.1 over this many steps")
     r.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, help="steps between checkpoints")
     r.add_argument("--updates-per-step", dest="updates_per_step", type=int,
@@ -331,6 +379,14 @@ def build_parser() -> argparse.ArgumentParser:
     hs.add_argument("--json", required=True, metavar="PATH", help="where to write the statistics")
     hs.set_defaults(func=cmd_record_stats)
 
+    x = sub.add_parser("export-weights", help="strip a run's checkpoint to the weights that ship (no optimiser state)",
+                       description="Keep the weights, model config, steps and settings of a run's checkpoint.pt; "
+                                   "tossingbot/checkpoints/<method>-seen.pt is what run and eval load by default.")
+    x.add_argument("checkpoint", help="a run's checkpoint.pt")
+    x.add_argument("--out", required=True, help="where to write the weights")
+    x.add_argument("--json", metavar="PATH")
+    x.set_defaults(func=cmd_export_weights)
+
     b = sub.add_parser("bench", help="benchmarks (they print figures and write JSON)")
     bsub = b.add_subparsers(dest="bench", required=True, metavar="BENCH")
     bp = bsub.add_parser("planners", help="Ruckig vs TOPP-RA throw planning over random targets and start states")
@@ -365,6 +421,18 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--cell", default=str(DEFAULT_CELL))
     bt.add_argument("--json", metavar="PATH")
     bt.set_defaults(func=cmd_bench_throws)
+    bl = bsub.add_parser("landing", help="landing tracking (overhead camera) vs simulator truth over scripted throws")
+    bl.add_argument("--throws", type=int, default=200, help="number of throws (default 200)")
+    bl.add_argument("--seed", type=int, default=0)
+    bl.add_argument("--noise", action="store_true", help="camera noise model on")
+    bl.add_argument("--objects", nargs="+", default=["seen"], help="object names, sets or URDF paths")
+    bl.add_argument("--aim-spread", dest="aim_spread", type=float, default=0.10,
+                    help="m, uniform aim offset in x and y so that some throws miss (default 0.10)")
+    bl.add_argument("--no-during", dest="no_during", action="store_true",
+                    help="track from the final image only (no frames during the fall)")
+    bl.add_argument("--cell", default=str(DEFAULT_CELL))
+    bl.add_argument("--json", metavar="PATH")
+    bl.set_defaults(func=cmd_bench_landing)
     bc = bsub.add_parser("control", help="servo-loop jitter against the UR emulator; simulator real-time factor")
     bc.add_argument("--periods", type=int, default=2500, help="servo periods streamed (default 2500 = 5 s)")
     bc.add_argument("--emulator", action="store_true", help="also run the loop through ur_rtde + the emulator")
@@ -386,7 +454,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (PlanningError, ConfigError, DriverError) as e:
+    except (PlanningError, ConfigError, DriverError, FileNotFoundError, ValueError) as e:  # bad input: no traceback
         print(f"tossingbot {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -23,6 +23,7 @@ from tossingbot.heightmap import HeightmapStats, normalise
 from tossingbot.landing import LandingTracker
 from tossingbot.model import build_model, parameter_count
 from tossingbot.policy import NO_EXPLORATION, Exploration, check_method
+from tossingbot.pretrained import model_config_of
 from tossingbot.replay import ReplayBuffer
 from tossingbot.rotations import rotation_angle
 from tossingbot.trainer import Learner, ModelOwner, TrainerConfig, load_checkpoint
@@ -143,13 +144,23 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     stats = HeightmapStats.load(stats_path)
     torch.set_num_threads(settings.threads)
     torch.manual_seed(settings.seed)
-    model = build_model(settings.device, settings.width, seed=settings.seed)
+    ck = load_checkpoint(checkpoint, settings.device) if checkpoint else None
+    if ck is not None:  # the network is rebuilt as the checkpoint's was trained
+        mcfg = model_config_of(ck, str(checkpoint))
+        if settings.width is not None and settings.width != mcfg.width:
+            raise ValueError(f"--width {settings.width} differs from the checkpoint {checkpoint}'s width {mcfg.width}")
+        extra_cfg = {k: v for k, v in asdict(mcfg).items() if k != "width"}
+        model = build_model(settings.device, mcfg.width, seed=settings.seed, **extra_cfg)
+    else:
+        model = build_model(settings.device, settings.width, seed=settings.seed)
     learner = Learner(model, lambda c, h: normalise(c, h, stats),
                       TrainerConfig(grasp_label=settings.grasp_label), settings.device)
     start, state = 0, None
-    if checkpoint:
-        ck = load_checkpoint(checkpoint, settings.device)
+    if ck is not None:
         learner.load_state_dict(ck)
+        if not quiet:
+            print(f"starting from {checkpoint} ({ck.get('run_steps', (ck.get('run_state') or {}).get('step', '?'))} "
+                  f"steps, width {model.config.width})", file=sys.stderr)
         state = ck.get("run_state") if resume else None
         start = state["step"] if state else 0
     if resume:
@@ -172,7 +183,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         loop.box_counts = list(state["box_counts"])
         loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
         loop.rng.bit_generator.state = state["rng"]
-    extra = {"settings": asdict(settings), "width": model.config.width, "parameters": parameter_count(model)}
+    extra = {"settings": asdict(settings), "width": model.config.width, "model_config": asdict(model.config),
+             "parameters": parameter_count(model)}
     try:
         records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every,
                            progress=None if quiet else _progress(steps, time.perf_counter()), run_extra=extra)

@@ -108,7 +108,8 @@ class Learner:
         if state.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {state.get('version')} != {CHECKPOINT_VERSION}")
         self.model.load_state_dict(state["model"])
-        self.opt.load_state_dict(state["optimizer"])
+        if "optimizer" in state:  # shipped weights (tossingbot.pretrained) carry none: a fresh optimiser
+            self.opt.load_state_dict(state["optimizer"])
         self.steps = int(state["train_steps"])
 
 

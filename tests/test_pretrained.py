@@ -1,0 +1,64 @@
+"""Shipped weights: export a run's checkpoint, start runs and evaluations from it, and pick it by default."""
+
+import json
+
+import pytest
+import torch
+
+from tossingbot import pretrained
+from tossingbot.cli import _checkpoint_from, build_parser, main
+from tossingbot.trainer import load_checkpoint
+
+FAST = ["--width", "0.0625", "--threads", "1"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r"
+    assert main(["run", "--steps", "1", "--out", str(out), "--seed", "4", "--from-scratch", *FAST]) == 0
+    return out
+
+
+def test_export_keeps_the_weights_and_drops_the_optimiser(run_dir, tmp_path):
+    slim, info = tmp_path / "w.pt", tmp_path / "w.json"
+    assert main(["export-weights", str(run_dir / "checkpoint.pt"), "--out", str(slim), "--json", str(info)]) == 0
+    full, small = load_checkpoint(run_dir / "checkpoint.pt"), load_checkpoint(slim)
+    assert "optimizer" in full and "optimizer" not in small
+    assert small["model_config"]["width"] == 0.0625 and small["run_steps"] == 1
+    for k, v in full["model"].items():
+        assert torch.equal(v, small["model"][k]), k
+    assert slim.stat().st_size < (run_dir / "checkpoint.pt").stat().st_size
+    assert json.loads(info.read_text())["settings"]["method"] == "residual"
+
+
+def test_eval_from_exported_weights_rebuilds_the_network_and_checks_the_width(run_dir, tmp_path, capsys):
+    slim = tmp_path / "w.pt"
+    pretrained.export_weights(run_dir / "checkpoint.pt", slim)
+    # no --width: the network is rebuilt at the weights' width (the CPU default would be 0.25)
+    assert main(["eval", "--checkpoint", str(slim), "--steps", "1", "--threads", "1"]) == 0
+    assert main(["eval", "--checkpoint", str(slim), "--steps", "1", "--width", "0.25"]) == 2
+    assert "differs from the checkpoint" in capsys.readouterr().err
+
+
+def test_the_shipped_weights_are_the_default_unless_told_otherwise(tmp_path, monkeypatch):
+    parser = build_parser()
+    monkeypatch.setattr(pretrained, "CHECKPOINT_DIR", tmp_path)
+    assert _checkpoint_from(parser.parse_args(["run"])) is None  # nothing ships in tmp_path
+    (tmp_path / "residual-seen.pt").write_bytes(b"")
+    assert _checkpoint_from(parser.parse_args(["run"])) == str(tmp_path / "residual-seen.pt")
+    assert _checkpoint_from(parser.parse_args(["eval"])) == str(tmp_path / "residual-seen.pt")
+    assert _checkpoint_from(parser.parse_args(["run", "--method", "physics"])) is None
+    assert _checkpoint_from(parser.parse_args(["run", "--from-scratch"])) is None
+    assert _checkpoint_from(parser.parse_args(["run", "--resume", "x"])) is None  # resume: the run's own checkpoint
+    assert _checkpoint_from(parser.parse_args(["run", "--checkpoint", "c.pt"])) == "c.pt"
+
+
+def test_unreadable_or_foreign_weights_are_clear_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main(["eval", "--checkpoint", str(bad), "--steps", "1"]) == 2
+    assert "cannot be read" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="fields this code does not know"):
+        pretrained.model_config_of({"model_config": {"width": 1.0, "dropout": 0.5}})
+    with pytest.raises(ValueError, match="no 'model_config'"):
+        pretrained.model_config_of({})

@@ -1,0 +1,57 @@
+"""Shipped model weights: export a run's checkpoint for shipping, and find the default one.
+
+A run's ``checkpoint.pt`` holds the model, the optimiser's state, the loop's state and the run settings
+(tens of MB with the optimiser's momentum). ``export_weights`` keeps what a new run or an evaluation
+needs: the weights, the model config, the training steps, the settings and the step count, and drops the
+optimiser (a run that starts from shipped weights starts a fresh optimiser, as after any ``--checkpoint``).
+
+``default_weights(method)`` is the shipped file ``tossingbot/checkpoints/<method>-seen.pt`` when it
+exists, else None. ``tossingbot run`` and ``eval`` start from it unless ``--checkpoint`` or
+``--from-scratch`` is given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+from tossingbot.model import ModelConfig
+from tossingbot.trainer import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+
+
+def default_weights(method: str) -> Path | None:
+    """The shipped weights for ``method`` trained on the seen objects, or None if none ship."""
+    path = CHECKPOINT_DIR / f"{method}-seen.pt"
+    return path if path.is_file() else None
+
+
+def model_config_of(state: dict, source: str = "checkpoint") -> ModelConfig:
+    """The ``ModelConfig`` a checkpoint was trained with; raises ``ValueError`` naming what is wrong."""
+    cfg = state.get("model_config")
+    if cfg is None:
+        if "width" not in state:
+            raise ValueError(f"{source}: no 'model_config' or 'width' recorded; cannot rebuild its network")
+        return ModelConfig(width=float(state["width"]))
+    known = set(asdict(ModelConfig()))
+    unknown = set(cfg) - known
+    if unknown:
+        raise ValueError(f"{source}: model_config has fields this code does not know: {sorted(unknown)}")
+    return ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+
+
+def export_weights(checkpoint: str | Path, out: str | Path) -> dict:
+    """Write the shippable part of a run's ``checkpoint`` to ``out`` (atomically); returns what was written
+    (without the weights) for the caller to report."""
+    state = load_checkpoint(checkpoint)
+    if state.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"checkpoint {checkpoint}: version {state.get('version')} != {CHECKPOINT_VERSION}")
+    settings = state.get("settings", {})
+    cfg = model_config_of(state, str(checkpoint))
+    slim = {"version": CHECKPOINT_VERSION, "model": state["model"], "train_steps": int(state["train_steps"]),
+            "trainer_config": state.get("trainer_config", {}), "model_config": asdict(cfg), "width": cfg.width,
+            "settings": settings, "run_steps": int((state.get("run_state") or {}).get("step", 0)),
+            "parameters": state.get("parameters")}
+    save_checkpoint(out, slim)
+    return {k: v for k, v in slim.items() if k != "model"} | {"path": str(out), "bytes": Path(out).stat().st_size}
