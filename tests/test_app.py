@@ -30,6 +30,7 @@ def test_run_logs_steps_checkpoints_and_plots(tmp_path):
         assert r["robot_time"]["total"] > 0 and r["robot_time"]["perception_wall"] > 0
         assert "train_steps" in r["learner"]
     assert (out / "checkpoint.pt").exists() and (out / "plots" / "success.png").exists()
+    assert (out / "plots" / "grasp_latest.png").exists()
     assert len(ReplayBuffer(out / "replay")) == 2
     assert json.loads(summary.read_text())["steps"] == 2
 

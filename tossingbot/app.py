@@ -101,6 +101,7 @@ class PickAndThrow:
         self.v_xy_max = self.release_cfg.max_speed / np.sqrt(2.0)
         self.box_counts = [0] * len(cell.boxes.targets)
         self.failures_in_a_row = 0
+        self.last_grasp_view: dict | None = None  # the latest step's heightmap, affordance and grasp (for plots)
         self.theta_of_rotation = theta_of_rotation or (lambda r: r * np.pi / n_rotations)
         self.thetas = np.array([self.theta_of_rotation(r) for r in range(n_rotations)])
         rows, cols = np.indices(cell.workspace.shape)
@@ -190,6 +191,8 @@ class PickAndThrow:
         r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng, self.feasible_grasps(height),
                                            height > cfg.explore_min_height)
         theta = float(self.thetas[r])
+        self.last_grasp_view = {"color": color, "grasp_prob": grasp_prob, "rotation": r, "row": i, "col": j,
+                                "theta": theta, "step": k}
         z = float(self.grasp_points(height)[i, j])
         x = np.asarray(pixel_to_point(self.spec, i, j, z), dtype=float)
         rec = StepRecord(step=k, method=cfg.method, epsilon=eps, target_box=box, reset=reset,
@@ -313,4 +316,9 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
             state = {"step": k + 1, "box_counts": loop.box_counts, "rng": loop.rng.bit_generator.state,
                      "failures_in_a_row": loop.failures_in_a_row}
             loop.owner.checkpoint(out_dir / "checkpoint.pt", {"run_state": state, **(run_extra or {})})
+            if loop.last_grasp_view is not None:
+                from tossingbot.plots import plot_grasp
+
+                (out_dir / "plots").mkdir(exist_ok=True)
+                plot_grasp(**loop.last_grasp_view, path=out_dir / "plots" / "grasp_latest.png")
     return records

@@ -40,13 +40,14 @@ def plot_success(records: list[dict], path: str | Path, window: int = 100, title
 
 
 def plot_grasp(color: np.ndarray, grasp_prob: np.ndarray, rotation: int, row: int, col: int, theta: float,
-               path: str | Path) -> None:
-    """The colour heightmap, the grasp affordance of the chosen rotation, and the chosen grasp."""
+               path: str | Path, step: int | None = None) -> None:
+    """The colour heightmap, the grasp affordance of the chosen rotation, and the chosen grasp (the line
+    shows the fingers' closing axis)."""
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.4), dpi=120)
     axes[0].imshow(color, origin="lower")
     axes[0].set_title("heightmap (rows: +y, cols: +x)")
     axes[1].imshow(grasp_prob[rotation], origin="lower", vmin=0, vmax=1, cmap="viridis")
-    axes[1].set_title(f"grasp affordance, rotation {rotation}")
+    axes[1].set_title(f"grasp affordance, rotation {rotation}" + ("" if step is None else f" (step {step})"))
     for ax in axes:
         ax.plot([col], [row], "r+", ms=12)
         L = 8
