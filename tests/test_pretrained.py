@@ -62,3 +62,15 @@ def test_unreadable_or_foreign_weights_are_clear_errors(tmp_path, capsys):
         pretrained.model_config_of({"model_config": {"width": 1.0, "dropout": 0.5}})
     with pytest.raises(ValueError, match="no 'model_config'"):
         pretrained.model_config_of({})
+
+
+def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
+    import numpy as np
+
+    from tossingbot.plots import paper_success_rate
+
+    np.testing.assert_allclose(paper_success_rate([1, 1, 0, 1], j=2), [0.5, 1.0, 0.5, 0.5])
+    out = tmp_path / "fig8.png"
+    assert main(["plot", str(run_dir), str(run_dir), "--labels", "a", "b", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert main(["plot", str(run_dir), "--labels", "a", "b", "--out", str(out)]) == 2

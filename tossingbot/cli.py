@@ -256,6 +256,19 @@ def cmd_bench_mpph(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tossingbot.plots import plot_compare
+    from tossingbot.run import read_log
+
+    labels = args.labels or [Path(d).name for d in args.runs]
+    if len(labels) != len(args.runs):
+        raise ConfigError(f"--labels gives {len(labels)} names for {len(args.runs)} runs")
+    runs = {label: read_log(Path(d)) for label, d in zip(labels, args.runs, strict=True)}
+    plot_compare(runs, args.out, j=args.window, key=args.key, title=args.title)
+    print(f"wrote {args.out}: " + ", ".join(f"{k} ({len(v)} steps)" for k, v in runs.items()))
+    return 0
+
+
 def cmd_export_weights(args: argparse.Namespace) -> int:
     from tossingbot.pretrained import export_weights
 
@@ -378,6 +391,17 @@ def build_parser() -> argparse.ArgumentParser:
     hs.add_argument("--cell", default=str(DEFAULT_CELL))
     hs.add_argument("--json", required=True, metavar="PATH", help="where to write the statistics")
     hs.set_defaults(func=cmd_record_stats)
+
+    pl = sub.add_parser("plot", help="Fig. 8-style success curves of several runs on one plot",
+                        description="Throw (or grasp) success over training steps, measured as the paper's Fig. 8: "
+                                    "successes over the last --window attempts / --window.")
+    pl.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
+    pl.add_argument("--labels", nargs="+", help="legend names (default: the directory names)")
+    pl.add_argument("--key", choices=("throw_success", "grasp_success"), default="throw_success")
+    pl.add_argument("--window", type=int, default=1000, help="attempts in the measure (default 1000, the paper's j)")
+    pl.add_argument("--title", default="")
+    pl.add_argument("--out", required=True, help="PNG file")
+    pl.set_defaults(func=cmd_plot)
 
     x = sub.add_parser("export-weights", help="strip a run's checkpoint to the weights that ship (no optimiser state)",
                        description="Keep the weights, model config, steps and settings of a run's checkpoint.pt; "

@@ -58,3 +58,30 @@ def plot_grasp(color: np.ndarray, grasp_prob: np.ndarray, rotation: int, row: in
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def paper_success_rate(x: np.ndarray, j: int = 1000) -> np.ndarray:
+    """The paper's Fig. 8 measure: successes over the last ``j`` attempts divided by ``j`` (so a rate at an
+    early step i < j is weighted by i / j, as the paper does)."""
+    c = np.cumsum(np.r_[0.0, np.asarray(x, dtype=float)])
+    n = np.arange(1, len(x) + 1)
+    return (c[n] - c[np.maximum(0, n - j)]) / j
+
+
+def plot_compare(runs: dict[str, list[dict]], path: str | Path, j: int = 1000, key: str = "throw_success",
+                 title: str = "") -> None:
+    """Fig. 8-style curves: ``key`` ("throw_success" or "grasp_success") over training steps, one line per
+    run (label -> its step records), measured as ``paper_success_rate`` over the last ``j`` attempts."""
+    fig, ax = plt.subplots(figsize=(6, 3.8), dpi=120)
+    for label, records in runs.items():
+        steps = np.array([r["step"] for r in records])
+        ax.plot(steps, paper_success_rate(np.array([r[key] for r in records], dtype=float), j), label=label)
+    ax.set_xlabel("training step")
+    ax.set_ylabel(f"{key.replace('_', ' ')} (last {j} attempts)")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
