@@ -80,11 +80,13 @@ class SimCell:
         self.robot.add_pre_period_hook(self._tool_io)
 
     def _tool_io(self, t: float) -> None:
-        """The RG2 wiring of the real cell: tool digital output 0 high closes the fingers, low opens them."""
+        """The RG2 wiring of the real cell: tool digital output 0 high closes the fingers, low opens them;
+        tool digital input 0 is the gripper's grip-detected signal (closed and stopped on an object)."""
         level = self.robot.getToolDigitalOutState(0)
         if level != self._tool_do0:
             self._tool_do0 = level
             (self.gripper.close if level else self.gripper.open)(blocking=False)
+        self.robot.set_digital_input("tool", 0, self.gripper.is_holding())
 
     # ---------------------------------------------------------------- scene
     def _static_bodies(self) -> list[int]:

@@ -99,6 +99,7 @@ class SimRobot:
         self._stopped_at: float | None = None
         self._stop_reason = ""
         self._outputs = {"standard": [False] * 8, "tool": [False] * 2}
+        self._inputs = {"standard": [False] * 8, "tool": [False] * 2}  # driven by the cell's wiring
         self._exempt: set[tuple[int, int]] = set()
         self._connected = True
         self._apply_targets(self._target_q, np.zeros(6))
@@ -362,6 +363,27 @@ class SimRobot:
 
     def getToolDigitalOutState(self, output_id: int) -> bool:
         return self._outputs["tool"][output_id]
+
+    def set_digital_input(self, kind: str, input_id: int, level: bool) -> None:
+        """The cell's wiring drives an input ("standard" 0..7 or "tool" 0..1), e.g. a gripper's grip-detected line."""
+        n = len(self._inputs.get(kind, ()))
+        if not 0 <= input_id < n:
+            raise CommandRejected(f"{kind} digital input id {input_id} does not exist (kinds: standard 0..7, "
+                                  f"tool 0..1)")
+        self._inputs[kind][input_id] = bool(level)
+
+    def getDigitalInState(self, input_id: int) -> bool:
+        """ur_rtde numbering: 0..7 standard, 16..17 tool inputs."""
+        if 0 <= input_id < 8:
+            return self._inputs["standard"][input_id]
+        if 16 <= input_id < 18:
+            return self._inputs["tool"][input_id - 16]
+        raise CommandRejected(f"digital input id {input_id} must be in 0..7 (standard) or 16..17 (tool)")
+
+    def getActualDigitalInputBits(self) -> int:
+        """Bits 0-7 standard inputs, 16-17 tool inputs (the RTDE ``actual_digital_input_bits`` layout)."""
+        bits = sum(1 << i for i, v in enumerate(self._inputs["standard"]) if v)
+        return bits | sum(1 << (16 + i) for i, v in enumerate(self._inputs["tool"]) if v)
 
     # ---------------------------------------------------------------- dashboard
     def unlockProtectiveStop(self) -> None:

@@ -456,6 +456,18 @@ class URRobot:
             raise CommandRejected(f"tool digital output id {output_id!r} must be 0 or 1")
         return bool(self._recv().getDigitalOutState(16 + output_id))
 
+    def getDigitalInState(self, input_id: int) -> bool:
+        """Digital input in ur_rtde's numbering: 0..7 standard, 8..15 configurable, 16..17 tool."""
+        if not (isinstance(input_id, int) and 0 <= input_id <= 17):
+            raise CommandRejected(f"digital input id {input_id!r} must be in 0..17 (16, 17: tool inputs)")
+        return bool(self._recv().getDigitalInState(input_id))
+
+    def getToolDigitalInState(self, input_id: int) -> bool:
+        """Tool digital input 0 or 1 (ur_rtde's inputs 16 and 17), e.g. an RG2's grip-detected line."""
+        if not (isinstance(input_id, int) and 0 <= input_id <= 1):
+            raise CommandRejected(f"tool digital input id {input_id!r} must be 0 or 1")
+        return bool(self._recv().getDigitalInState(16 + input_id))
+
     # ------------------------------------------------------------------------------------ recovery
     def unlockProtectiveStop(self) -> None:
         """Dashboard ``unlock protective stop``; ``CommandRejected`` until 5 s after the stop."""

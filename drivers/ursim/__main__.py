@@ -2,7 +2,8 @@
 
 The backing robot comes from ``tossingbot.simcell.build_sim_robot`` (or ``--robot-factory module:function``,
 called with ``cell_path`` and ``seed``). Prints ``ursim ready <host>`` once every port listens; Ctrl-C or
-SIGTERM stops it.
+SIGTERM stops it. When the backing robot's cell has cameras, the sim service (``sim_service``) listens on
+``--sim-port`` too.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import argparse
 import importlib
 import logging
 import sys
+
+from drivers.ursim.sim_service import DEFAULT_SIM_PORT
 
 
 def _factory(spec: str):
@@ -26,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rtde-port", type=int, default=30004)
     ap.add_argument("--dashboard-port", type=int, default=29999)
     ap.add_argument("--script-port", type=int, default=30003, help="30003 also opens 30001 and 30002")
+    ap.add_argument("--sim-port", type=int, default=DEFAULT_SIM_PORT,
+                    help=f"the emulator-only sim service (camera frames, bin refills, truth) when the backing cell "
+                         f"has cameras (default {DEFAULT_SIM_PORT}; 0: off)")
     ap.add_argument("--cell", default=None, help="cell TOML file (default: the simulated cell)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--robot-factory", default="tossingbot.simcell:build_sim_robot",
@@ -38,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
 
     robot = _factory(args.robot_factory)(cell_path=args.cell, seed=args.seed)
     serve(robot, args.host, rtde_port=args.rtde_port, dashboard_port=args.dashboard_port,
-          script_port=args.script_port, ready=lambda: print(f"ursim ready {args.host}", flush=True))
+          script_port=args.script_port, sim_port=args.sim_port or None,
+          ready=lambda: print(f"ursim ready {args.host}", flush=True))
     return 0
 
 

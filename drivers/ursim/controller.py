@@ -97,7 +97,7 @@ class Controller:
         self._tick = 0
         self._has = {n: callable(getattr(robot, n, None)) for n in (
             "getTargetQd", "getTargetTCPPose", "getTargetTCPSpeed", "getDigitalOutState", "getToolDigitalOutState",
-            "setConfigurableDigitalOut")}
+            "setConfigurableDigitalOut", "getActualDigitalInputBits")}
         self._snapshot = self._make_snapshot(0.0)
 
     # --- threads other than the loop ---------------------------------------------------------------
@@ -158,6 +158,18 @@ class Controller:
             for i in range(8):
                 if mask >> i & 1:
                     self._set_digital_out(kind, i, bool(value >> i & 1))
+
+    def _flush_packages(self) -> None:
+        """Apply every queued register write now (the latest value of each register wins, as on a real
+        controller, whose registers are plain values): after a protective stop the jitter buffer must not
+        replay servo targets from before the stop into the program that runs after the recovery."""
+        with self._lock:
+            pkgs, self._packages = self._packages, deque()
+        for ints, doubles in pkgs:
+            for k, v in ints.items():
+                self.regs.in_int[k] = v
+            for k, v in doubles.items():
+                self.regs.in_double[k] = v
 
     def call(self, fn: Callable[[], object], timeout: float = 5.0) -> object:
         """Run ``fn`` on the control loop thread (between periods) and return its result."""
@@ -343,6 +355,7 @@ class Controller:
         ps = bool(self.robot.isProtectiveStopped())
         if ps and not self.protective_stopped:
             self.protective_stopped = True
+            self._flush_packages()
             self.safety_popup = True
             self.stop_wall_time = time.monotonic()
             reason = getattr(self.robot, "protective_stop_reason", "")
@@ -399,6 +412,7 @@ class Controller:
             for i in range(2):
                 if r.getToolDigitalOutState(i):
                     dout |= 1 << (16 + i)
+        din = int(r.getActualDigitalInputBits()) if self._has["getActualDigitalInputBits"] else 0
         script = self.program if isinstance(self.program, ControlScript) else None
         payload = script.payload if script else (0.0, (0.0, 0.0, 0.0))
         return Snapshot(
@@ -418,6 +432,7 @@ class Controller:
             robot_status_bits=status,
             safety_status_bits=safety_bits,
             digital_out_bits=dout,
+            digital_in_bits=din,
             execution_time=work,
             payload=float(payload[0]),
             payload_cog=tuple(payload[1]),

@@ -17,7 +17,7 @@ import sys
 import threading
 from collections.abc import Iterator, Sequence
 
-PORTS = (30004, 29999, 30001, 30002, 30003)
+PORTS = (30004, 29999, 30001, 30002, 30003, 30020)  # 30020: the sim service
 
 
 def _ports_free(host: str, ports: Sequence[int] = PORTS) -> bool:

@@ -82,12 +82,15 @@ class Emulator:
 
 
 def serve(robot, host: str, *, rtde_port: int = 30004, dashboard_port: int = 29999, script_port: int = 30003,
-          ready: Callable[[], None] | None = None, config: EmulatorConfig | None = None) -> None:
+          ready: Callable[[], None] | None = None, config: EmulatorConfig | None = None,
+          sim_port: int | None = None) -> None:
     """Emulate a UR controller on ``host`` around ``robot`` until KeyboardInterrupt or SIGTERM.
 
     Serves RTDE on ``rtde_port``, the dashboard on ``dashboard_port`` and URScript on ``script_port`` (plus
     30001/30002 when ``script_port`` is the default 30003, as ur_rtde may use them). ``ready()`` is called
-    once every socket listens. Run it in its own process: ur_rtde's constructors hold the GIL while they
+    once every socket listens. With ``sim_port`` and a backing robot whose cell (``robot.cell``) has cameras,
+    the emulator-only sim service (``drivers.ursim.sim_service``: rendered frames, bin refills, simulator
+    truth) listens there too. Run it in its own process: ur_rtde's constructors hold the GIL while they
     wait for the controller, so a client in the same process would starve it.
     """
     script_ports = (30001, 30002, script_port) if script_port == 30003 else (script_port,)
@@ -98,6 +101,17 @@ def serve(robot, host: str, *, rtde_port: int = 30004, dashboard_port: int = 299
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     emu.start()
+    service = None
+    cell = getattr(robot, "cell", None)
+    if sim_port and getattr(cell, "cameras", None):
+        from drivers.ursim.sim_service import SimService
+
+        service = SimService(emu.controller, cell, host, sim_port)
+        try:
+            service.start()
+        except OSError:
+            emu.close()
+            raise
     try:
         if ready is not None:
             ready()
@@ -106,6 +120,8 @@ def serve(robot, host: str, *, rtde_port: int = 30004, dashboard_port: int = 299
     except KeyboardInterrupt:
         pass
     finally:
+        if service is not None:
+            service.close()
         emu.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

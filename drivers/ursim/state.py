@@ -34,6 +34,7 @@ class Snapshot:
     robot_status_bits: int = V.ROBOT_STATUS_POWER_ON
     safety_status_bits: int = V.SAFETY_STATUS_NORMAL
     digital_out_bits: int = 0  # bits 0-7 standard, 8-15 configurable, 16-17 tool
+    digital_in_bits: int = 0  # bits 0-7 standard, 16-17 tool (driven by the backing cell's wiring)
     speed_scaling: float = 1.0
     execution_time: float = 0.0  # s the last period's work took
     payload: float = 0.0  # kg
@@ -52,7 +53,6 @@ _CONST: dict[str, object] = {
     "actual_current_window": ZERO6,
     "joint_control_output": ZERO6,
     "actual_TCP_force": ZERO6,
-    "actual_digital_input_bits": 0,
     "joint_temperatures": (30.0,) * 6,
     "joint_mode": (V.JOINT_MODE_RUNNING,) * 6,
     "safety_status": 1,
@@ -115,6 +115,7 @@ _FIELDS: dict[str, str] = {
     "robot_status_bits": "robot_status_bits",
     "safety_status_bits": "safety_status_bits",
     "actual_digital_output_bits": "digital_out_bits",
+    "actual_digital_input_bits": "digital_in_bits",
     "speed_scaling": "speed_scaling",
     "actual_execution_time": "execution_time",
     "payload": "payload",
