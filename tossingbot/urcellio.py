@@ -1,0 +1,301 @@
+"""The real cell for the pick-and-throw loop (``--driver ur``): the same attributes as ``cellio.SimCellIO``.
+
+- ``robot``: ``drivers.ur.URRobot`` over ur_rtde (connects, uploads ur_rtde's control script).
+- ``gripper``: from ``[driver.ur] gripper``: an OnRobot RG2 on the tool IO (tool DO0 grips; tool DI0 is its
+  grip-detected line, read through ur_rtde as digital input 16) or a Robotiq 2F-85 through its URCap socket.
+- ``side`` / ``overhead``: RGB-D cameras from a provider factory keyed by ``[driver.ur] cameras``:
+  ``realsense`` opens two USB D415s by serial; ``ursim`` reads the emulator's rendered frames through the same
+  RealSense driver (``drivers.ursim.sim_client.EmulatedRealSense``). The side camera takes its pose and depth
+  scale from the run's calibration file; the overhead one from ``overhead_calibration`` (on the emulator,
+  without one, from the emulator's true pose: a rehearsal cell is calibrated exactly).
+- ``now()``: the controller's clock (s); ``wait(s)``: wall time (the robot runs in real time);
+  ``settle()``: a fixed ``settle_time`` wait.
+- ``reset_if_empty()``: ``realsense``: the side heightmap shows an empty bin -> ask the operator to refill it
+  (Enter at a terminal; without one, poll the camera until the bin is full again, up to ``refill_timeout``,
+  then ``BinEmpty``); ``ursim``: the emulator's own bin reset.
+- ``truth()``: no truth on a real cell (``Truth(None, None, None)``); the emulator's simulator truth on ``ursim``.
+
+The loop (``tossingbot.app``) never asks which provider it has.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from drivers.interface import CameraError, RGBDFrame
+from tossingbot.cellio import Truth
+from tossingbot.config import Cell
+from tossingbot.heightmap import HeightmapSpec, heightmap_from_rgbd
+from tossingbot.urconfig import URDriverConfig, load_ur_config
+
+EDGE_MARGIN = 0.03  # m of the workspace's edges (bin walls) left out of the empty-bin check
+REFILL_POLL = 2.0  # s between looks at the bin while waiting for a refill without a terminal
+HOME_SPEED, HOME_ACCELERATION = 0.5, 1.0  # rad/s, rad/s^2: the first move to the home pose
+
+
+class BinEmpty(RuntimeError):
+    """The bin is empty and nobody refilled it within the allowed time."""
+
+
+class CalibratedCamera:
+    """An ``RGBDCamera`` with a calibration applied: pose ``camera_to_base`` (4x4, m) and depth scale
+    (``z = depth_scale * z_measured``). ``calibration`` is a ``calibration.calibration_file.CameraCalibration``."""
+
+    def __init__(self, camera, calibration) -> None:
+        k, kc = camera.intrinsics, calibration.intrinsics
+        if (k.width, k.height) != (kc.width, kc.height):
+            raise CameraError(f"the calibration of camera {calibration.camera!r} is for {kc.width} x {kc.height} "
+                              f"images, the camera streams {k.width} x {k.height}")
+        self.camera, self.calibration = camera, calibration
+        self.depth_scale = float(calibration.depth_scale)
+        self._pose = np.asarray(calibration.camera_to_base, dtype=float).copy()
+
+    @property
+    def intrinsics(self):
+        return self.camera.intrinsics
+
+    @property
+    def extrinsics(self) -> np.ndarray:
+        return self._pose.copy()
+
+    def read(self) -> RGBDFrame:
+        f = self.camera.read()
+        if self.depth_scale == 1.0:
+            return f
+        return replace(f, depth=(f.depth * np.float32(self.depth_scale)).astype(np.float32))
+
+    def disconnect(self) -> None:
+        self.camera.disconnect()
+
+
+class PoseCamera:
+    """An ``RGBDCamera`` whose pose (4x4 camera-to-base, m) is given, not calibrated (the emulator's truth)."""
+
+    def __init__(self, camera, pose: np.ndarray) -> None:
+        self.camera, self._pose = camera, np.asarray(pose, dtype=float).copy()
+
+    @property
+    def intrinsics(self):
+        return self.camera.intrinsics
+
+    @property
+    def extrinsics(self) -> np.ndarray:
+        return self._pose.copy()
+
+    def read(self) -> RGBDFrame:
+        return self.camera.read()
+
+    def disconnect(self) -> None:
+        self.camera.disconnect()
+
+
+class OperatorRefill:
+    """The bin reset on a real cell: an empty side heightmap -> an operator refills the bin.
+
+    Empty: fewer than ``empty_pixels`` heightmap pixels (more than ``EDGE_MARGIN`` from the workspace's edges)
+    stand more than ``empty_height`` m above the bin floor. ``interactive`` (default: stdin is a terminal) waits
+    for Enter; otherwise the camera is polled every ``poll`` s until the bin is full again, and ``BinEmpty`` is
+    raised after ``timeout`` s."""
+
+    def __init__(self, camera, pose: np.ndarray, cell: Cell, empty_height: float, empty_pixels: int,
+                 timeout: float, interactive: bool | None = None, poll: float = REFILL_POLL,
+                 prompt: Callable[[str], str] = input, out=None) -> None:
+        self.camera, self.pose = camera, np.asarray(pose, dtype=float)
+        self.spec = HeightmapSpec.from_workspace(cell.workspace)
+        self.empty_height, self.empty_pixels, self.timeout, self.poll = empty_height, empty_pixels, timeout, poll
+        self.interactive = sys.stdin.isatty() if interactive is None else interactive
+        self.prompt, self.out = prompt, out
+        m = max(0, int(round(EDGE_MARGIN / cell.workspace.resolution)))
+        rows, cols = cell.workspace.shape
+        self.inner = (slice(m, rows - m), slice(m, cols - m))
+
+    def occupied_pixels(self) -> int:
+        """Heightmap pixels inside the bin standing above ``empty_height`` (m) now."""
+        f = self.camera.read()
+        _, height, _ = heightmap_from_rgbd(f.color, f.depth, self.camera.intrinsics, self.pose, self.spec)
+        return int(np.count_nonzero(np.asarray(height)[self.inner] > self.empty_height))
+
+    def __call__(self, force: bool = False) -> bool:
+        """Refill an empty bin (True once refilled). ``force`` (the loop's reset after a run of failed grasps):
+        ask the operator to spread the objects out; without a terminal nobody can, so it only warns (False)."""
+        out = self.out or sys.stderr
+        if force:
+            print("\nmany grasps in a row failed: spread the objects in the bin out (or refill it)", file=out,
+                  flush=True)
+            if not self.interactive:
+                return False
+            self.prompt("press Enter when done ")
+            return True
+        n = self.occupied_pixels()
+        if n >= self.empty_pixels:
+            return False
+        print(f"\nthe bin looks empty: {n} heightmap pixels above {self.empty_height * 100:.1f} cm (empty below "
+              f"{self.empty_pixels}); refill it with objects and keep clear of the robot", file=out, flush=True)
+        t_end = time.monotonic() + self.timeout
+        while True:
+            if self.interactive:
+                self.prompt("press Enter when the bin is refilled ")
+            else:
+                time.sleep(self.poll)
+            n = self.occupied_pixels()
+            if n >= self.empty_pixels:
+                print(f"bin refilled ({n} pixels occupied)", file=out, flush=True)
+                return True
+            if not self.interactive and time.monotonic() > t_end:
+                raise BinEmpty(f"the bin is still empty ({n} heightmap pixels above {self.empty_height} m, fewer "
+                               f"than empty_pixels = {self.empty_pixels}) after refill_timeout = {self.timeout} s "
+                               f"([driver.ur] in the cell file); refill it and resume the run with --resume")
+            if self.interactive:
+                print(f"still empty ({n} pixels occupied)", file=out, flush=True)
+
+
+@dataclass
+class CellProviders:
+    """What differs between a real cell and its emulator rehearsal: cameras, bin resets, truth."""
+
+    side: object  # RGBDCamera with the calibrated pose as ``extrinsics``
+    overhead: object  # RGBDCamera with a known pose
+    reset_if_empty: Callable[..., bool]  # (force: bool = False) -> refilled
+    note_grasp: Callable[[], None] = lambda: None
+    truth: Callable[[], Truth] = lambda: Truth(None, None, None)
+    closers: list[Callable[[], None]] = field(default_factory=list)  # in opening order; closed in reverse
+
+
+def realsense_providers(cell: Cell, ur: URDriverConfig, side_calibration, objects, n_objects) -> CellProviders:
+    """Two USB RealSense D415s; an operator refills the bin; no truth."""
+    from calibration.calibration_file import CameraCalibration
+    from drivers.ur.realsense import RealSenseCamera, RealSenseConfig
+
+    overhead_cal = CameraCalibration.load(ur.overhead_calibration)
+    closers: list = []
+    try:
+        side_rs = RealSenseCamera(RealSenseConfig(serial=ur.side_serial))
+        side_rs.connect()
+        closers.append(side_rs.disconnect)
+        over_rs = RealSenseCamera(RealSenseConfig(serial=ur.overhead_serial))
+        over_rs.connect()
+        closers.append(over_rs.disconnect)
+        side, overhead = CalibratedCamera(side_rs, side_calibration), CalibratedCamera(over_rs, overhead_cal)
+    except BaseException:
+        for c in reversed(closers):
+            c()
+        raise
+    refill = OperatorRefill(side, side.extrinsics, cell, ur.empty_height, ur.empty_pixels, ur.refill_timeout)
+    return CellProviders(side, overhead, refill, closers=closers)
+
+
+def ursim_providers(cell: Cell, ur: URDriverConfig, side_calibration, objects, n_objects) -> CellProviders:
+    """The emulator's cameras through the RealSense driver, its bin reset and its simulator truth."""
+    from drivers.ursim.sim_client import EmulatedRealSense, SimServiceClient
+
+    client = SimServiceClient(ur.host, ur.sim_port)
+    closers: list = [client.close]
+    try:
+        side_rs = EmulatedRealSense(client, "side").connect()
+        closers.append(side_rs.disconnect)
+        over_rs = EmulatedRealSense(client, "overhead").connect()
+        closers.append(over_rs.disconnect)
+        side = CalibratedCamera(side_rs, side_calibration)
+        if ur.overhead_calibration is not None:
+            from calibration.calibration_file import CameraCalibration
+
+            overhead = CalibratedCamera(over_rs, CameraCalibration.load(ur.overhead_calibration))
+        else:
+            overhead = PoseCamera(over_rs, over_rs.true_pose)
+    except BaseException:
+        for c in reversed(closers):
+            c()
+        raise
+    return CellProviders(side, overhead, lambda force=False: client.refill_if_empty(objects, n_objects, force),
+                         note_grasp=client.note_grasp, truth=lambda: Truth(**client.truth()), closers=closers)
+
+
+PROVIDERS: dict[str, Callable[..., CellProviders]] = {"realsense": realsense_providers, "ursim": ursim_providers}
+
+
+def build_gripper(ur: URDriverConfig, robot):
+    """The cell's gripper, connected and open."""
+    if ur.gripper == "rg2":
+        from drivers.ur.rg2 import RG2, RG2Config
+
+        g = RG2(robot, RG2Config(mode="tool_io", actuation_latency=ur.gripper_latency),
+                grip_detected=lambda: robot.getToolDigitalInState(0))
+    else:
+        from drivers.ur.robotiq import Robotiq2F85, Robotiq2F85Config
+
+        g = Robotiq2F85(Robotiq2F85Config(host=ur.host, actuation_latency=ur.gripper_latency))
+        g.connect()
+        g.activate()
+    g.open(blocking=True)
+    return g
+
+
+class URCellIO:
+    """The UR cell (or its emulator) for ``tossingbot.app.PickAndThrow``.
+
+    Args:
+        cell: the cell (``tossingbot.config.Cell``); its file's ``[driver.ur]`` section says how to reach it.
+        side_calibration: the side camera's ``CameraCalibration`` (pose and depth scale the heightmaps use).
+        objects, n_objects: what an emulated bin reset drops (ignored on a real cell).
+        ur: the ``[driver.ur]`` settings (default: read from ``cell.path``).
+    """
+
+    driver = "ur"
+
+    def __init__(self, cell: Cell, side_calibration, objects=("seen",), n_objects: int = 12,
+                 ur: URDriverConfig | None = None) -> None:
+        from drivers.ur.robot import URRobot, URRobotConfig
+
+        self.cell, self.ur = cell, ur or load_ur_config(cell.path)
+        self.stall_periods = self.ur.stall_periods  # the servo stream's stall bound (control periods)
+        self._closers: list[Callable[[], None]] = []
+        self.robot = URRobot(URRobotConfig(host=self.ur.host)).connect()
+        self._closers.append(self.robot.disconnect)
+        try:
+            self.gripper = build_gripper(self.ur, self.robot)
+            disconnect = getattr(self.gripper, "disconnect", None)
+            if callable(disconnect):
+                self._closers.append(disconnect)
+            self.providers = PROVIDERS[self.ur.cameras](cell, self.ur, side_calibration, list(objects), n_objects)
+            self._closers.extend(self.providers.closers)
+            self.side, self.overhead = self.providers.side, self.providers.overhead
+            self.side_pose = self.side.extrinsics  # the calibrated pose the heightmaps use
+            self.robot.moveJ(np.asarray(cell.home, dtype=float).tolist(), HOME_SPEED, HOME_ACCELERATION)
+        except BaseException:
+            self.close()
+            raise
+
+    def now(self) -> float:
+        """The controller's clock (s)."""
+        return self.robot.getTimestamp()
+
+    def wait(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+    def reset_if_empty(self, force: bool = False) -> bool:
+        """The bin reset when it is empty (or, with ``force``, after a run of failed grasps); True if it was reset."""
+        return bool(self.providers.reset_if_empty(force=force))
+
+    def note_grasp(self) -> None:
+        self.providers.note_grasp()
+
+    def settle(self) -> None:
+        """Let a thrown object come to rest: ``[driver.ur] settle_time`` s (the arm holds)."""
+        time.sleep(self.ur.settle_time)
+
+    def truth(self) -> Truth:
+        return self.providers.truth()
+
+    def close(self) -> None:
+        """Disconnect everything (cameras first, the robot last); safe to call twice."""
+        closers, self._closers = self._closers, []
+        for c in reversed(closers):
+            try:
+                c()
+            except Exception as e:  # keep closing the rest
+                print(f"warning: closing the UR cell: {e}", file=sys.stderr)
