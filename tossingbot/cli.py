@@ -182,7 +182,7 @@ def _settings_from(args: argparse.Namespace):
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
-                                          "updates_per_step", "threads", "calibration")
+                                          "updates_per_step", "threads", "infer_threads", "calibration")
           if getattr(args, k, None) is not None}
     return RunSettings(**kw)
 
@@ -318,7 +318,9 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     p.add_argument("--grasp-label", dest="grasp_label", choices=("throw", "gripper"), default="throw")
     p.add_argument("--stats", help="heightmap normalisation statistics (default configs/heightmap_stats_sim.json)")
     p.add_argument("--noise", action="store_true", default=None, help="camera noise model on")
-    p.add_argument("--threads", type=int, help="torch threads (default 1: the simulator uses the other core)")
+    p.add_argument("--threads", type=int, help="torch threads for training (default 1, beside the simulator)")
+    p.add_argument("--infer-threads", dest="infer_threads", type=int,
+                   help="torch threads for inference (default 2: the robot waits for it)")
     p.add_argument("--drag", type=float, help="aerodynamic drag coefficient of the objects (default 0)")
     p.add_argument("--json", metavar="PATH")
 

@@ -53,7 +53,8 @@ class RunSettings:
     train: bool = True
     explore: bool = True
     updates_per_step: int = 0
-    threads: int = 1  # torch intra-op threads: the simulator runs on the other core
+    threads: int = 1  # torch intra-op threads for background training: the simulator runs on the other core
+    infer_threads: int = 2  # torch threads for inference: the robot waits for it, the simulator is idle
     calibration: str | None = None  # the side camera's CameraCalibration file (required with driver 'ur')
 
     def __post_init__(self) -> None:
@@ -166,7 +167,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     if resume:
         _truncate_log(out_dir / "steps.jsonl", start)
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
-    owner = ModelOwner(learner, replay, train=settings.train)
+    owner = ModelOwner(learner, replay, train=settings.train, infer_threads=settings.infer_threads,
+                       train_threads=settings.threads)
     io = build_io(settings, cell, seed=settings.seed + start)
     recorder = None
     if video:

@@ -141,9 +141,18 @@ class ModelOwner:
     proceeds in parallel with robot motion. Every method returns a Future or blocks on one.
     """
 
-    def __init__(self, learner: Learner, replay: ReplayBuffer, train: bool = True, max_train_steps: int | None = None):
+    def __init__(self, learner: Learner, replay: ReplayBuffer, train: bool = True, max_train_steps: int | None = None,
+                 infer_threads: int | None = None, train_threads: int | None = None):
+        """``infer_threads`` / ``train_threads``: torch intra-op threads for inference (the robot waits for it, so
+        it may use every core) and for background training (which runs beside the simulator); None keeps
+        torch's setting. Only this thread runs torch, so switching them per request is safe."""
         self.learner, self.replay, self.train = learner, replay, train
         self.max_train_steps = max_train_steps
+        for name, n in (("infer_threads", infer_threads), ("train_threads", train_threads)):
+            if n is not None and n < 1:
+                raise ValueError(f"{name} must be >= 1, got {n}")
+        self.infer_threads, self.train_threads = infer_threads, train_threads
+        # OpenMP thread counts are per thread: torch.set_num_threads elsewhere does not reach this one
         self._q: queue.Queue = queue.Queue()
         self._last_losses: dict = {}
         self._error: BaseException | None = None
@@ -189,6 +198,7 @@ class ModelOwner:
         return out
 
     def _run(self) -> None:
+        self._threads(self.train_threads)
         try:
             while True:
                 try:
@@ -211,13 +221,22 @@ class ModelOwner:
         return self.train and len(self.replay) > 0 and (
             self.max_train_steps is None or self.learner.steps < self.max_train_steps)
 
+    def _threads(self, n: int | None) -> None:
+        if n is not None and torch.get_num_threads() != n:
+            torch.set_num_threads(n)
+
     def _handle(self, kind: str, args):
         if kind == "infer":
-            return self.learner.infer(*args)
+            self._threads(self.infer_threads)
+            try:
+                return self.learner.infer(*args)
+            finally:
+                self._threads(self.train_threads)
         if kind == "store":
             return self.replay.add(args[0])
         if kind == "stats":
-            return {"train_steps": self.learner.steps, "replay": self.replay.stats(), **self._last_losses}
+            return {"train_steps": self.learner.steps, "replay": self.replay.stats(),
+                    "torch_threads": torch.get_num_threads(), **self._last_losses}
         if kind == "checkpoint":
             path, extra = args
             save_checkpoint(path, {**self.learner.state_dict(), **extra})

@@ -1,0 +1,38 @@
+"""The model owner: one thread owns the network; inference and training threads are switched per request."""
+
+import tempfile
+
+import numpy as np
+import pytest
+import torch
+
+from tossingbot.model import build_model
+from tossingbot.replay import ReplayBuffer, Sample
+from tossingbot.trainer import Learner, ModelOwner, TrainerConfig
+
+
+def prepare(c, h):
+    return np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32)
+
+
+def test_owner_infers_with_its_inference_threads_and_trains_with_its_training_threads():
+    rng = np.random.default_rng(0)
+    color = rng.integers(0, 255, (36, 44, 3), dtype=np.uint8)
+    height = rng.random((36, 44)).astype(np.float32) * 0.05
+    before = torch.get_num_threads()
+    owner = ModelOwner(Learner(build_model("cpu", width=0.0625, seed=0), prepare, TrainerConfig()),
+                       ReplayBuffer(tempfile.mkdtemp(), seed=0), train=True, max_train_steps=2, infer_threads=2,
+                       train_threads=1)
+    try:
+        g, t = owner.infer(color, height, 1.5)
+        assert g.shape == t.shape == (16, 36, 44) and np.all((g >= 0) & (g <= 1))
+        assert owner.stats()["torch_threads"] == 1  # the owner thread is back to its training setting
+        owner.store(Sample(color, height, 3, 10, 20, 1.5, 1, 0.1))
+        owner.train_now(2)  # with the background training: two updates in all, then it stops
+        stats = owner.stats()
+        assert stats["train_steps"] == 2 and np.isfinite(stats["loss"])
+    finally:
+        owner.close()
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="infer_threads"):
+        ModelOwner(None, None, infer_threads=0)
