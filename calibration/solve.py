@@ -183,9 +183,14 @@ def _hand_eye(T_base_tcp, T_cam_board, flag: int) -> np.ndarray:
 
 
 def _residual_vector(X: np.ndarray, Y: np.ndarray, T_base_tcp, dets: Sequence[BoardDetection], K) -> np.ndarray:
-    Xi = inv(X)
-    return np.concatenate([(project(d.object_points, Xi @ Tb @ Y, K) - d.image_points).ravel()
-                           for Tb, d in zip(T_base_tcp, dets, strict=True)])
+    """Reprojection residuals (px, u and v interleaved) of every corner of every view, vectorised over views."""
+    M = inv(X)[None] @ np.asarray(T_base_tcp) @ Y[None]  # views x 4 x 4: board -> camera
+    obj = np.concatenate([d.object_points for d in dets])
+    img = np.concatenate([d.image_points for d in dets])
+    view = np.repeat(np.arange(len(dets)), [len(d) for d in dets])
+    P = np.einsum("nij,nj->ni", M[view, :3, :3], obj) + M[view, :3, 3]
+    uv = P[:, :2] / P[:, 2:3] @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
+    return (uv - img).ravel()
 
 
 def _rms(r: np.ndarray) -> float:
