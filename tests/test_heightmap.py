@@ -206,10 +206,11 @@ def test_empty_bin_reads_height_zero(sim, spec):
     f = cam.read()
     hm = heightmap_from_rgbd(f.color, f.depth, cam.intrinsics, cam.extrinsics, spec)
     assert hm.valid.mean() > 0.9  # the rest: the strip behind the bin's near wall (rows 0-10)
-    assert not hm.valid[:8, 2:].any() and hm.valid[15:].mean() > 0.99  # columns 0-1: the left wall's face
-    floor = hm.height[hm.valid]
+    # columns 0-1 and the last two: the side walls' inner faces, which stand on the bounds x0 and x1
+    assert not hm.valid[:8, 2:-2].any() and hm.valid[15:].mean() > 0.99
+    floor = hm.height[:, 2:-2][hm.valid[:, 2:-2]]
     assert np.median(floor) < 0.002
-    assert np.mean(floor < 0.003) > 0.99  # exceptions: the wall face at x = x0 and the arm at the image edge
+    assert np.mean(floor < 0.003) > 0.99  # exceptions: the arm at the image edge
 
 
 @pytest.mark.parametrize("noise", [False, True])
