@@ -280,12 +280,13 @@ def select_poses(arm: ArmModel, camera_prior: np.ndarray, K: CameraIntrinsics, s
     centre = int(np.argmin(np.linalg.norm(feats[:, :3] - [0.5, 0.5, 0.5], axis=1) + 0.3 * np.linalg.norm(
         feats[:, 3:], axis=1)))
     cam = camera_prior[:3, 3]
-    picked = [cands[i] for i in _farthest_points(feats, 3 * cfg.n_poses, centre)]
-    # visit the best-spread first; an unclear move drops the pose
+    order = [cands[i] for i in _farthest_points(feats, 3 * cfg.n_poses, centre)]
+    # the n best-spread poses, visited in a nearest-neighbour tour; a pose no clear move reaches is replaced by
+    # the next best-spread spare
+    remaining, spares = order[:cfg.n_poses], order[cfg.n_poses:]
     tour: list[np.ndarray] = []
-    remaining = picked[:]
     q = q_start
-    while remaining and len(tour) < cfg.n_poses:
+    while remaining:
         remaining.sort(key=lambda c: float(np.max(np.abs(c.q - q))))
         for k, c in enumerate(remaining):
             if path_is_clear(arm, q, c.q, scene, spec, mount, cam):
@@ -294,7 +295,9 @@ def select_poses(arm: ArmModel, camera_prior: np.ndarray, K: CameraIntrinsics, s
                 remaining.pop(k)
                 break
         else:
-            break
+            remaining.pop(0)  # unreachable from here by a clear move: drop the nearest, take a spare
+            if spares:
+                remaining.append(spares.pop(0))
     while tour and not path_is_clear(arm, tour[-1], q_start, scene, spec, mount, cam):
         tour.pop()
     if len(tour) < min(cfg.n_poses, 6):
