@@ -262,11 +262,18 @@ class PickAndThrow:
                 while len(during) < len(times) and io.now() >= times[len(during)] - 1e-9:
                     during.append(io.overhead.read())
 
+            def wait_for_frames() -> None:
+                while len(during) < len(times):
+                    io.wait(max(times[len(during)] - io.now(), 0.0))
+                    capture()
+
             back = plan_transfer(np.array(io.robot.getActualQ()), self.cell.home, self.cell.limits, self.cell.dt)
-            self._execute(back, {}, after_tick=capture)
-            while len(during) < len(times):
-                io.wait(max(times[len(during)] - io.now(), 0.0))
-                capture()
+            if io.frames_in_control_loop:  # the fall is filmed while the arm returns
+                self._execute(back, {}, after_tick=capture)
+                wait_for_frames()
+            else:  # the arm holds after the brake while the fall is filmed, then returns
+                wait_for_frames()
+                self._execute(back, {})
             io.settle()
             t_phase["return"] = io.now() - t1
         except (PlanningError, DriverError) as e:

@@ -31,6 +31,8 @@ class SimCellIO:
     """The simulated cell for the app: objects from ``objects`` (sets or URDF paths), ``n`` per bin fill."""
 
     driver = "sim"
+    # reading a camera inside the servo loop costs no robot time: simulated time stands still while it renders
+    frames_in_control_loop = True
 
     def __init__(self, cell: Cell, seed: int = 0, objects=("seen",), n_objects: int = 12, noise: bool = False,
                  drag_coefficient: float = 0.0, side_pose: np.ndarray | None = None):

@@ -246,6 +246,8 @@ class URCellIO:
     """
 
     driver = "ur"
+    # a camera read blocks (a D415 frame every 33 ms; an emulator render ~0.1 s): never inside the servo loop
+    frames_in_control_loop = False
 
     def __init__(self, cell: Cell, side_calibration, objects=("seen",), n_objects: int = 12,
                  ur: URDriverConfig | None = None) -> None:
