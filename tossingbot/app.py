@@ -114,6 +114,9 @@ class PickAndThrow:
         self.stream_limits = StreamLimits(lim.position_min, lim.position_max, lim.velocity)
 
     # ---------------------------------------------------------------- motion
+    # Every plan starts from the robot's *target* joints (what its servo holds after the last stream), not the
+    # measured ones: a loaded arm sags by up to ~0.01 rad, and a first servo target that far from the last one
+    # would be a velocity jump the controller refuses.
     def _execute(self, traj: JointTrajectory, actions: dict, after_tick=None) -> float:
         """Stream a trajectory; returns the robot time it took (s)."""
         events: dict[int, list] = {}
@@ -141,7 +144,7 @@ class PickAndThrow:
     def _go_home(self, t_phase: dict) -> None:
         try:
             t0 = self.io.now()
-            home = plan_transfer(np.array(self.io.robot.getActualQ()), self.cell.home, self.cell.limits, self.cell.dt)
+            home = plan_transfer(np.array(self.io.robot.getTargetQ()), self.cell.home, self.cell.limits, self.cell.dt)
             self._execute(home, {})
             t_phase["return"] = self.io.now() - t0
         except (PlanningError, DriverError):
@@ -201,7 +204,7 @@ class PickAndThrow:
                          grasp_success=False)
         holding = False
         try:
-            q0 = np.array(io.robot.getActualQ())
+            q0 = np.array(io.robot.getTargetQ())
             gp = plan_grasp(self.arm, self.cell.limits, q0, x, theta, dt=self.cell.dt,
                             ik_seed=self.cell.grasp_seed)
             t_phase["grasp"] = self._execute(gp.trajectory, {
@@ -245,7 +248,7 @@ class PickAndThrow:
         during: list = []
         try:
             plan = plan_throw(self.arm, self.cell.limits, p, self.cell.release.c_d, self.cell.release.c_h,
-                              np.array(io.robot.getActualQ()), dt=self.cell.dt,
+                              np.array(io.robot.getTargetQ()), dt=self.cell.dt,
                               release_latency=io.gripper.actuation_latency, speed=v_xy * np.sqrt(2.0),
                               g=self.cell.release.gravity, release_cfg=self.release_cfg,
                               min_tcp_height=self.cell.table_height + TABLE_CLEARANCE)
@@ -267,7 +270,7 @@ class PickAndThrow:
                     io.wait(max(times[len(during)] - io.now(), 0.0))
                     capture()
 
-            back = plan_transfer(np.array(io.robot.getActualQ()), self.cell.home, self.cell.limits, self.cell.dt)
+            back = plan_transfer(np.array(io.robot.getTargetQ()), self.cell.home, self.cell.limits, self.cell.dt)
             if io.frames_in_control_loop:  # the fall is filmed while the arm returns
                 self._execute(back, {}, after_tick=capture)
                 wait_for_frames()
