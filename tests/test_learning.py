@@ -10,20 +10,21 @@ by more than half within 100 updates; Physics-only cannot change its throws, so 
 import tempfile
 
 import numpy as np
+import pytest
 import torch
 
 from planning.ballistics import horizontal_speed_for_landing, landing_point, plan_release
 from tossingbot.model import build_model
 from tossingbot.policy import throw_label, throw_speed
 from tossingbot.replay import ReplayBuffer, Sample
-from tossingbot.trainer import Learner, TrainerConfig
+from tossingbot.trainer import Learner, TrainerConfig, native_bf16
 
 BIAS = 0.85  # fraction of the commanded release speed the object leaves with
 H, W = 140, 180
 ROW, COL, ROT = 70, 90, 0
 
 
-def run_method(method: str, updates: int = 100) -> list[float]:
+def run_method(method: str, updates: int = 100, precision: str = "fp32") -> list[float]:
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     color = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
@@ -35,7 +36,7 @@ def run_method(method: str, updates: int = 100) -> list[float]:
 
     torch.set_num_threads(1)
     model = build_model("cpu", width=0.125, seed=0)
-    learner = Learner(model, prepare, TrainerConfig())
+    learner = Learner(model, prepare, TrainerConfig(precision=precision))
     replay = ReplayBuffer(tempfile.mkdtemp(), seed=0)
     errors = []
     for _ in range(updates):
@@ -56,9 +57,12 @@ def run_method(method: str, updates: int = 100) -> list[float]:
     return errors
 
 
-def test_residual_physics_learns_a_speed_bias_that_physics_only_cannot():
-    res = run_method("residual")
-    phys = run_method("physics")
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_residual_physics_learns_a_speed_bias_that_physics_only_cannot(precision):
+    if precision == "bf16" and not native_bf16("cpu"):
+        pytest.skip("this CPU has no native bf16 (the run uses fp32 here)")
+    res = run_method("residual", precision=precision)
+    phys = run_method("physics", precision=precision)
     assert np.mean(phys[:10]) > 0.1  # the bias is large: > 10 cm
     assert np.mean(res[:10]) > 0.8 * np.mean(phys[:10])  # a fresh residual model throws as physics does
     assert np.mean(res[-10:]) < 0.5 * np.mean(res[:10])

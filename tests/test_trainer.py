@@ -36,3 +36,13 @@ def test_owner_infers_with_its_inference_threads_and_trains_with_its_training_th
         torch.set_num_threads(before)
     with pytest.raises(ValueError, match="infer_threads"):
         ModelOwner(None, None, infer_threads=0)
+
+
+def test_precision_setting():
+    from tossingbot.trainer import native_bf16, resolve_precision
+
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16("cpu") else "fp32")
+    assert resolve_precision("auto", "cuda") == "fp32"  # the paper's precision on a GPU
+    with pytest.raises(ValueError, match="precision"):
+        TrainerConfig(precision="fp16")

@@ -182,7 +182,7 @@ def _settings_from(args: argparse.Namespace):
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
-                                          "updates_per_step", "threads", "infer_threads", "calibration")
+                                          "updates_per_step", "threads", "infer_threads", "precision", "calibration")
           if getattr(args, k, None) is not None}
     return RunSettings(**kw)
 
@@ -319,6 +319,8 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     p.add_argument("--stats", help="heightmap normalisation statistics (default configs/heightmap_stats_sim.json)")
     p.add_argument("--noise", action="store_true", default=None, help="camera noise model on")
     p.add_argument("--threads", type=int, help="torch threads for training (default 1, beside the simulator)")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16"),
+                   help="network arithmetic (default auto: bf16 autocast on CPUs with native bf16, else fp32)")
     p.add_argument("--infer-threads", dest="infer_threads", type=int,
                    help="torch threads for inference (default 2: the robot waits for it)")
     p.add_argument("--drag", type=float, help="aerodynamic drag coefficient of the objects (default 0)")

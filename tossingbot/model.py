@@ -111,7 +111,7 @@ class Maps(NamedTuple):
     @property
     def grasp_prob(self) -> torch.Tensor:
         """Predicted grasp success probability, ``(..., H, W)`` in [0, 1]."""
-        return torch.softmax(self.grasp_logits, dim=-3)[..., 1, :, :]
+        return torch.softmax(self.grasp_logits.float(), dim=-3)[..., 1, :, :]  # fp32 also under bf16 autocast
 
 
 class ResidualBlock(nn.Module):

@@ -55,6 +55,7 @@ class RunSettings:
     updates_per_step: int = 0
     threads: int = 1  # torch intra-op threads for background training: the simulator runs on the other core
     infer_threads: int = 2  # torch threads for inference: the robot waits for it, the simulator is idle
+    precision: str = "auto"  # network arithmetic: fp32, bf16 (autocast), auto (bf16 on CPUs with native bf16)
     calibration: str | None = None  # the side camera's CameraCalibration file (required with driver 'ur')
 
     def __post_init__(self) -> None:
@@ -155,7 +156,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     else:
         model = build_model(settings.device, settings.width, seed=settings.seed)
     learner = Learner(model, lambda c, h: normalise(c, h, stats),
-                      TrainerConfig(grasp_label=settings.grasp_label), settings.device)
+                      TrainerConfig(grasp_label=settings.grasp_label, precision=settings.precision), settings.device)
     start, state = 0, None
     if ck is not None:
         learner.load_state_dict(ck)
@@ -185,7 +186,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         loop.box_counts = list(state["box_counts"])
         loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
         loop.rng.bit_generator.state = state["rng"]
-    extra = {"settings": asdict(settings), "width": model.config.width, "model_config": asdict(model.config),
+    extra = {"settings": asdict(settings), "width": model.config.width, "precision": learner.precision,
+             "model_config": asdict(model.config),
              "parameters": parameter_count(model)}
     try:
         records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every,

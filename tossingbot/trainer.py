@@ -34,6 +34,23 @@ from tossingbot.replay import ReplayBuffer, Sample
 CHECKPOINT_VERSION = 1
 
 
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def native_bf16(device: str | torch.device) -> bool:
+    """True on a CPU with native bfloat16 arithmetic (AVX512-BF16 or AMX), where bf16 autocast runs the
+    network about 3.5x faster than fp32 (docs/BENCHMARKS.md); elsewhere bf16 would be emulated and slower."""
+    dev = torch.device(device)
+    return dev.type == "cpu" and bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
+def resolve_precision(precision: str, device: str | torch.device) -> str:
+    """"auto": bf16 on a CPU with native bf16, else fp32 (CUDA keeps the paper's fp32)."""
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision
+
+
 @dataclass(frozen=True)
 class TrainerConfig:
     """Optimiser and loss settings (the paper's values)."""
@@ -44,10 +61,13 @@ class TrainerConfig:
     huber_delta: float = 1.0  # m/s
     grasp_label: str = "throw"  # "throw" (Sec. VI option 2, default) or "gripper" (option 1)
     replay_alpha: float = 0.7
+    precision: str = "auto"  # "fp32", "bf16" (autocast; fp32 weights and optimiser) or "auto" (see resolve_precision)
 
     def __post_init__(self) -> None:
         if self.grasp_label not in ("throw", "gripper"):
             raise ValueError(f"grasp_label must be 'throw' or 'gripper', got {self.grasp_label!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         for k in ("lr", "momentum", "weight_decay", "huber_delta"):
             v = getattr(self, k)
             if not (np.isfinite(v) and v >= 0):
@@ -66,6 +86,13 @@ class Learner:
         self.opt = torch.optim.SGD(self.model.parameters(), lr=cfg.lr, momentum=cfg.momentum,
                                    weight_decay=cfg.weight_decay)
         self.steps = 0
+        self.precision = resolve_precision(cfg.precision, device)
+        if self.precision == "bf16":  # oneDNN's bf16 kernels want channels-last activations
+            self.model = self.model.to(memory_format=torch.channels_last)
+
+    def _autocast(self):
+        """bf16 autocast for the forward pass (weights, gradients and the optimiser stay fp32)."""
+        return torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
 
     def _input(self, color: np.ndarray, height: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(self.prepare(color, height))).to(self.device)
@@ -74,12 +101,15 @@ class Learner:
     def infer(self, color: np.ndarray, height: np.ndarray, condition: float) -> tuple[np.ndarray, np.ndarray]:
         """(grasp probability (R, H, W), throwing output (R, H, W)) over all rotations."""
         self.model.eval()
-        g, t = self.model(self._input(color, height), float(condition))
-        return g.cpu().numpy(), t.cpu().numpy()
+        with self._autocast():
+            g, t = self.model(self._input(color, height), float(condition))
+        return g.float().cpu().numpy(), t.float().cpu().numpy()
 
     def losses(self, s: Sample) -> tuple[torch.Tensor, float, float]:
         """(total loss tensor, L_g, L_t) at the executed pixel of sample ``s``."""
-        logits, throw = self.model.forward_rotation(self._input(s.color, s.height), float(s.condition), s.rotation)
+        with self._autocast():
+            logits, throw = self.model.forward_rotation(self._input(s.color, s.height), float(s.condition), s.rotation)
+        logits, throw = logits.float(), throw.float()
         lg = F.cross_entropy(logits[:, s.row, s.col].unsqueeze(0),
                              torch.tensor([int(s.grasp_label)], device=self.device))
         total = lg
