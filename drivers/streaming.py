@@ -27,7 +27,7 @@ class StreamLimits:
     position_max: np.ndarray
     velocity: np.ndarray
     step_tolerance: float = 1.05  # a step may need up to this factor times the velocity limit
-    start_tolerance: float = 2e-3  # rad: the first sample must be this close to the robot's position
+    start_tolerance: float = 2e-3  # rad: the first sample must be this close to the robot's target position
 
 
 @dataclass
@@ -49,7 +49,11 @@ class StreamReport:
 
 
 def check_stream(q: np.ndarray, dt: float, limits: StreamLimits, q_actual) -> np.ndarray:
-    """Validate a stream; raise ``CommandRejected`` naming the tick, joint, value and limit."""
+    """Validate a stream; raise ``CommandRejected`` naming the tick, joint, value and limit.
+
+    ``q_actual`` is where the stream must start: the robot's *target* joints (what its servo holds), which a
+    servo stream continues from; the measured joints lag them by the tracking error (a loaded arm sags by
+    up to ~0.01 rad, an arm pushing on an object by more)."""
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != 6 or len(q) == 0:
         raise CommandRejected(f"trajectory must be N x 6 joint angles, got shape {q.shape}")
@@ -95,7 +99,7 @@ def stream_trajectory(robot, q, dt: float, limits: StreamLimits,
     """
     if robot.isProtectiveStopped():
         raise ProtectiveStop("robot is in a protective stop; recover it before streaming")
-    q = check_stream(q, dt, limits, robot.getActualQ())
+    q = check_stream(q, dt, limits, robot.getTargetQ())
     events = events or {}
     report = StreamReport(ticks=len(q), dt=dt)
     periods = []

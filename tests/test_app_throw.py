@@ -97,3 +97,39 @@ def test_the_bin_is_reset_after_a_run_of_failed_grasps():
     finally:
         owner.close()
         io.close()
+
+
+class StallingRobot:
+    """Fault injection: the real simulated robot, except that the first servo stream stalls."""
+
+    def __init__(self, robot):
+        self._robot, self.stalled = robot, False
+
+    def __getattr__(self, name):
+        return getattr(self._robot, name)
+
+    def servoJ(self, *args):
+        if not self.stalled:
+            from drivers.interface import DeadlineMissed
+
+            self.stalled = True
+            raise DeadlineMissed("stream stalled (injected)")
+        return self._robot.servoJ(*args)
+
+
+def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
+    cell = load_cell()
+    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
+    io.sim.clear_objects()
+    io.sim.place_object("ball", (0.05, -0.5))
+    io.robot = StallingRobot(io.robot)
+    loop, owner = make_loop(cell, io)
+    try:
+        rec, sample = loop.step(0)
+        assert "grasp failed: stream stalled (injected)" in rec.error and not rec.grasp_success
+        assert sample is None  # the grasp was never tried: its pixel gets no failure label
+        rec, sample = loop.step(1)  # the loop carries on: the next step grasps and throws the ball
+        assert rec.error is None and rec.grasp_success and sample is not None
+    finally:
+        owner.close()
+        io.close()

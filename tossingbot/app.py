@@ -203,6 +203,7 @@ class PickAndThrow:
                                 "explored": g_explored, "probability": float(grasp_prob[r, i, j])},
                          grasp_success=False)
         holding = False
+        not_the_grasps_fault = False  # a driver fault, not the chosen grasp, ended the attempt: no label
         try:
             q0 = np.array(io.robot.getTargetQ())
             gp = plan_grasp(self.arm, self.cell.limits, q0, x, theta, dt=self.cell.dt,
@@ -219,6 +220,7 @@ class PickAndThrow:
             self._recover()
         except DriverError as e:  # e.g. a stalled servo stream (the executor has stopped the arm)
             rec.error = f"grasp failed: {e}"
+            not_the_grasps_fault = True
             self._recover()
         rec.grasp_success = holding
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
@@ -230,9 +232,11 @@ class PickAndThrow:
             io.gripper.open(blocking=False)
             self._go_home(t_phase)  # out of the side camera's heightmap before the next capture
         y = int(rec.throw_success if cfg.grasp_label == "throw" else holding)
-        sample = Sample(color=color, height=height, rotation=r, row=i, col=j, condition=float(sample_condition),
-                        grasp_label=y, throw_label=t_label,
-                        meta={"step": k, "target_box": box, "throw_success": rec.throw_success, "holding": holding})
+        not_the_grasps_fault |= bool(rec.throw and rec.throw.get("driver_fault"))
+        sample = None if not_the_grasps_fault else Sample(
+            color=color, height=height, rotation=r, row=i, col=j, condition=float(sample_condition), grasp_label=y,
+            throw_label=t_label, meta={"step": k, "target_box": box, "throw_success": rec.throw_success,
+                                       "holding": holding})
         t_phase["total"] = io.now() - t_start  # every second the robot spent on this step, recoveries included
         rec.robot_time = t_phase
         rec.wall_time = time.perf_counter() - w0
@@ -281,6 +285,8 @@ class PickAndThrow:
             t_phase["return"] = io.now() - t1
         except (PlanningError, DriverError) as e:
             rec.error = f"throw failed: {e}"
+            # a planning failure is the chosen speed's outcome; a driver fault (a stall, a stop) is nobody's label
+            rec.throw["driver_fault"] = isinstance(e, DriverError) and not isinstance(e, ProtectiveStop)
             self._recover()
             io.gripper.open(blocking=False)
             return condition, None

@@ -106,3 +106,20 @@ def test_refuses_to_start_in_a_protective_stop(sim):
     sim.robot.triggerProtectiveStop()
     with pytest.raises(ProtectiveStop):
         stream_trajectory(sim.robot, np.tile(sim.robot.getActualQ(), (5, 1)), 0.002, LIMITS, realtime=False)
+
+
+def test_a_stream_continues_from_the_servo_target_not_the_sagging_measurement(sim):
+    """An arm that lags its target (held load, contact) streams on from the target; the measured joints would
+    make the first servo step a jump the controller refuses."""
+    robot = sim.robot
+    q_hold = np.array(robot.getTargetQ())  # the arm at rest, holding its target
+    lagging = q_hold - np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
+    q = np.vstack([q_hold, q_hold, q_hold])
+    real_actual = robot.getActualQ
+    robot.getActualQ = lambda: lagging.tolist()
+    try:
+        stream_trajectory(robot, q, robot.dt, LIMITS, realtime=False)  # starts at the target: accepted
+        with pytest.raises(CommandRejected, match=r"starts 0\.0200 rad"):
+            stream_trajectory(robot, np.vstack([lagging] * 3), robot.dt, LIMITS, realtime=False)
+    finally:
+        robot.getActualQ = real_actual
