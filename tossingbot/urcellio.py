@@ -42,18 +42,13 @@ class BinEmpty(RuntimeError):
     """The bin is empty and nobody refilled it within the allowed time."""
 
 
-class CalibratedCamera:
-    """An ``RGBDCamera`` with a calibration applied: pose ``camera_to_base`` (4x4, m) and depth scale
-    (``z = depth_scale * z_measured``). ``calibration`` is a ``calibration.calibration_file.CameraCalibration``."""
+class PoseCamera:
+    """An ``RGBDCamera`` with a known pose ``camera_to_base`` (4x4, m) and depth scale
+    (``z = depth_scale * z_measured``)."""
 
-    def __init__(self, camera, calibration) -> None:
-        k, kc = camera.intrinsics, calibration.intrinsics
-        if (k.width, k.height) != (kc.width, kc.height):
-            raise CameraError(f"the calibration of camera {calibration.camera!r} is for {kc.width} x {kc.height} "
-                              f"images, the camera streams {k.width} x {k.height}")
-        self.camera, self.calibration = camera, calibration
-        self.depth_scale = float(calibration.depth_scale)
-        self._pose = np.asarray(calibration.camera_to_base, dtype=float).copy()
+    def __init__(self, camera, pose: np.ndarray, depth_scale: float = 1.0) -> None:
+        self.camera, self._pose = camera, np.asarray(pose, dtype=float).copy()
+        self.depth_scale = float(depth_scale)
 
     @property
     def intrinsics(self):
@@ -73,25 +68,14 @@ class CalibratedCamera:
         self.camera.disconnect()
 
 
-class PoseCamera:
-    """An ``RGBDCamera`` whose pose (4x4 camera-to-base, m) is given, not calibrated (the emulator's truth)."""
-
-    def __init__(self, camera, pose: np.ndarray) -> None:
-        self.camera, self._pose = camera, np.asarray(pose, dtype=float).copy()
-
-    @property
-    def intrinsics(self):
-        return self.camera.intrinsics
-
-    @property
-    def extrinsics(self) -> np.ndarray:
-        return self._pose.copy()
-
-    def read(self) -> RGBDFrame:
-        return self.camera.read()
-
-    def disconnect(self) -> None:
-        self.camera.disconnect()
+def calibrated_camera(camera, calibration) -> PoseCamera:
+    """``camera`` with a ``calibration.calibration_file.CameraCalibration`` applied (its pose and depth scale);
+    raises ``CameraError`` if the calibration is for another image size."""
+    k, kc = camera.intrinsics, calibration.intrinsics
+    if (k.width, k.height) != (kc.width, kc.height):
+        raise CameraError(f"the calibration of camera {calibration.camera!r} is for {kc.width} x {kc.height} "
+                          f"images, the camera streams {k.width} x {k.height}")
+    return PoseCamera(camera, calibration.camera_to_base, calibration.depth_scale)
 
 
 class OperatorRefill:
@@ -180,7 +164,7 @@ def realsense_providers(cell: Cell, ur: URDriverConfig, side_calibration, object
         over_rs = RealSenseCamera(RealSenseConfig(serial=ur.overhead_serial))
         over_rs.connect()
         closers.append(over_rs.disconnect)
-        side, overhead = CalibratedCamera(side_rs, side_calibration), CalibratedCamera(over_rs, overhead_cal)
+        side, overhead = calibrated_camera(side_rs, side_calibration), calibrated_camera(over_rs, overhead_cal)
     except BaseException:
         for c in reversed(closers):
             c()
@@ -200,11 +184,11 @@ def ursim_providers(cell: Cell, ur: URDriverConfig, side_calibration, objects, n
         closers.append(side_rs.disconnect)
         over_rs = EmulatedRealSense(client, "overhead").connect()
         closers.append(over_rs.disconnect)
-        side = CalibratedCamera(side_rs, side_calibration)
+        side = calibrated_camera(side_rs, side_calibration)
         if ur.overhead_calibration is not None:
             from calibration.calibration_file import CameraCalibration
 
-            overhead = CalibratedCamera(over_rs, CameraCalibration.load(ur.overhead_calibration))
+            overhead = calibrated_camera(over_rs, CameraCalibration.load(ur.overhead_calibration))
         else:
             overhead = PoseCamera(over_rs, over_rs.true_pose)
     except BaseException:
