@@ -40,6 +40,7 @@ from tossingbot.policy import (
     throw_speed,
 )
 from tossingbot.replay import Sample
+from tossingbot.rotations import rotation_angle
 from tossingbot.throwing import cell_arm
 from tossingbot.trainer import ModelOwner
 
@@ -102,7 +103,7 @@ class PickAndThrow:
         self.box_counts = [0] * len(cell.boxes.targets)
         self.failures_in_a_row = 0
         self.last_grasp_view: dict | None = None  # the latest step's heightmap, affordance and grasp (for plots)
-        self.theta_of_rotation = theta_of_rotation or (lambda r: r * np.pi / n_rotations)
+        self.theta_of_rotation = theta_of_rotation or (lambda r: rotation_angle(r, n_rotations))  # the model's angles
         self.thetas = np.array([self.theta_of_rotation(r) for r in range(n_rotations)])
         rows, cols = np.indices(cell.workspace.shape)
         self.pixel_xy = pixel_to_point(self.spec, rows, cols)[..., :2]
