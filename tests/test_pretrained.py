@@ -74,3 +74,34 @@ def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
     assert main(["plot", str(run_dir), str(run_dir), "--labels", "a", "b", "--out", str(out)]) == 0
     assert out.stat().st_size > 1000
     assert main(["plot", str(run_dir), "--labels", "a", "b", "--out", str(out)]) == 2
+
+
+def test_the_shipped_weights_load_and_match_the_code():
+    """tossingbot/checkpoints/residual-seen.pt: what `run` and `eval` start from by default."""
+    from dataclasses import asdict
+
+    from tossingbot.model import ModelConfig, TossingNet
+
+    path = pretrained.default_weights("residual")
+    assert path is not None, f"no shipped weights in {pretrained.CHECKPOINT_DIR}"
+    state = load_checkpoint(path)
+    assert "optimizer" not in state and state["settings"]["method"] == "residual"
+    assert set(state["model_config"]) == set(asdict(ModelConfig()))  # every field of the code's config, no other
+    model = TossingNet(pretrained.model_config_of(state, str(path)))
+    model.load_state_dict(state["model"], strict=True)
+    assert path.stat().st_size < 5_000_000  # small enough to commit
+
+
+def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, capsys):
+    slim = tmp_path / "w.pt"
+    pretrained.export_weights(run_dir / "checkpoint.pt", slim)
+    ev, mp = tmp_path / "eval.json", tmp_path / "mpph.json"
+    assert main(["eval", "--checkpoint", str(slim), "--steps", "2", "--json", str(ev)]) == 0
+    assert "grasping" in capsys.readouterr().out
+    s = json.loads(ev.read_text())
+    assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
+    assert main(["bench", "mpph", "--checkpoint", str(slim), "--steps", "2", "--json", str(mp)]) == 0
+    assert "MPPH" in capsys.readouterr().out
+    m = json.loads(mp.read_text())
+    assert m["steps"] == 2 and m["mpph"] >= 0 and m["cycle_time_s"]["mean"] > 0
+    assert m["phases"]["perception_and_inference_wall"]["count"] == 2
