@@ -133,3 +133,26 @@ def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
     finally:
         owner.close()
         io.close()
+
+
+def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
+    from tossingbot.app import LoopConfig, scene_changed
+
+    cell = load_cell()
+    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
+    io.sim.clear_objects()
+    io.sim.place_object("ball", (0.05, -0.5))
+    loop, owner = make_loop(cell, io)
+    try:
+        _, height = loop.capture()
+        assert loop.untried_grasps(height).all()
+        loop.failed_here, loop._failed_height = [(3, 70, 90)], height.copy()
+        m = loop.untried_grasps(height)
+        assert not m[3, 68:73, 88:93].any() and m[3, 67, 90] and m[2, 70, 90]  # only near it, at that angle
+        moved = height.copy()
+        moved[:20, :20] += 0.05  # 400 pixels 5 cm higher: the scene changed, every grasp may be tried again
+        assert scene_changed(height, moved, LoopConfig()) and loop.untried_grasps(moved).all()
+        assert loop.failed_here == []
+    finally:
+        owner.close()
+        io.close()

@@ -64,6 +64,10 @@ class LoopConfig:
     updates_per_step: int = 0  # extra synchronous training steps after each step (0: only the background)
     explore_min_height: float = 0.01  # m: random (exploration) grasps go where the heightmap shows something
     reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
+    retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
+    #                        not chosen again (a deterministic test policy would repeat the failure)
+    scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
+    scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
 
 
 @dataclass
@@ -102,6 +106,8 @@ class PickAndThrow:
         self.v_xy_max = self.release_cfg.max_speed / np.sqrt(2.0)
         self.box_counts = [0] * len(cell.boxes.targets)
         self.failures_in_a_row = 0
+        self.failed_here: list[tuple[int, int, int]] = []  # (rotation, row, col) failed since the scene last changed
+        self._failed_height: np.ndarray | None = None  # the heightmap those failures were tried on
         self.last_grasp_view: dict | None = None  # the latest step's heightmap, affordance and grasp (for plots)
         self.theta_of_rotation = theta_of_rotation or (lambda r: rotation_angle(r, n_rotations))  # the model's angles
         self.thetas = np.array([self.theta_of_rotation(r) for r in range(n_rotations)])
@@ -171,6 +177,19 @@ class PickAndThrow:
                                      ws.z_bottom + ws.wall_height, self.gripper, self.cfg.wall_margin)
         return clear & self.reachable
 
+    def untried_grasps(self, height: np.ndarray) -> np.ndarray:
+        """(R, H, W): False near grasps that failed on this same scene (the heightmap has not changed since)."""
+        cfg = self.cfg
+        R = len(self.thetas)
+        mask = np.ones((R, *height.shape), dtype=bool)
+        if self._failed_height is None or scene_changed(self._failed_height, height, cfg):
+            self.failed_here, self._failed_height = [], None
+            return mask
+        d = cfg.retry_radius
+        for r, i, j in self.failed_here:
+            mask[r, max(i - d, 0):i + d + 1, max(j - d, 0):j + d + 1] = False
+        return mask
+
     def step(self, k: int) -> tuple[StepRecord, Sample | None]:
         w0 = time.perf_counter()
         cfg, io = self.cfg, self.io
@@ -192,7 +211,8 @@ class PickAndThrow:
         grasp_prob, throw_out = self.owner.infer(color, height, condition)
         # the robot waits for perception and inference: wall time on this machine (the simulated clock stands still)
         t_phase["perception_wall"] = time.perf_counter() - w_perc
-        r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng, self.feasible_grasps(height),
+        r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng,
+                                           self.feasible_grasps(height) & self.untried_grasps(height),
                                            height > cfg.explore_min_height)
         theta = float(self.thetas[r])
         self.last_grasp_view = {"color": color, "grasp_prob": grasp_prob, "rotation": r, "row": i, "col": j,
@@ -225,6 +245,9 @@ class PickAndThrow:
             self._recover()
         rec.grasp_success = holding
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
+        if not holding and not not_the_grasps_fault:
+            self.failed_here.append((r, i, j))
+            self._failed_height = height if self._failed_height is None else self._failed_height
         sample_condition, t_label = condition, None
         if holding:
             io.note_grasp()
@@ -309,6 +332,11 @@ class PickAndThrow:
         label = throw_label(cfg.method, v_xy, v_hat_landing)
         d_landing = float(np.linalg.norm(np.asarray(landing.p_hat)[:2] - r_pos[:2]))
         return (d_landing if conditions_on_distance(cfg.method) else v_hat_landing), label
+
+
+def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> bool:
+    """Whether the scene changed between two heightmaps (m): enough pixels moved by enough."""
+    return int(np.count_nonzero(np.abs(after - before) > cfg.scene_change_height)) > cfg.scene_change_pixels
 
 
 def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, checkpoint_every: int = 25,
