@@ -33,6 +33,14 @@ class SteeredOwner(ModelOwner):
         return grasp, throw
 
 
+def cell_with_one_ball(cell, xy=(0.05, -0.5)) -> SimCellIO:
+    """The simulated cell with a single ball lying at ``xy`` (m) in the bin."""
+    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
+    io.sim.clear_objects()
+    io.sim.place_object("ball", xy)
+    return io
+
+
 def make_loop(cell, io, **cfg):
     model = build_model("cpu", width=0.0625, seed=0)
     learner = Learner(model, lambda c, h: np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32),
@@ -48,9 +56,7 @@ def make_loop(cell, io, **cfg):
 def step_result():
     torch.set_num_threads(1)
     cell = load_cell()
-    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
-    io.sim.clear_objects()
-    io.sim.place_object("ball", (0.05, -0.5))
+    io = cell_with_one_ball(cell)
     loop, owner = make_loop(cell, io)
     try:
         rec, sample = loop.step(0)
@@ -81,9 +87,7 @@ def test_the_stored_sample_carries_both_labels(step_result):
 def test_the_bin_is_reset_after_a_run_of_failed_grasps():
     """An object where no grasp can reach it (a far corner) would stall the loop: it resets the bin."""
     cell = load_cell()
-    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
-    io.sim.clear_objects()
-    io.sim.place_object("ball", (0.44, -0.84))
+    io = cell_with_one_ball(cell, (0.44, -0.84))
     loop, owner = make_loop(cell, io, reset_after_failures=2)
     try:
         assert not loop.feasible_grasps(loop.capture()[1])[:, 0:12, -12:].any()  # nothing graspable in the corner
@@ -119,9 +123,7 @@ class StallingRobot:
 
 def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
     cell = load_cell()
-    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
-    io.sim.clear_objects()
-    io.sim.place_object("ball", (0.05, -0.5))
+    io = cell_with_one_ball(cell)
     io.robot = StallingRobot(io.robot)
     loop, owner = make_loop(cell, io)
     try:
@@ -139,9 +141,7 @@ def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
     from tossingbot.app import LoopConfig, scene_changed
 
     cell = load_cell()
-    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
-    io.sim.clear_objects()
-    io.sim.place_object("ball", (0.05, -0.5))
+    io = cell_with_one_ball(cell)
     loop, owner = make_loop(cell, io)
     try:
         _, height = loop.capture()

@@ -20,6 +20,19 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     return (c[n] - c[lo]) / (n - lo)
 
 
+def _save_rate_plot(fig, ax, ylabel: str, title: str, path: str | Path) -> None:
+    """Axes of a success-rate-over-steps plot (rates in [0, 1]), then write it and free the figure."""
+    ax.set_xlabel("training step")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def plot_success(records: list[dict], path: str | Path, window: int = 100, title: str = "") -> None:
     """Grasp and throw success rates (trailing mean) over training steps."""
     steps = np.array([r["step"] for r in records])
@@ -28,15 +41,7 @@ def plot_success(records: list[dict], path: str | Path, window: int = 100, title
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
     ax.plot(steps, moving_average(grasp, window), label="grasp success")
     ax.plot(steps, moving_average(throw, window), label="throw success")
-    ax.set_xlabel("training step")
-    ax.set_ylabel(f"success rate (trailing {window})")
-    ax.set_ylim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save_rate_plot(fig, ax, f"success rate (trailing {window})", title, path)
 
 
 def plot_grasp(color: np.ndarray, grasp_prob: np.ndarray, rotation: int, row: int, col: int, theta: float,
@@ -76,12 +81,4 @@ def plot_compare(runs: dict[str, list[dict]], path: str | Path, j: int = 1000, k
     for label, records in runs.items():
         steps = np.array([r["step"] for r in records])
         ax.plot(steps, paper_success_rate(np.array([r[key] for r in records], dtype=float), j), label=label)
-    ax.set_xlabel("training step")
-    ax.set_ylabel(f"{key.replace('_', ' ')} (last {j} attempts)")
-    ax.set_ylim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save_rate_plot(fig, ax, f"{key.replace('_', ' ')} (last {j} attempts)", title, path)
