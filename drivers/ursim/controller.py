@@ -211,6 +211,10 @@ class Controller:
             self.note(f"program {script.name} not started: the robot is not in normal safety mode")
             return "refused"
         if is_control_script(script.text):
+            # register writes the client sent before the upload take effect first (a real controller applies
+            # RTDE inputs within a cycle, long before it has parsed an upload): the new script must not start
+            # on a command from before it, still waiting in the jitter buffer
+            self._flush_packages()
             self.program = ControlScript(self.robot, self.regs, self.period, register_offset(script.text),
                                          self.note)
         else:
