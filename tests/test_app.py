@@ -82,3 +82,19 @@ def test_video_needs_an_mp4_path_and_the_simulator(tmp_path):
         VideoConfig(fps=0.0)
     with pytest.raises(ValueError, match=r"\.mp4"):
         run(RunSettings(width=0.0625), 1, tmp_path / "r", quiet=True, video=str(tmp_path / "v.avi"))
+
+
+def test_a_fresh_regression_pop_run_pretrains_on_physics_once(tmp_path):
+    import torch
+
+    out = tmp_path / "run"
+    args = ["run", "--method", "regression-pop", "--pop-updates", "3", "--out", str(out), *FAST]
+    assert main([*args, "--steps", "1"]) == 0
+    summary = json.loads((out / "pretraining.json").read_text())
+    assert summary["config"]["updates"] == 3 and summary["heightmaps"] == 4  # four bin fills
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ck["physics_pretraining"] == summary and ck["train_steps"] >= 0
+    (out / "pretraining.json").unlink()
+    assert main(["run", "--resume", str(out), "--steps", "1"]) == 0  # resumed: no second pre-training
+    assert not (out / "pretraining.json").exists()
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["physics_pretraining"] == summary

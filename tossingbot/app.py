@@ -159,10 +159,7 @@ class PickAndThrow:
 
     # ---------------------------------------------------------------- one step
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
-        frame = self.io.side.read()
-        color, height, _ = heightmap_from_rgbd(frame.color, frame.depth, self.io.side.intrinsics,
-                                               self.io.side_pose, self.spec)
-        return color, height
+        return capture_heightmap(self.io, self.spec)
 
     def grasp_points(self, height: np.ndarray) -> np.ndarray:
         """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
@@ -332,6 +329,13 @@ class PickAndThrow:
         label = throw_label(cfg.method, v_xy, v_hat_landing)
         d_landing = float(np.linalg.norm(np.asarray(landing.p_hat)[:2] - r_pos[:2]))
         return (d_landing if conditions_on_distance(cfg.method) else v_hat_landing), label
+
+
+def capture_heightmap(io, spec: HeightmapSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(color (H, W, 3) uint8, height (H, W) m above the bin floor) from the cell's side camera."""
+    frame = io.side.read()
+    color, height, _ = heightmap_from_rgbd(frame.color, frame.depth, io.side.intrinsics, io.side_pose, spec)
+    return color, height
 
 
 def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> bool:

@@ -182,7 +182,8 @@ def _settings_from(args: argparse.Namespace):
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
-                                          "updates_per_step", "threads", "infer_threads", "precision", "calibration")
+                                          "updates_per_step", "threads", "infer_threads", "precision", "calibration",
+                                          "pop_updates")
           if getattr(args, k, None) is not None}
     return RunSettings(**kw)
 
@@ -342,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, help="steps between checkpoints")
     r.add_argument("--updates-per-step", dest="updates_per_step", type=int,
                    help="extra synchronous training updates after each step (default 0: background only)")
+    r.add_argument("--pop-updates", dest="pop_updates", type=int,
+                   help="Regression-PoP: pre-training updates of the throwing head on the physics v_hat before "
+                        "step 0 (default 500; only for a fresh --method regression-pop run)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("eval", help="test mode (no exploration, no training): grasp and throw success per object",

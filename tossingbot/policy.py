@@ -7,8 +7,8 @@ speeds |v_xy| (m/s), the quantity the throwing module predicts.
   conditioned on v_hat.
 - ``physics`` (Physics-only): |v_xy| = v_hat; the grasping head is still learned.
 - ``regression``: |v_xy| = the throwing head's output, conditioned on the xy distance d instead of v_hat.
-- ``regression-pop``: Regression whose throwing head was first pre-trained to output v_hat (physics). The
-  pre-training is not implemented yet: for now it trains exactly like ``regression``.
+- ``regression-pop``: Regression whose throwing head was first pre-trained to output v_hat (physics), by
+  ``tossingbot.physics_pretraining`` before a fresh run's first step; online it acts and learns as ``regression``.
 """
 
 from __future__ import annotations

@@ -17,11 +17,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tossingbot.app import LoopConfig, PickAndThrow, run_loop
+from tossingbot.app import LoopConfig, PickAndThrow, capture_heightmap, run_loop
 from tossingbot.config import CONFIG_DIR, load_cell
-from tossingbot.heightmap import HeightmapStats, normalise
+from tossingbot.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.landing import LandingTracker
 from tossingbot.model import build_model, parameter_count
+from tossingbot.physics_pretraining import PhysicsPretraining, pretrain_on_physics
 from tossingbot.policy import NO_EXPLORATION, Exploration, check_method
 from tossingbot.pretrained import model_config_of
 from tossingbot.replay import ReplayBuffer
@@ -57,11 +58,16 @@ class RunSettings:
     infer_threads: int = 2  # torch threads for inference: the robot waits for it, the simulator is idle
     precision: str = "auto"  # network arithmetic: fp32, bf16 (autocast), auto (bf16 on CPUs with native bf16)
     calibration: str | None = None  # the side camera's CameraCalibration file (required with driver 'ur')
+    pop_updates: int = PhysicsPretraining.updates  # Regression-PoP: pre-training updates on v_hat before step 0
+    pop_scenes: int = 4  # Regression-PoP: bin fills whose heightmaps the pre-training uses
 
     def __post_init__(self) -> None:
         check_method(self.method)
         if self.driver not in DRIVERS:
             raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
+        for k in ("pop_updates", "pop_scenes"):
+            if not isinstance(getattr(self, k), int) or getattr(self, k) < 1:
+                raise ValueError(f"RunSettings.{k} must be an integer >= 1, got {getattr(self, k)!r}")
         if self.driver == "ur" and not self.calibration:
             raise ValueError("driver 'ur' needs the side camera's calibration file: RunSettings.calibration "
                              "(--calibration FILE, written by `tossingbot calibrate`)")
@@ -167,10 +173,18 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         start = state["step"] if state else 0
     if resume:
         _truncate_log(out_dir / "steps.jsonl", start)
+    io = build_io(settings, cell, seed=settings.seed + start)
+    pretraining = None
+    try:
+        if settings.method == "regression-pop" and ck is None:  # a fresh Regression-PoP model
+            pretraining = pretrain_pop(learner, io, cell, settings, quiet)
+            (out_dir / "pretraining.json").write_text(json.dumps(pretraining, indent=1))
+    except BaseException:
+        io.close()
+        raise
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
     owner = ModelOwner(learner, replay, train=settings.train, infer_threads=settings.infer_threads,
                        train_threads=settings.threads)
-    io = build_io(settings, cell, seed=settings.seed + start)
     recorder = None
     if video:
         from tossingbot.video import VideoRecorder
@@ -189,6 +203,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     extra = {"settings": asdict(settings), "width": model.config.width, "precision": learner.precision,
              "model_config": asdict(model.config),
              "parameters": parameter_count(model)}
+    if pretraining is not None or (ck is not None and "physics_pretraining" in ck):
+        extra["physics_pretraining"] = pretraining if pretraining is not None else ck["physics_pretraining"]
     try:
         records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every,
                            progress=None if quiet else _progress(steps, time.perf_counter()), run_extra=extra)
@@ -199,6 +215,31 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         io.close()
     write_plots(out_dir)
     return records
+
+
+def pretrain_pop(learner: Learner, io, cell, settings: RunSettings, quiet: bool = False) -> dict:
+    """Regression-PoP's pre-training (tossingbot.physics_pretraining) on ``settings.pop_scenes`` bin fills of
+    the cell's side camera; the bin is refilled between them, so the run starts on a fresh fill."""
+    spec = HeightmapSpec.from_workspace(cell.workspace)
+    heightmaps = []
+    for k in range(settings.pop_scenes):
+        if k:
+            io.reset_if_empty(force=True)
+        heightmaps.append(capture_heightmap(io, spec))
+
+    def show(k: int, n: int, loss: float) -> None:
+        if not quiet and (k % 10 == 0 or k == n):
+            print(f"\rRegression-PoP pre-training on v_hat: {k}/{n} loss {loss:.4f}", end="", file=sys.stderr)
+            if k == n:
+                print(file=sys.stderr)
+
+    cfg = PhysicsPretraining(updates=settings.pop_updates, seed=settings.seed)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(settings.infer_threads)  # the robot waits: every core trains
+    try:
+        return pretrain_on_physics(learner, heightmaps, cell, cfg, progress=show)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _truncate_log(path: Path, start: int) -> None:

@@ -121,6 +121,26 @@ class Learner:
             lt_val = float(lt.detach())
         return total, float(lg.detach()), lt_val
 
+    def throw_regression_step(self, color: np.ndarray, height: np.ndarray, rotation: int, conditions: np.ndarray,
+                              rows: np.ndarray, cols: np.ndarray, targets: np.ndarray) -> float:
+        """One optimiser step regressing the throwing head on one heightmap and rotation (Regression-PoP's
+        pre-training): ``conditions`` (B,) are the conditioning scalars (d, m), ``targets`` (B,) the outputs
+        wanted for them (m/s) at every pixel ``(rows[k], cols[k])`` (K,). Loss: the mean Huber loss over the
+        B x K outputs; the grasping head gets no gradient. Returns the loss."""
+        self.model.train()
+        self.opt.zero_grad(set_to_none=True)
+        b = len(conditions)
+        x = self._input(color, height).unsqueeze(0).expand(b, -1, -1, -1)
+        cond = torch.as_tensor(np.asarray(conditions, dtype=np.float32), device=self.device)
+        with self._autocast():
+            throw = self.model.forward_rotation(x, cond, rotation).throw
+        out = throw.float()[:, torch.as_tensor(rows, device=self.device), torch.as_tensor(cols, device=self.device)]
+        want = torch.as_tensor(np.asarray(targets, dtype=np.float32), device=self.device)[:, None].expand_as(out)
+        loss = F.huber_loss(out, want, delta=self.cfg.huber_delta)
+        loss.backward()
+        self.opt.step()
+        return float(loss.detach())
+
     def train_step(self, s: Sample) -> dict:
         self.model.train()
         self.opt.zero_grad(set_to_none=True)
