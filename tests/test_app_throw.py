@@ -74,6 +74,7 @@ def test_the_ball_is_grasped_thrown_and_tracked_into_the_target_box(step_result)
     assert rec.truth["box"] == rec.target_box  # the simulator's truth: the ball is in the commanded box
     assert rec.landing["box"] == rec.target_box and rec.throw_success
     assert np.linalg.norm(np.subtract(rec.landing["p_hat"][:2], rec.truth["rest_point"][:2])) < 0.05
+    assert rec.truth["object"] == "ball" and np.linalg.norm(rec.truth["grasp_in_object"]) < 0.02  # inside the ball
     assert {"throw", "return", "grasp", "total"} <= set(rec.robot_time)
     np.testing.assert_allclose(q_after, cell.home, atol=0.02)  # the arm is home, out of the side camera's view
 
@@ -153,6 +154,34 @@ def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
         moved[:20, :20] += 0.05  # 400 pixels 5 cm higher: the scene changed, every grasp may be tried again
         assert scene_changed(height, moved, LoopConfig()) and loop.untried_grasps(moved).all()
         assert loop.failed_here == []
+    finally:
+        owner.close()
+        io.close()
+
+
+def test_the_coupled_fingers_centre_an_off_centre_ball():
+    """An RG2's fingers are coupled: a grasp 2 cm beside the ball's centre (along the closing axis) pushes the
+    ball to the middle; both fingers stop at the same opening, the ball centred between the fingertips."""
+    from planning.grasp import plan_grasp
+
+    cell = load_cell()
+    io = cell_with_one_ball(cell, xy=(0.0, -0.5))
+    loop, owner = make_loop(cell, io)
+    try:
+        ball = io.sim.objects_in_workspace()[0]
+        start, _ = io.sim.object_pose(ball)
+        x = start + np.array([0.02, 0.0, 0.0])  # the fingers close along x (theta 0)
+        gp = plan_grasp(loop.arm, cell.limits, np.array(io.robot.getTargetQ()), x, 0.0, dt=cell.dt,
+                        ik_seed=cell.grasp_seed)
+        loop._execute(gp.trajectory, {"gripper_close_command": lambda: io.gripper.close(blocking=False)})
+        io.wait(0.1)
+        assert io.gripper.is_holding()
+        left, right = io.sim.finger_openings()
+        assert left == pytest.approx(right, abs=1e-3) and left + right == pytest.approx(0.04, abs=2e-3)
+        held, _ = io.sim.object_pose(ball)
+        tcp = np.array(io.robot.getActualTCPPose()[:3])
+        assert np.linalg.norm(held - tcp) < 3e-3  # centred on the TCP, lifted with it
+        assert held[0] - start[0] == pytest.approx(0.02, abs=3e-3)  # pushed 2 cm to the middle
     finally:
         owner.close()
         io.close()

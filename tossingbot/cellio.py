@@ -25,6 +25,8 @@ class Truth:
     box: int | None
     rest_point: list[float] | None
     object: str | None
+    grasp_in_object: list[float] | None = None  # the TCP (fingertip midpoint) at the grasp, in the object's own
+    #   frame (m; the frame its shape's parts are given in, drivers/pybullet/objects.py): Fig. 9-10 histograms
 
 
 class SimCellIO:
@@ -46,6 +48,7 @@ class SimCellIO:
         self.side_pose = self.side.extrinsics if side_pose is None else np.asarray(side_pose, dtype=float)
         self.objects, self.n_objects = list(objects), n_objects
         self.held: int | None = None
+        self.grasp_in_object: list[float] | None = None
 
     def now(self) -> float:
         return self.robot.getTimestamp()
@@ -65,6 +68,8 @@ class SimCellIO:
         """Remember which object is in the fingers (truth, for the evaluation log)."""
         held = [b for b in self.sim.objects if self.sim.in_contact_with_gripper(b)]
         self.held = held[0] if held else None
+        self.grasp_in_object = None if self.held is None else self.sim.point_in_object(
+            self.held, self.robot.getActualTCPPose()[:3]).tolist()
 
     def settle(self) -> None:
         """Let thrown objects come to rest (simulated time passes; the arm holds)."""
@@ -81,7 +86,7 @@ class SimCellIO:
         pos, _ = self.sim.object_pose(self.held)
         top = float(self.cell.boxes.targets[0][2])
         box = self.sim.box_of(pos) if pos[2] < top else None
-        return Truth(box, pos.tolist(), self.sim.objects[self.held])
+        return Truth(box, pos.tolist(), self.sim.objects[self.held], self.grasp_in_object)
 
     def close(self) -> None:
         self.sim.close()

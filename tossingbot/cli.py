@@ -257,6 +257,17 @@ def cmd_bench_mpph(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_grasp_histograms(args: argparse.Namespace) -> int:
+    from tossingbot.grasp_histograms import plot_grasp_histograms
+    from tossingbot.run import read_log
+
+    counts = plot_grasp_histograms(read_log(Path(args.run)), args.out, title=args.title)
+    print(f"wrote {args.out}: " + "; ".join(f"{k}: " + ", ".join(f"{n} {c}" for c, n in v.items())
+                                              for k, v in counts.items()))
+    _write_json(args.json, counts)
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from tossingbot.plots import plot_compare
     from tossingbot.run import read_log
@@ -410,6 +421,15 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--title", default="")
     pl.add_argument("--out", required=True, help="PNG file")
     pl.set_defaults(func=cmd_plot)
+
+    gh = sub.add_parser("grasp-histograms", help="Fig. 9-10: where on each object the grasps of a run closed",
+                        description="2-D histograms of the grasps of a simulated run in each object's frame: all "
+                                    "successful grasps, those that led to successful throws, and to failed ones.")
+    gh.add_argument("run", help="run directory (with steps.jsonl)")
+    gh.add_argument("--out", required=True, help="PNG file")
+    gh.add_argument("--title", default="")
+    gh.add_argument("--json", metavar="PATH", help="write the counts per object here")
+    gh.set_defaults(func=cmd_grasp_histograms)
 
     x = sub.add_parser("export-weights", help="strip a run's checkpoint to the weights that ship (no optimiser state)",
                        description="Keep the weights, model config, steps and settings of a run's checkpoint.pt; "

@@ -164,6 +164,14 @@ class SimCell:
         """3x3 rotation of the object frame in the base frame (its x axis is the long axis of the seen objects)."""
         return np.array(p.getMatrixFromQuaternion(self.object_pose(body)[1])).reshape(3, 3)
 
+    def point_in_object(self, body: int, point) -> np.ndarray:
+        """A base-frame point (m) in the object's own frame: the frame its shape's parts are given in
+        (``objects.SHAPES``; the body frame sits at the centre of mass, offset from it by ``center_of_mass``)."""
+        pos, _ = self.object_pose(body)
+        local = self.object_rotation(body).T @ (np.asarray(point, dtype=float) - pos)
+        name = self.objects[body]
+        return local + (SHAPES[name].center_of_mass if name in SHAPES else 0.0)
+
     def object_velocity(self, body: int) -> np.ndarray:
         return np.array(p.getBaseVelocity(body, physicsClientId=self.client)[0])
 
@@ -175,6 +183,11 @@ class SimCell:
     def box_of(self, point) -> int | None:
         """Simulator truth: the box whose footprint contains ``point`` (x, y), else None."""
         return box_index_at(self.spec.boxes, point)
+
+    def finger_openings(self) -> tuple[float, float]:
+        """Each finger's distance from the TCP's closing line (m): (left, right); equal for coupled fingers."""
+        joints = [self.link_index["finger_left"], self.link_index["finger_right"]]
+        return tuple(float(s[0]) for s in p.getJointStates(self.body, joints, physicsClientId=self.client))
 
     def in_contact_with_gripper(self, body: int) -> bool:
         fingers = (self.link_index["finger_left"], self.link_index["finger_right"])

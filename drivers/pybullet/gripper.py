@@ -2,8 +2,10 @@
 
 A command takes effect ``command_delay`` seconds after it is issued (the tool-IO and controller delay of
 a real RG2), then the fingers move at ``finger_speed`` until they reach their target or stop on an
-object (the motor force is limited to ``force``). The object is held by friction only and leaves the
-fingers on its own when they open.
+object (the motor force is limited to ``force``). The two fingers are coupled, as an RG2's linkage (and a
+Robotiq's) couples them: a gear constraint keeps their openings equal, so the finger that touches an
+object first pushes it towards the middle until both hold it, centred between the fingertips. The object
+is held by friction only and leaves the fingers on its own when they open.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from drivers.pybullet.spec import GripperSpec
 
 HOLD_MIN_WIDTH = 0.002  # m: closed with the fingers at least this far apart = holding something
 SETTLE_SPEED = 1e-3  # m/s: fingers slower than this have stopped
+COUPLING_FORCE = 1000.0  # N: the gear constraint between the fingers (far above the motors' force: rigid)
 CLOSE_TIMEOUT = 2.0  # s
 
 
@@ -28,6 +31,10 @@ class SimGripper:
         self._target = spec.max_opening / 2
         self._closed = False
         robot.add_pre_period_hook(self._update)
+        # both prismatic joints open along their own +axis (mirrored): a gear ratio of -1 keeps them equal
+        coupling = p.createConstraint(body, fingers[0], body, fingers[1], p.JOINT_GEAR, [0, 1, 0], [0, 0, 0],
+                                      [0, 0, 0], physicsClientId=client)
+        p.changeConstraint(coupling, gearRatio=-1.0, maxForce=COUPLING_FORCE, physicsClientId=client)
         self._drive(self._target)
 
     @property
