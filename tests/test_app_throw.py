@@ -41,13 +41,13 @@ def cell_with_one_ball(cell, xy=(0.05, -0.5)) -> SimCellIO:
     return io
 
 
-def make_loop(cell, io, **cfg):
+def make_loop(cell, io, method="residual", **cfg):
     model = build_model("cpu", width=0.0625, seed=0)
     learner = Learner(model, lambda c, h: np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32),
                       TrainerConfig())
     owner = SteeredOwner(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
     loop = PickAndThrow(io, cell, owner, LandingTracker.from_cell(cell, io.overhead),
-                        LoopConfig(method="physics", exploration=NO_EXPLORATION, **cfg), seed=0,
+                        LoopConfig(method=method, exploration=NO_EXPLORATION, **cfg), seed=0,
                         theta_of_rotation=lambda r: rotation_angle(r, 16))
     return loop, owner
 
@@ -70,7 +70,8 @@ def step_result():
 def test_the_ball_is_grasped_thrown_and_tracked_into_the_target_box(step_result):
     cell, rec, _, q_after = step_result
     assert rec.error is None and rec.grasp_success
-    assert rec.throw["speed_xy"] == pytest.approx(rec.throw["physics_speed_xy"])  # Physics-only, no exploration
+    # a fresh Residual-physics model (zero residual, no exploration) throws exactly v_hat
+    assert rec.throw["speed_xy"] == pytest.approx(rec.throw["physics_speed_xy"])
     assert rec.truth["box"] == rec.target_box  # the simulator's truth: the ball is in the commanded box
     assert rec.landing["box"] == rec.target_box and rec.throw_success
     assert np.linalg.norm(np.subtract(rec.landing["p_hat"][:2], rec.truth["rest_point"][:2])) < 0.05
@@ -82,7 +83,7 @@ def test_the_ball_is_grasped_thrown_and_tracked_into_the_target_box(step_result)
 def test_the_stored_sample_carries_both_labels(step_result):
     _, _, sample, _ = step_result
     assert sample.grasp_label == 1  # supervised by the throw's success
-    assert sample.throw_label is not None and abs(sample.throw_label) < 0.3  # m/s: physics lands close
+    assert sample.throw_label is not None and abs(sample.throw_label) < 0.3  # m/s residual: physics lands close
 
 
 def test_the_bin_is_reset_after_a_run_of_failed_grasps():

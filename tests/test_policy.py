@@ -65,11 +65,14 @@ def test_random_throw_speeds_are_positive_and_feasible():
     rng = np.random.default_rng(1)
     vs = [throw_speed("residual", 2.0, 0.0, 1.0, rng, 2.5) for _ in range(100)]
     assert all(e and 0.5 <= v <= 2.5 for v, e in vs)
+    # Physics-only has no throw to learn: even at epsilon 1 it throws v_hat
+    assert all(throw_speed("physics", 2.0, 0.7, 1.0, rng, 2.5) == (2.0, False) for _ in range(20))
 
 
 def test_labels():
     assert throw_label("residual", 2.2, 2.0) == pytest.approx(0.2)
     assert throw_label("regression", 2.2, 2.0) == pytest.approx(2.2)
+    assert throw_label("physics", 2.2, 2.0) is None  # Physics-only trains no throw loss
     assert conditions_on_distance("regression-pop") and not conditions_on_distance("residual")
     with pytest.raises(ValueError, match="unknown method"):
         throw_label("magic", 1.0, 1.0)

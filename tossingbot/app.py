@@ -327,6 +327,8 @@ class PickAndThrow:
         except PlanningError:
             return condition, None
         label = throw_label(cfg.method, v_xy, v_hat_landing)
+        if label is None:  # Physics-only learns no throw
+            return condition, None
         d_landing = float(np.linalg.norm(np.asarray(landing.p_hat)[:2] - r_pos[:2]))
         return (d_landing if conditions_on_distance(cfg.method) else v_hat_landing), label
 

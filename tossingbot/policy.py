@@ -5,7 +5,8 @@ speeds |v_xy| (m/s), the quantity the throwing module predicts.
 
 - ``residual`` (Residual-physics, ours): |v_xy| = v_hat + delta, delta from the throwing head, which is
   conditioned on v_hat.
-- ``physics`` (Physics-only): |v_xy| = v_hat; the grasping head is still learned.
+- ``physics`` (Physics-only): |v_xy| = v_hat, never explored; the grasping head is still learned (its
+  throwing head is not trained).
 - ``regression``: |v_xy| = the throwing head's output, conditioned on the xy distance d instead of v_hat.
 - ``regression-pop``: Regression whose throwing head was first pre-trained to output v_hat (physics), by
   ``tossingbot.physics_pretraining`` before a fresh run's first step; online it acts and learns as ``regression``.
@@ -82,24 +83,31 @@ def choose_grasp(grasp_prob: np.ndarray, epsilon: float, rng: np.random.Generato
 
 def throw_speed(method: str, v_hat: float, throw_out: float, epsilon: float, rng: np.random.Generator,
                 v_max: float) -> tuple[float, bool]:
-    """(|v_xy| in m/s, explored). Exploration draws a random positive speed in (0.2 v_max, v_max]."""
-    check_method(method)
+    """(|v_xy| in m/s, explored). Exploration draws a random positive speed in (0.2 v_max, v_max].
+
+    Physics-only never explores its throws: it has no throw to learn (a random throw would only waste a
+    good grasp), so it always throws v_hat.
+    """
+    if check_method(method) == "physics":
+        return float(np.clip(v_hat, 1e-3, v_max)), False
     if rng.random() < epsilon:
         return float(rng.uniform(0.2 * v_max, v_max)), True
-    if method == "physics":
-        v = v_hat
-    elif method == "residual":
+    if method == "residual":
         v = v_hat + throw_out
     else:
         v = throw_out
     return float(np.clip(v, 1e-3, v_max)), False
 
 
-def throw_label(method: str, executed_speed: float, v_hat_at_landing: float) -> float:
+def throw_label(method: str, executed_speed: float, v_hat_at_landing: float) -> float | None:
     """Ground-truth throw label for a throw with |v_xy| = ``executed_speed`` that landed where physics
-    says |v_xy| = ``v_hat_at_landing`` lands: the residual delta_bar (residual methods) or the speed itself
-    (regression methods, conditioned on the distance of the landing point)."""
-    if check_method(method) in ("residual", "physics"):
+    says |v_xy| = ``v_hat_at_landing`` lands: the residual delta_bar (Residual-physics) or the speed itself
+    (regression methods, conditioned on the distance of the landing point). None for Physics-only, whose
+    throwing head is unused: it trains no throw loss, so its replay priorities are its grasp losses alone."""
+    method = check_method(method)
+    if method == "physics":
+        return None
+    if method == "residual":
         return float(executed_speed - v_hat_at_landing)
     return float(executed_speed)
 
