@@ -19,6 +19,7 @@ from drivers.pybullet.spec import GripperSpec
 HOLD_MIN_WIDTH = 0.002  # m: closed with the fingers at least this far apart = holding something
 SETTLE_SPEED = 1e-3  # m/s: fingers slower than this have stopped
 COUPLING_FORCE = 1000.0  # N: the gear constraint between the fingers (far above the motors' force: rigid)
+COUPLING_ERP = 0.2  # per step: how much of a position error between the fingers the constraint corrects
 CLOSE_TIMEOUT = 2.0  # s
 
 
@@ -31,10 +32,14 @@ class SimGripper:
         self._target = spec.max_opening / 2
         self._closed = False
         robot.add_pre_period_hook(self._update)
-        # both prismatic joints open along their own +axis (mirrored): a gear ratio of -1 keeps them equal
+        # both prismatic joints open along their own +axis (mirrored): a gear ratio of -1 keeps them equal. A gear
+        # constraint alone couples velocities only; the openings then drift apart (under the throw's accelerations,
+        # or when one finger meets a joint limit first) and stay apart, e.g. "closed" at 3 mm on nothing. The
+        # position target (equal openings) with an ERP corrects that drift.
         coupling = p.createConstraint(body, fingers[0], body, fingers[1], p.JOINT_GEAR, [0, 1, 0], [0, 0, 0],
                                       [0, 0, 0], physicsClientId=client)
-        p.changeConstraint(coupling, gearRatio=-1.0, maxForce=COUPLING_FORCE, physicsClientId=client)
+        p.changeConstraint(coupling, gearRatio=-1.0, maxForce=COUPLING_FORCE, relativePositionTarget=0.0,
+                           erp=COUPLING_ERP, physicsClientId=client)
         self._drive(self._target)
 
     @property

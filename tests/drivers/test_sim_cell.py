@@ -131,6 +131,18 @@ def test_gripper_closes_on_a_cube_and_on_nothing(sim):
     assert 0 < sim.gripper.actuation_latency < 0.2
 
 
+def test_the_coupled_fingers_do_not_drift_apart(sim):
+    """The fingers' coupling holds their openings equal, not only their speeds: pushed 2.5 cm apart, they close
+    together to nothing (not "holding" at a leftover offset) and open together."""
+    import pybullet as p
+
+    p.resetJointState(sim.body, sim.link_index["finger_left"], 0.03, physicsClientId=sim.client)
+    sim.gripper.close()
+    assert max(sim.finger_openings()) < 1e-3 and not sim.gripper.is_holding()
+    sim.gripper.open()
+    assert sim.finger_openings() == pytest.approx((0.055, 0.055), abs=1e-3)
+
+
 def test_tool_output_0_drives_the_gripper_like_an_rg2(sim):
     sim.robot.setToolDigitalOut(0, True)
     sim.robot.wait(0.6)
