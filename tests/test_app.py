@@ -88,10 +88,10 @@ def test_a_fresh_regression_pop_run_pretrains_on_physics_once(tmp_path):
     import torch
 
     out = tmp_path / "run"
-    args = ["run", "--method", "regression-pop", "--pop-updates", "3", "--out", str(out), *FAST]
+    args = ["run", "--method", "regression-pop", "--pop-updates", "3", "--pop-scenes", "2", "--out", str(out), *FAST]
     assert main([*args, "--steps", "1"]) == 0
     summary = json.loads((out / "pretraining.json").read_text())
-    assert summary["config"]["updates"] == 3 and summary["heightmaps"] == 4  # four bin fills
+    assert summary["config"]["updates"] == 3 and summary["heightmaps"] == 2  # two bin fills
     ck = torch.load(out / "checkpoint.pt", weights_only=False)
     assert ck["physics_pretraining"] == summary and ck["train_steps"] >= 0
     (out / "pretraining.json").unlink()

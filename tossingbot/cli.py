@@ -183,7 +183,7 @@ def _settings_from(args: argparse.Namespace):
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
                                           "updates_per_step", "threads", "infer_threads", "precision", "calibration",
-                                          "pop_updates")
+                                          "pop_updates", "pop_scenes")
           if getattr(args, k, None) is not None}
     return RunSettings(**kw)
 
@@ -357,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--pop-updates", dest="pop_updates", type=int,
                    help="Regression-PoP: pre-training updates of the throwing head on the physics v_hat before "
                         "step 0 (default 500; only for a fresh --method regression-pop run)")
+    r.add_argument("--pop-scenes", dest="pop_scenes", type=int,
+                   help="Regression-PoP: bin fills the pre-training sees (default 4; the bin is reset between "
+                        "them: on a real cell, 1 pre-trains on the bin as it is)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("eval", help="test mode (no exploration, no training): grasp and throw success per object",

@@ -126,7 +126,7 @@ class Learner:
         """One optimiser step regressing the throwing head on one heightmap and rotation (Regression-PoP's
         pre-training): ``conditions`` (B,) are the conditioning scalars (d, m), ``targets`` (B,) the outputs
         wanted for them (m/s) at every pixel ``(rows[k], cols[k])`` (K,). Loss: the mean Huber loss over the
-        B x K outputs; the grasping head gets no gradient. Returns the loss."""
+        B x K outputs; the grasping head gets no gradient (the shared perception module does). Returns the loss."""
         self.model.train()
         self.opt.zero_grad(set_to_none=True)
         b = len(conditions)
