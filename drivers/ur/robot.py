@@ -50,7 +50,9 @@ class URRobotConfig:
     host: the controller's address. frequency: RTDE rate (Hz); -1 = the controller's own (500 on
     e-Series, 125 on CB3). lookahead_time (s) and gain: servoJ defaults. max_*: caps checked before
     sending (at most ur_rtde's own). upper_range_registers: let the control script use registers 24-47
-    (leaves 0-23 to another RTDE client). connect_timeout / recovery_timeout: s.
+    (leaves 0-23 to another RTDE client). connect_timeout / recovery_timeout: s. clear_settle: s to wait
+    after clearing the command register before re-uploading the control script (the clear travels on the
+    RTDE socket, the script on another: the controller must apply the first before it starts the second).
     """
 
     host: str
@@ -64,6 +66,7 @@ class URRobotConfig:
     upper_range_registers: bool = False
     connect_timeout: float = 10.0
     recovery_timeout: float = 15.0
+    clear_settle: float = 0.05
     verbose: bool = False
 
     def __post_init__(self) -> None:
@@ -89,6 +92,8 @@ class URRobotConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"URRobotConfig.{name} must be > 0 s, got {v}")
+        if not (math.isfinite(self.clear_settle) and 0 <= self.clear_settle <= 1.0):
+            raise ValueError(f"URRobotConfig.clear_settle must be in [0, 1] s, got {self.clear_settle}")
 
 
 def _vector(name: str, values, n: int = 6) -> list[float]:
@@ -375,8 +380,10 @@ class URRobot:
         if not self._c.isProgramRunning():
             # Clear the command register first, or the new script would run the last command left in it
             # (e.g. the servoJ target that tripped the stop). ur_rtde writes "no command" whenever it refuses
-            # a command because its script is not running.
+            # a command because its script is not running. That write goes over RTDE and the upload over the
+            # script port: without a pause the new script can start before the controller has the clear.
             self._c.speedStop(10.0)
+            time.sleep(self.config.clear_settle)
         if not self._c.reuploadScript():
             raise NotConnected(f"reuploadScript: could not send the control script to {self.config.host}")
         t_end = time.monotonic() + self.config.recovery_timeout

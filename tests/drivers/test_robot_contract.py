@@ -282,7 +282,8 @@ def test_urrobot_config_names_the_bad_value_and_its_limit():
     URRobotConfig(host="192.168.1.10")
     for kwargs, text in (({"host": ""}, "host"), ({"lookahead_time": 0.5}, r"\[0.03, 0.2\]"),
                          ({"gain": 50}, r"\[100, 2000\]"), ({"frequency": 1000}, "500"),
-                         ({"max_joint_speed": 4.0}, "3.14"), ({"max_joint_acceleration": 0}, "40")):
+                         ({"max_joint_speed": 4.0}, "3.14"), ({"max_joint_acceleration": 0}, "40"),
+                         ({"clear_settle": float("nan")}, r"clear_settle.*\[0, 1\] s")):
         with pytest.raises(ValueError, match=text):
             URRobotConfig(**{"host": "192.168.1.10", **kwargs})
 
