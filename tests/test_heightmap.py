@@ -186,9 +186,9 @@ def test_heightmap_is_vectorised_fast(spec):
     heightmap_from_rgbd(color, depth, K_TEST, T, spec)
     times = []
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: other jobs on the machine do not count
         heightmap_from_rgbd(color, depth, K_TEST, T, spec)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     assert np.median(times) < 0.1  # ~10 ms here; a loop over pixels would take seconds
 
 

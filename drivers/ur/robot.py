@@ -40,7 +40,7 @@ UR_TOOL_ACCELERATION_MAX = 150.0  # m/s^2
 UR_SERVO_LOOKAHEAD_TIME = (0.03, 0.2)  # s
 UR_SERVO_GAIN = (100.0, 2000.0)
 CB3_STEP_TIME, E_SERIES_STEP_TIME = 0.008, 0.002  # s
-FAILURE_LOOKUP_TIME = 0.05  # s to wait for the receive interface to show why a command failed
+FAILURE_LOOKUP_TIME = 0.3  # s to wait for the receive interface (another socket) to show why a command failed
 
 
 @dataclass(frozen=True)

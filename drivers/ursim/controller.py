@@ -213,7 +213,13 @@ class Controller:
         if is_control_script(script.text):
             # register writes the client sent before the upload take effect first (a real controller applies
             # RTDE inputs within a cycle, long before it has parsed an upload): the new script must not start
-            # on a command from before it, still waiting in the jitter buffer
+            # on a command from before it, still waiting in the jitter buffer or in an RTDE socket
+            with self._publishers_lock:
+                publishers = list(self._publishers)
+            for p in publishers:
+                pump = getattr(p, "pump", None)
+                if pump is not None:
+                    pump()
             self._flush_packages()
             self.program = ControlScript(self.robot, self.regs, self.period, register_offset(script.text),
                                          self.note)

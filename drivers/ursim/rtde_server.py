@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import select
 import socket
 import struct
 import threading
@@ -45,8 +46,11 @@ class RTDESession:
         self.inputs: dict[int, P.Recipe] = {}
         self.started = False
         self._send_lock = threading.Lock()
+        self._recv_lock = threading.Lock()  # held while reading and handling; see pump()
+        self._buf = bytearray()
         self._backlog = bytearray()
         self._closed = False
+        self._eof = False
 
     # --- sending -----------------------------------------------------------------------------------
     def _reply(self, data: bytes) -> None:
@@ -100,25 +104,57 @@ class RTDESession:
     # --- receiving ---------------------------------------------------------------------------------
     def serve(self) -> None:
         """Handle the client until it disconnects (own thread)."""
-        buf = bytearray()
         self.controller.add_publisher(self)
         try:
-            while not self._closed:
+            while not (self._closed or self._eof):
                 try:
-                    data = self.sock.recv(65536)
-                except OSError:
+                    readable, _, _ = select.select([self.sock], [], [], 0.5)
+                except (OSError, ValueError):
                     break
-                if not data:
-                    break
-                self._quickack()
-                buf += data
-                for ptype, payload in P.split_packets(buf):
-                    self._handle(ptype, payload)
+                if readable:
+                    with self._recv_lock:
+                        self._drain()
         except P.ProtocolError as e:
             log.warning("RTDE client %s: %s; closing", self.peer, e)
         finally:
             self.controller.remove_publisher(self)
             self.close()
+
+    def pump(self) -> None:
+        """Handle now whatever the client has already sent (control loop thread, before it starts a program).
+
+        A client sends its last register writes over RTDE, then a script over the script port; on a real
+        controller the writes take effect within a cycle, long before the script is parsed. Here two threads
+        read the two sockets, so the script's can win: pumping first keeps the client's order."""
+        if self._closed:
+            return
+        with self._recv_lock:
+            try:
+                self._drain()
+            except P.ProtocolError as e:
+                log.warning("RTDE client %s: %s; closing", self.peer, e)
+                self._closed = True
+                with contextlib.suppress(OSError):
+                    self.sock.shutdown(socket.SHUT_RDWR)
+
+    def _drain(self) -> None:
+        """Read everything the socket holds without blocking and handle the complete packets (under
+        ``_recv_lock``)."""
+        while not self._closed:
+            try:
+                data = self.sock.recv(65536, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self._eof = True
+                break
+            if not data:
+                self._eof = True
+                break
+            self._quickack()
+            self._buf += data
+            for ptype, payload in P.split_packets(self._buf):
+                self._handle(ptype, payload)
 
     def _quickack(self) -> None:
         """ACK at once (Linux re-enables delayed ACKs after each read). ur_rtde's clients leave Nagle's

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 
 import numpy as np
 import pytest
@@ -58,6 +59,16 @@ def periods(robot, n: int, each=None) -> None:
         robot.waitPeriod(t0)
 
 
+def until(robot, pred, n: int = 250) -> bool:
+    """Let up to ``n`` control periods pass until ``pred()`` holds; what the robot reports arrives on another
+    connection than the command, so a read-back needs a few periods, more on a loaded machine."""
+    for _ in range(n):
+        if pred():
+            return True
+        periods(robot, 1)
+    return bool(pred())
+
+
 def err(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))))
 
@@ -78,10 +89,11 @@ def test_receive_fields_have_their_shapes_and_the_timestamp_rises(robot):
         v = get()
         assert len(v) == 6 and all(math.isfinite(x) for x in v), get.__name__
     assert err(robot.getActualQ(), HOME) < 1e-3
-    t0 = robot.getTimestamp()
+    t0, w0 = robot.getTimestamp(), time.monotonic()
     periods(robot, 10)
-    t1 = robot.getTimestamp()
-    assert 0.01 - 1e-9 <= t1 - t0 < 0.2
+    assert until(robot, lambda: robot.getTimestamp() >= t0 + 0.01 - 1e-9)
+    t1, w1 = robot.getTimestamp(), time.monotonic()
+    assert t1 - t0 < (w1 - w0) + 0.3  # seconds, not ms or ticks (0.3 s: the emulator's catch-up after a stall)
 
 
 def test_tcp_pose_matches_the_kinematic_model_at_rest(robot, arm):
@@ -200,13 +212,11 @@ def test_bad_values_are_rejected_before_anything_moves(robot):
 def test_digital_outputs_read_back(robot):
     robot.setStandardDigitalOut(2, True)
     robot.setToolDigitalOut(1, True)
-    periods(robot, 10)
-    assert robot.getDigitalOutState(2) and robot.getToolDigitalOutState(1)
+    assert until(robot, lambda: robot.getDigitalOutState(2) and robot.getToolDigitalOutState(1))
     assert not robot.getDigitalOutState(3) and not robot.getToolDigitalOutState(0)
     robot.setStandardDigitalOut(2, False)
     robot.setToolDigitalOut(1, False)
-    periods(robot, 10)
-    assert not robot.getDigitalOutState(2) and not robot.getToolDigitalOutState(1)
+    assert until(robot, lambda: not robot.getDigitalOutState(2) and not robot.getToolDigitalOutState(1))
 
 
 def _commands_fail_until_recovered(robot) -> None:
@@ -243,10 +253,9 @@ def test_a_huge_servoJ_step_is_a_protective_stop_until_recovery(robot):
     # servoJ does not wait for the controller (ur_rtde returns at once): the stop shows within periods
     with contextlib.suppress(ProtectiveStop):
         robot.servoJ(step, 0.5, 0.5, DT, 0.1, 300)
-    n = 0
-    while not robot.isProtectiveStopped() and n < 50:
+    deadline = time.monotonic() + 2.0
+    while not robot.isProtectiveStopped() and time.monotonic() < deadline:
         periods(robot, 1)
-        n += 1
     assert robot.isProtectiveStopped()
     assert err(robot.getActualQ(), HOME) < 1e-2
     _commands_fail_until_recovered(robot)

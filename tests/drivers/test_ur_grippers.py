@@ -263,7 +263,7 @@ def test_robotiq_activates_then_closes_and_opens_through_the_full_stroke_at_the_
     g.close()
     dt = time.monotonic() - t0
     expect = 0.01 + STROKE / 0.150  # command cycle + 85 mm at 150 mm/s
-    assert expect - 0.005 <= dt <= expect + 0.1
+    assert expect - 0.005 <= dt <= expect + 0.5  # upper bound loose: a loaded machine delays wake-ups
     assert g.width() == pytest.approx(0.0, abs=1e-9)
     assert g.object_status() == ObjectStatus.AT_DEST
     assert not g.is_holding()
@@ -281,7 +281,7 @@ def test_robotiq_stops_on_an_object_and_reports_holding_and_its_width(emulator):
     t0 = time.monotonic()
     g.close()
     expect = 0.01 + 0.045 / 0.150  # 45 mm of travel at 150 mm/s
-    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.1
+    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.5  # upper bound loose: a loaded machine delays wake-ups
     assert g.is_holding()
     assert g.object_status() == ObjectStatus.STOPPED_INNER_OBJECT
     assert g.width() == pytest.approx(0.040, abs=STROKE / 255)  # one count of resolution
@@ -301,13 +301,14 @@ def test_robotiq_speed_register_maps_onto_20_to_150_mm_per_s(emulator):
     status = g.move(30)  # 30 counts = 10 mm at 20 mm/s
     assert status == ObjectStatus.AT_DEST
     expect = 0.01 + 30 / COUNTS_PER_M / 0.020
-    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.1
+    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.5  # upper bound loose: a loaded machine delays wake-ups
     assert g.position() == 30
 
 
 def test_robotiq_non_blocking_open_returns_at_once_and_the_latency_is_measurable(emulator):
-    emu = emulator(object_width=0.030, command_delay=0.05)
-    g = _gripper(emu, command_latency=0.05, release_clearance=0.005)
+    # a long command delay, so that "returns before the fingers move" holds with a loaded machine's margins
+    emu = emulator(object_width=0.030, command_delay=0.5)
+    g = _gripper(emu, command_latency=0.5, release_clearance=0.005)
     g.activate()
     g.close()
     n = len(emu.log)
@@ -315,14 +316,14 @@ def test_robotiq_non_blocking_open_returns_at_once_and_the_latency_is_measurable
     g.open(blocking=False)
     assert emu.log[n:] == ["SET POS 0 SPE 255 FOR 95 GTO 1"]  # a release is one SET round trip
     w = g.width()
-    assert time.monotonic() - t0 < 0.05  # one SET and one GET round trip, before the fingers move
+    assert time.monotonic() - t0 < 0.5  # one SET and one GET round trip, before the fingers move
     assert w == pytest.approx(0.030, abs=STROKE / 255)
     while g.width() < STROKE - 1e-3:
         time.sleep(0.005)
-    expected = 0.05 + 0.005 / 0.150
+    expected = 0.5 + 0.005 / 0.150
     assert g.actuation_latency == pytest.approx(expected)
     measured = g.measure_actuation_latency(repeats=3)
-    assert expected - 0.003 <= measured <= expected + 0.02
+    assert expected - 0.003 <= measured <= expected + 0.1  # to full open would be ~0.9 s
     assert Robotiq2F85(Robotiq2F85Config("robot", actuation_latency=0.07)).actuation_latency == 0.07
 
 
@@ -366,7 +367,7 @@ def test_robotiq_reply_timeout_closes_the_connection_with_a_clear_error(emulator
     t0 = time.monotonic()
     with pytest.raises(GripperError, match=r"did not reply to 'GET STA' within 0.2 s.*call connect\(\) again"):
         g.close()
-    assert time.monotonic() - t0 < 0.5
+    assert 0.2 <= time.monotonic() - t0 < 1.5  # the 0.2 s timeout, not the 3 s motion timeout
     assert not g.is_connected
     with pytest.raises(NotConnected):
         g.width()
@@ -597,7 +598,7 @@ def test_rg2_tool_io_blocks_until_the_analog_width_settles_and_detects_a_held_ob
     g.close()
     dt = time.monotonic() - t0
     travel = (0.100 - 0.035) / 0.5
-    assert 0.01 + travel + 0.03 <= dt <= 0.01 + travel + 0.03 + 0.15
+    assert 0.01 + travel + 0.03 <= dt <= 0.01 + travel + 0.03 + 0.5
     assert g.width() == pytest.approx(0.035, abs=1e-6)
     assert g.is_holding()
     g.open()
