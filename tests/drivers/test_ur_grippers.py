@@ -263,7 +263,7 @@ def test_robotiq_activates_then_closes_and_opens_through_the_full_stroke_at_the_
     g.close()
     dt = time.monotonic() - t0
     expect = 0.01 + STROKE / 0.150  # command cycle + 85 mm at 150 mm/s
-    assert expect - 0.005 <= dt <= expect + 0.5  # upper bound loose: a loaded machine delays wake-ups
+    assert expect - 0.005 <= dt <= expect + 0.5  # loose: a loaded machine wakes late
     assert g.width() == pytest.approx(0.0, abs=1e-9)
     assert g.object_status() == ObjectStatus.AT_DEST
     assert not g.is_holding()
@@ -281,7 +281,7 @@ def test_robotiq_stops_on_an_object_and_reports_holding_and_its_width(emulator):
     t0 = time.monotonic()
     g.close()
     expect = 0.01 + 0.045 / 0.150  # 45 mm of travel at 150 mm/s
-    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.5  # upper bound loose: a loaded machine delays wake-ups
+    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.5  # loose: a loaded machine wakes late
     assert g.is_holding()
     assert g.object_status() == ObjectStatus.STOPPED_INNER_OBJECT
     assert g.width() == pytest.approx(0.040, abs=STROKE / 255)  # one count of resolution
@@ -301,7 +301,7 @@ def test_robotiq_speed_register_maps_onto_20_to_150_mm_per_s(emulator):
     status = g.move(30)  # 30 counts = 10 mm at 20 mm/s
     assert status == ObjectStatus.AT_DEST
     expect = 0.01 + 30 / COUNTS_PER_M / 0.020
-    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.5  # upper bound loose: a loaded machine delays wake-ups
+    assert expect - 0.005 <= time.monotonic() - t0 <= expect + 0.5  # loose: a loaded machine wakes late
     assert g.position() == 30
 
 
