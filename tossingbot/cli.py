@@ -281,6 +281,21 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_progress(args: argparse.Namespace) -> int:
+    from tossingbot.run import read_log
+    from tossingbot.run_windows import format_progress, progress
+
+    reps = {}
+    for d in args.runs:
+        try:
+            reps[d] = progress(read_log(Path(d)), args.window, args.j)
+        except (FileNotFoundError, ValueError) as e:
+            raise ConfigError(f"{d}: {e}") from e
+        print(format_progress(d, reps[d]))
+    _write_json(args.json, reps)
+    return 0
+
+
 def cmd_export_weights(args: argparse.Namespace) -> int:
     from tossingbot.pretrained import export_weights
 
@@ -424,6 +439,16 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--title", default="")
     pl.add_argument("--out", required=True, help="PNG file")
     pl.set_defaults(func=cmd_plot)
+
+    pr = sub.add_parser("progress", help="a run's greedy grasp and throw success per window of training steps",
+                        description="From each run's steps.jsonl: per window of steps, the success of the grasps and "
+                                    "throws the network chose (exploration left out), and over all steps; and the "
+                                    "paper's Fig. 8 measure at the last step.")
+    pr.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
+    pr.add_argument("--window", type=int, default=200, help="steps per window (default 200)")
+    pr.add_argument("--j", type=int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
+    pr.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    pr.set_defaults(func=cmd_progress)
 
     gh = sub.add_parser("grasp-histograms", help="Fig. 9-10: where on each object the grasps of a run closed",
                         description="2-D histograms of the grasps of a simulated run in each object's frame: all "

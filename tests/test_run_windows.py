@@ -1,0 +1,61 @@
+"""`tossingbot progress`: a run's greedy grasp and throw success per window of steps, from its log."""
+
+import json
+
+import pytest
+
+from tossingbot.cli import main
+from tossingbot.run_windows import progress, windows
+
+
+def record(k: int, grasp: bool, throw: bool, g_explored: bool = False, t_explored: bool = False,
+           error: str | None = None) -> dict:
+    return {"step": k, "method": "residual", "grasp": {"explored": g_explored}, "grasp_success": grasp,
+            "throw": {"explored": t_explored} if grasp else None, "throw_success": throw, "error": error,
+            "learner": {"train_steps": 3 * k}}
+
+
+def log() -> list[dict]:
+    out = []
+    for k in range(10):  # steps 0-9: explored grasps all succeed, greedy ones at 1, 5, 9
+        explored = k % 2 == 0
+        grasp = explored or k % 4 == 1
+        out.append(record(k, grasp, grasp and k % 3 == 0, g_explored=explored))
+    for k in range(10, 15):  # steps 10-14: greedy, one protective stop, one explored throw
+        out.append(record(k, k != 10, k in (11, 12, 13), t_explored=k == 13,
+                          error="protective stop during the grasp" if k == 10 else None))
+    return out
+
+
+def test_windows_leave_exploration_out_of_the_greedy_rates_and_count_errors_as_failures():
+    w0, w1 = windows(log(), window=10)
+    assert (w0.first, w0.last, w0.steps) == (0, 9, 10)
+    assert w0.greedy_grasps == 5 and w0.greedy_grasp_success == pytest.approx(3 / 5)  # 1, 5, 9 of 1, 3, 5, 7, 9
+    assert w0.greedy_throws == 3 and w0.greedy_throw_success == pytest.approx(1 / 3)  # 9 hit; 0 and 6 explored
+    assert w0.grasp_success == pytest.approx(8 / 10) and w0.throw_success == pytest.approx(3 / 10)  # 0, 6, 9
+    assert (w1.first, w1.last, w1.steps, w1.failed) == (10, 14, 5, 1)
+    assert w1.greedy_grasps == 5 and w1.greedy_grasp_success == pytest.approx(4 / 5)  # the stop is a failure
+    assert w1.greedy_throws == 3 and w1.greedy_throw_success == pytest.approx(2 / 3)  # 13 explored: left out
+
+
+def test_an_empty_window_has_no_rate_and_bad_input_is_refused():
+    w = windows([record(0, False, False, g_explored=True)], window=5)[0]
+    assert w.greedy_grasps == 0 and w.greedy_grasp_success is None and w.greedy_throw_success is None
+    with pytest.raises(ValueError, match="window must be >= 1 step, got 0"):
+        windows(log(), window=0)
+    with pytest.raises(ValueError, match="no steps"):
+        progress([])
+
+
+def test_progress_has_the_fig8_measure_and_the_cli_prints_and_writes_it(tmp_path, capsys):
+    rep = progress(log(), window=10, j=10)
+    assert rep["fig8_throw_success"] == pytest.approx(5 / 10)  # hits at 6, 9, 11, 12, 13 among the last 10
+    assert rep["steps"] == 15 and rep["updates"] == 42 and len(rep["windows"]) == 2
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "steps.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log()))
+    assert main(["progress", str(run), "--window", "10", "--j", "10", "--json", str(tmp_path / "p.json")]) == 0
+    out = capsys.readouterr().out
+    assert "15 steps, 42 updates" in out and "0.500" in out and "10-14" in out
+    assert json.loads((tmp_path / "p.json").read_text())[str(run)]["windows"][1]["failed"] == 1
+    assert main(["progress", str(tmp_path / "missing")]) != 0

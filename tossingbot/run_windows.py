@@ -1,0 +1,89 @@
+"""A training run's progress in windows of steps, from its log: how often the policy's own choices (not the
+epsilon-greedy exploration) grasped and threw well, window by window.
+
+The paper's Fig. 8 measure (``tossingbot.plots.paper_success_rate``) mixes exploration into the rate; these
+figures separate it, so that a run's learning shows before exploration has annealed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from tossingbot.plots import paper_success_rate
+
+
+@dataclass(frozen=True)
+class Window:
+    """Steps ``first``..``last`` (inclusive, the log's step numbers) of one run.
+
+    steps: logged steps in the window; failed: steps that logged an error (a protective stop, a grasp that
+    could not be planned, a driver fault); they count as failed attempts, as in ``tossingbot eval``.
+    greedy_grasps: grasps the network chose (not explored); greedy_grasp_success: their success rate.
+    greedy_throws: throws after a successful greedy grasp whose release speed was not explored either;
+    greedy_throw_success: the rate of those landing in the target box (the paper's throwing success: of
+    grasps). grasp_success / throw_success: over every step, exploration included. None where the count is 0.
+    """
+
+    first: int
+    last: int
+    steps: int
+    failed: int
+    greedy_grasps: int
+    greedy_grasp_success: float | None
+    greedy_throws: int
+    greedy_throw_success: float | None
+    grasp_success: float | None
+    throw_success: float | None
+
+
+def _rate(x: list[bool]) -> float | None:
+    return float(np.mean(x)) if x else None
+
+
+def windows(records: list[dict], window: int = 200) -> list[Window]:
+    """Split a run's step records into consecutive windows of ``window`` steps (the last may be shorter)."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1 step, got {window}")
+    out = []
+    for i in range(0, len(records), window):
+        chunk = records[i:i + window]
+        ok = chunk  # every attempt counts, errors included: the policy chose them
+        greedy = [r for r in ok if not (r.get("grasp") or {}).get("explored", False)]
+        throws = [r for r in greedy if r["grasp_success"] and not (r.get("throw") or {}).get("explored", False)]
+        out.append(Window(
+            first=int(chunk[0]["step"]), last=int(chunk[-1]["step"]), steps=len(chunk),
+            failed=sum(bool(r.get("error")) for r in chunk),
+            greedy_grasps=len(greedy), greedy_grasp_success=_rate([bool(r["grasp_success"]) for r in greedy]),
+            greedy_throws=len(throws), greedy_throw_success=_rate([bool(r["throw_success"]) for r in throws]),
+            grasp_success=_rate([bool(r["grasp_success"]) for r in ok]),
+            throw_success=_rate([bool(r["throw_success"]) for r in ok])))
+    return out
+
+
+def progress(records: list[dict], window: int = 200, j: int = 1000) -> dict:
+    """The windows, plus the paper's Fig. 8 measure (throw successes over the last ``j`` attempts / ``j``) at
+    the last step, and the run's method and length. JSON-ready."""
+    if not records:
+        raise ValueError("the run's log has no steps")
+    fig8 = paper_success_rate(np.array([bool(r["throw_success"]) for r in records], dtype=float), j)
+    return {"method": records[0].get("method"), "steps": len(records), "window": window, "fig8_j": j,
+            "fig8_throw_success": float(fig8[-1]),
+            "updates": (records[-1].get("learner") or {}).get("train_steps"),
+            "windows": [asdict(w) for w in windows(records, window)]}
+
+
+def format_progress(name: str, rep: dict) -> str:
+    """A plain-text table of ``progress``'s result."""
+    def pct(x: float | None) -> str:
+        return "   -" if x is None else f"{100 * x:4.0f}"
+
+    lines = [f"{name}: {rep['method']}, {rep['steps']} steps, {rep['updates']} updates; Fig. 8 measure "
+             f"(j = {rep['fig8_j']}) at the last step {rep['fig8_throw_success']:.3f}",
+             "  steps        greedy grasp %   greedy throw % (of grasps)   all grasp %  all throw %  errors"]
+    for w in rep["windows"]:
+        lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {pct(w['greedy_grasp_success'])} (n={w['greedy_grasps']:4d})"
+                     f"   {pct(w['greedy_throw_success'])} (n={w['greedy_throws']:4d})              "
+                     f"{pct(w['grasp_success'])}         {pct(w['throw_success'])}      {w['failed']}")
+    return "\n".join(lines)
