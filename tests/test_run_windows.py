@@ -59,3 +59,14 @@ def test_progress_has_the_fig8_measure_and_the_cli_prints_and_writes_it(tmp_path
     assert "15 steps, 42 updates" in out and "0.500" in out and "10-14" in out
     assert json.loads((tmp_path / "p.json").read_text())[str(run)]["windows"][1]["failed"] == 1
     assert main(["progress", str(tmp_path / "missing")]) != 0
+
+
+def test_a_torn_last_line_of_a_live_run_is_left_out_and_a_torn_middle_line_is_an_error(tmp_path):
+    from tossingbot.run import read_log
+
+    lines = [json.dumps(r) for r in log()]
+    (tmp_path / "steps.jsonl").write_text("\n".join(lines) + "\n" + lines[0][:20])
+    assert len(read_log(tmp_path)) == 15
+    (tmp_path / "steps.jsonl").write_text("\n".join([lines[0], lines[1][:20], *lines[2:]]) + "\n")
+    with pytest.raises(ValueError, match=r"steps.jsonl: line 2 of 15 is not JSON"):
+        read_log(tmp_path)

@@ -258,8 +258,19 @@ def _truncate_log(path: Path, start: int) -> None:
 
 
 def read_log(out_dir: Path) -> list[dict]:
+    """A run's step records (``steps.jsonl``). The last line may be torn (a run being written, or killed):
+    it is left out; a torn line anywhere else is a corrupt log and raises ``ValueError`` naming it."""
     path = Path(out_dir) / "steps.jsonl"
-    return [json.loads(x) for x in path.read_text(encoding="utf-8").splitlines() if x.strip()]
+    lines = [x for x in path.read_text(encoding="utf-8").splitlines() if x.strip()]
+    out = []
+    for n, x in enumerate(lines, 1):
+        try:
+            out.append(json.loads(x))
+        except json.JSONDecodeError as e:
+            if n == len(lines):
+                break
+            raise ValueError(f"{path}: line {n} of {len(lines)} is not JSON ({e.msg})") from e
+    return out
 
 
 def write_plots(out_dir: Path) -> None:
