@@ -140,11 +140,11 @@ class SoftwareD415:
         n = 0
         while not self._stop.is_set():
             t_ms = 1000.0 + n * 1000.0 / FPS
+            self.pushed_ms.append(t_ms)  # before the frames: a reader may see them at once
             d = self._frame(self.depth_z16, 2, self.depth_profile, n, t_ms)
             d.depth_units = DEPTH_UNITS
             self.depth_sensor.on_video_frame(d)
             self.color_sensor.on_video_frame(self._frame(self.color, 3, self.color_profile, n, t_ms))
-            self.pushed_ms.append(t_ms)
             n += 1
             time.sleep(0.004)  # faster than real time; the pipeline keeps the newest
 
