@@ -74,6 +74,8 @@ class RTDESession:
                 continue
             data = out.recipe.pack_data([g(snapshot) for g in out.getters])
             with self._send_lock:
+                if not self.started:  # paused between two recipes: nothing may follow the pause's reply
+                    return
                 try:
                     if self._backlog:
                         n = self.sock.send(bytes(self._backlog), socket.MSG_DONTWAIT)
@@ -196,7 +198,8 @@ class RTDESession:
             self.started = True
             self._reply(P.pack(ptype, b"\x01"))
         elif ptype == P.CONTROL_PACKAGE_PAUSE:
-            self.started = False
+            with self._send_lock:  # no data package is being sent while the flag drops
+                self.started = False
             self._reply(P.pack(ptype, b"\x01"))
         elif ptype == P.TEXT_MESSAGE:
             if self.protocol_version >= 2:
