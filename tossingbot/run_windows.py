@@ -49,16 +49,16 @@ def windows(records: list[dict], window: int = 200) -> list[Window]:
     out = []
     for i in range(0, len(records), window):
         chunk = records[i:i + window]
-        ok = chunk  # every attempt counts, errors included: the policy chose them
-        greedy = [r for r in ok if not (r.get("grasp") or {}).get("explored", False)]
+        # every attempt counts, errors included: the policy chose them
+        greedy = [r for r in chunk if not (r.get("grasp") or {}).get("explored", False)]
         throws = [r for r in greedy if r["grasp_success"] and not (r.get("throw") or {}).get("explored", False)]
         out.append(Window(
             first=int(chunk[0]["step"]), last=int(chunk[-1]["step"]), steps=len(chunk),
             failed=sum(bool(r.get("error")) for r in chunk),
             greedy_grasps=len(greedy), greedy_grasp_success=_rate([bool(r["grasp_success"]) for r in greedy]),
             greedy_throws=len(throws), greedy_throw_success=_rate([bool(r["throw_success"]) for r in throws]),
-            grasp_success=_rate([bool(r["grasp_success"]) for r in ok]),
-            throw_success=_rate([bool(r["throw_success"]) for r in ok])))
+            grasp_success=_rate([bool(r["grasp_success"]) for r in chunk]),
+            throw_success=_rate([bool(r["throw_success"]) for r in chunk])))
     return out
 
 
