@@ -6,6 +6,7 @@ from tossingbot.policy import (
     choose_grasp,
     choose_target,
     conditions_on_distance,
+    label_grasp,
     throw_label,
     throw_speed,
 )
@@ -78,9 +79,45 @@ def test_labels():
         throw_label("magic", 1.0, 1.0)
 
 
+@pytest.mark.parametrize("mode, miss_mode, holding, hit, explored, y", [
+    ("throw", "throw", True, True, False, 1),  # a hit is a good grasp
+    ("throw", "throw", True, False, False, 0),  # the network's own throw missed: the grasp is blamed
+    ("throw", "throw", True, False, True, 0),  # the paper's words: any miss, even at a random speed
+    ("throw", "gripper", True, False, True, 1),  # the variant: a random speed's miss falls back on the fingertips
+    ("throw", "gripper", False, False, True, 0),
+    ("throw", "gripper", True, False, False, 0),  # the variant changes explored throws only
+    ("throw", "gripper", True, True, True, 1),
+    ("gripper", "throw", True, False, False, 1),  # option 1: holding is success
+    ("gripper", "throw", False, False, False, 0),
+])
+def test_grasp_labels(mode, miss_mode, holding, hit, explored, y):
+    assert label_grasp(mode, holding, hit, explored, miss_mode) == y
+
+
+def test_grasp_label_modes_are_checked():
+    with pytest.raises(ValueError, match="'width'"):
+        label_grasp("width", True, True)
+    with pytest.raises(ValueError, match="explored-miss grasp label .* got 'none'"):
+        label_grasp("throw", True, True, explored_miss_mode="none")
+
+
 def test_targets_stow_evenly():
     rng = np.random.default_rng(0)
     counts = [0] * 12
     for _ in range(120):
         counts[choose_target(counts, rng)] += 1
     assert counts == [10] * 12
+
+
+def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
+    from tossingbot.app import LoopConfig
+    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.run import RunSettings
+
+    args = build_parser().parse_args(["run", "--explored-miss-label", "gripper", "--objects", "hammers"])
+    assert _settings_from(args).explored_miss_label == "gripper"
+    assert _settings_from(build_parser().parse_args(["run"])).explored_miss_label == "throw"  # the paper's reading
+    with pytest.raises(ValueError, match="got 'gripper-width'"):
+        RunSettings(explored_miss_label="gripper-width")
+    with pytest.raises(ValueError, match="got 'nope'"):
+        LoopConfig(explored_miss_label="nope")

@@ -36,6 +36,7 @@ from tossingbot.policy import (
     choose_grasp,
     choose_target,
     conditions_on_distance,
+    label_grasp,
     throw_label,
     throw_speed,
 )
@@ -59,6 +60,7 @@ class LoopConfig:
     min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
+    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (policy.grasp_label)
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
     updates_per_step: int = 0  # extra synchronous training steps after each step (0: only the background)
@@ -68,6 +70,9 @@ class LoopConfig:
     #                        not chosen again (a deterministic test policy would repeat the failure)
     scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
     scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
+
+    def __post_init__(self) -> None:
+        label_grasp(self.grasp_label, False, False, explored_miss_mode=self.explored_miss_label)  # names a bad value
 
 
 @dataclass
@@ -252,7 +257,8 @@ class PickAndThrow:
         else:
             io.gripper.open(blocking=False)
             self._go_home(t_phase)  # out of the side camera's heightmap before the next capture
-        y = int(rec.throw_success if cfg.grasp_label == "throw" else holding)
+        y = label_grasp(cfg.grasp_label, holding, rec.throw_success, bool(rec.throw and rec.throw.get("explored")),
+                        cfg.explored_miss_label)
         not_the_grasps_fault |= bool(rec.throw and rec.throw.get("driver_fault"))
         sample = None if not_the_grasps_fault else Sample(
             color=color, height=height, rotation=r, row=i, col=j, condition=float(sample_condition), grasp_label=y,

@@ -180,7 +180,7 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
 def _settings_from(args: argparse.Namespace):
     from tossingbot.run import RunSettings
 
-    kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
+    kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label", "explored_miss_label",
                                           "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
                                           "updates_per_step", "threads", "infer_threads", "precision", "calibration",
                                           "pop_updates", "pop_scenes")
@@ -342,7 +342,13 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--width", type=float, help="network width multiplier (default: 0.25 on CPU, 1.0 on CUDA)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--grasp-label", dest="grasp_label", choices=("throw", "gripper"), default="throw")
+    p.add_argument("--grasp-label", dest="grasp_label", choices=("throw", "gripper"), default="throw",
+                   help="grasp supervision (Sec. VI): throw (the throw landed in the target box, default) or "
+                        "gripper (the fingers hold something)")
+    p.add_argument("--explored-miss-label", dest="explored_miss_label", choices=("throw", "gripper"),
+                   help="with --grasp-label throw, the label of a grasp whose throw missed at an explored (random) "
+                        "speed: throw (the miss, default: the paper's words) or gripper (the fingertip check; a "
+                        "variant: a random speed's miss says nothing about the grasp)")
     p.add_argument("--stats", help="heightmap normalisation statistics (default configs/heightmap_stats_sim.json)")
     p.add_argument("--noise", action="store_true", default=None, help="camera noise model on")
     p.add_argument("--threads", type=int, help="torch threads for training (default 1, beside the simulator)")

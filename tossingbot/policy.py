@@ -112,6 +112,27 @@ def throw_label(method: str, executed_speed: float, v_hat_at_landing: float) -> 
     return float(executed_speed)
 
 
+GRASP_LABELS = ("throw", "gripper")
+
+
+def label_grasp(mode: str, holding: bool, throw_success: bool, throw_explored: bool = False,
+                explored_miss_mode: str = "throw") -> int:
+    """The grasp label y (0/1) of one step (Sec. VI).
+
+    ``mode`` "throw": y = the throw landed in the target box (option 2, the paper's default); "gripper":
+    y = the fingers hold something after the grasp (option 1). ``explored_miss_mode`` decides a throw
+    that missed at an *explored* (random) speed under mode "throw": "throw" keeps the miss (y = 0, the
+    paper's words read literally); "gripper" judges that grasp by the fingertip check instead, since a
+    random speed's miss says nothing about the grasp (a variant, not the paper's stated method).
+    """
+    for name, v in (("grasp label", mode), ("explored-miss grasp label", explored_miss_mode)):
+        if v not in GRASP_LABELS:
+            raise ValueError(f"{name} must be one of {GRASP_LABELS}, got {v!r}")
+    if mode == "gripper" or (throw_explored and not throw_success and explored_miss_mode == "gripper"):
+        return int(bool(holding))
+    return int(bool(throw_success))
+
+
 def choose_target(box_counts: list[int] | np.ndarray, rng: np.random.Generator) -> int:
     """Stow evenly: a box with the fewest objects so far (ties broken at random)."""
     c = np.asarray(box_counts)

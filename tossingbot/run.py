@@ -23,7 +23,7 @@ from tossingbot.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.landing import LandingTracker
 from tossingbot.model import build_model, parameter_count
 from tossingbot.physics_pretraining import PhysicsPretraining, pretrain_on_physics
-from tossingbot.policy import NO_EXPLORATION, Exploration, check_method
+from tossingbot.policy import NO_EXPLORATION, Exploration, check_method, label_grasp
 from tossingbot.pretrained import model_config_of
 from tossingbot.replay import ReplayBuffer
 from tossingbot.rotations import rotation_angle
@@ -46,6 +46,7 @@ class RunSettings:
     width: float | None = None
     seed: int = 0
     grasp_label: str = "throw"
+    explored_miss_label: str = "throw"  # "gripper": a miss at an explored speed is labelled by the fingertip check
     anneal_steps: int = 1000
     checkpoint_every: int = 10
     stats: str = str(DEFAULT_STATS)
@@ -63,6 +64,7 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         check_method(self.method)
+        label_grasp(self.grasp_label, False, False, explored_miss_mode=self.explored_miss_label)  # names a bad value
         if self.driver not in DRIVERS:
             raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
         for k in ("pop_updates", "pop_scenes"):
@@ -192,7 +194,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         recorder = VideoRecorder(io.sim, video)
     tracker = LandingTracker.from_cell(cell, io.overhead)
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
-    cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label, exploration=expl,
+    cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
+                     explored_miss_label=settings.explored_miss_label, exploration=expl,
                      train=settings.train, updates_per_step=settings.updates_per_step)
     loop = PickAndThrow(io, cell, owner, tracker, cfg, seed=settings.seed + start,
                         theta_of_rotation=lambda r: rotation_angle(r, model.config.num_rotations))
