@@ -97,7 +97,7 @@ def test_grasp_labels(mode, miss_mode, holding, hit, explored, y):
 def test_grasp_label_modes_are_checked():
     with pytest.raises(ValueError, match="'width'"):
         label_grasp("width", True, True)
-    with pytest.raises(ValueError, match="explored-miss grasp label .* got 'none'"):
+    with pytest.raises(ValueError, match=r"explored-miss grasp label .* got 'none'"):
         label_grasp("throw", True, True, explored_miss_mode="none")
 
 

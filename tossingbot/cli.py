@@ -180,8 +180,9 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
 def _settings_from(args: argparse.Namespace):
     from tossingbot.run import RunSettings
 
-    kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label", "explored_miss_label",
-                                          "anneal_steps", "checkpoint_every", "stats", "noise", "drag", "driver",
+    kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
+                                          "explored_miss_label", "anneal_steps", "checkpoint_every", "stats",
+                                          "noise", "drag", "driver",
                                           "updates_per_step", "threads", "infer_threads", "precision", "calibration",
                                           "pop_updates", "pop_scenes")
           if getattr(args, k, None) is not None}

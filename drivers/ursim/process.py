@@ -40,38 +40,60 @@ def free_loopback_host(rng: random.Random | None = None, tries: int = 50) -> str
     raise RuntimeError(f"no loopback address with ports {PORTS} free after {tries} tries")
 
 
+def _start(host: str, extra_args: Sequence[str], timeout: float, log_level: str) -> subprocess.Popen:
+    """The emulator process on ``host``, once it says it is ready; RuntimeError (process stopped) otherwise."""
+    cmd = [sys.executable, "-m", "drivers.ursim", "--host", host, "--log-level", log_level, *extra_args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True, env=dict(os.environ))
+    done = threading.Event()  # set when the emulator says it is ready, or closes its output (it exited)
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in proc.stdout:  # type: ignore[union-attr]
+            lines.append(line)
+            if line.startswith("ursim ready"):
+                done.set()
+        done.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    if not done.wait(timeout) or not any(x.startswith("ursim ready") for x in lines):
+        try:
+            code = proc.wait(5.0) if done.is_set() else None  # it closed its output: collect its exit status
+        except subprocess.TimeoutExpired:
+            code = None
+        _stop(proc)
+        why = f"exited with {code}" if code is not None else f"not ready within {timeout} s"
+        raise RuntimeError(f"the emulator on {host} {why}: {''.join(lines)[-2000:]}")
+    return proc
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(5.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5.0)
+
+
 @contextlib.contextmanager
 def emulator_process(host: str | None = None, extra_args: Sequence[str] = (), timeout: float = 60.0,
-                     log_level: str = "WARNING") -> Iterator[str]:
+                     log_level: str = "WARNING", tries: int = 3) -> Iterator[str]:
     """Run the emulator until the block ends; yields its host once every port listens.
 
     ``extra_args`` go to ``python -m drivers.ursim`` (e.g. ``["--seed", "3"]``). The emulator's log goes to
-    this process's stderr. Raises ``RuntimeError`` if it exits or is not ready within ``timeout`` s.
+    this process's stderr. Raises ``RuntimeError`` if it exits or is not ready within ``timeout`` s. Without
+    ``host``, a free loopback address is drawn; if another process took one of its ports between the check
+    and the emulator's bind (the emulator exits), up to ``tries`` addresses are tried.
     """
-    host = host or free_loopback_host()
-    cmd = [sys.executable, "-m", "drivers.ursim", "--host", host, "--log-level", log_level, *extra_args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True, env=dict(os.environ))
-    try:
-        ready = threading.Event()
-        lines: list[str] = []
-
-        def read() -> None:
-            for line in proc.stdout:  # type: ignore[union-attr]
-                lines.append(line)
-                if line.startswith("ursim ready"):
-                    ready.set()
-
-        threading.Thread(target=read, daemon=True).start()
-        if not ready.wait(timeout):
-            code = proc.poll()
-            raise RuntimeError(f"the emulator on {host} was not ready within {timeout} s "
-                               f"({'exited with ' + str(code) if code is not None else 'still running'}): "
-                               f"{''.join(lines)[-2000:]}")
-        yield host
-    finally:
-        proc.terminate()
+    for attempt in range(1 if host else tries):
+        h = host or free_loopback_host()
         try:
-            proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
+            proc = _start(h, extra_args, timeout, log_level)
+            break
+        except RuntimeError:
+            if host or attempt == tries - 1:
+                raise
+    try:
+        yield h
+    finally:
+        _stop(proc)

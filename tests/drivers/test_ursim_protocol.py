@@ -14,7 +14,7 @@ import pytest
 
 from drivers.ursim import protocol as P
 from drivers.ursim.control_script import Cmd
-from drivers.ursim.process import emulator_process
+from drivers.ursim.process import emulator_process, free_loopback_host
 from drivers.ursim.programs import ProgramSplitter
 
 # ---------------------------------------------------------------------------------------------------- pure
@@ -286,3 +286,33 @@ def test_dashboard_speaks_polyscope(host):
     assert serial.isdigit()
     assert remote == "true"
     assert nonsense == "could not understand: 'fly'"
+
+
+def test_an_emulator_that_cannot_bind_its_address_is_reported_at_once():
+    """Another process holds the dashboard port: the emulator exits, and the error says so (no 60 s wait)."""
+    host = free_loopback_host()
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 29999))
+        s.listen()
+        t0 = time.monotonic()
+        with pytest.raises(RuntimeError, match=f"emulator on {host} exited with 1"):
+            with emulator_process(host):
+                pass
+        assert time.monotonic() - t0 < 30
+
+
+def test_a_drawn_address_taken_before_the_bind_is_replaced(monkeypatch):
+    """Check-then-bind: another process takes a port of the drawn address before the emulator binds it."""
+    import drivers.ursim.process as proc_mod
+
+    busy = free_loopback_host()
+    draws = iter([busy])
+    real = proc_mod.free_loopback_host
+    monkeypatch.setattr(proc_mod, "free_loopback_host", lambda: next(draws, None) or real())
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((busy, 30004))
+        s.listen()
+        with emulator_process() as h:
+            with socket.create_connection((h, 29999), timeout=5) as c:
+                assert c.recv(200).startswith(b"Connected")
+            assert h != busy
