@@ -121,3 +121,13 @@ def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
         RunSettings(explored_miss_label="gripper-width")
     with pytest.raises(ValueError, match="got 'nope'"):
         LoopConfig(explored_miss_label="nope")
+
+
+def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
+    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.run import RunSettings
+
+    assert _settings_from(build_parser().parse_args(["run", "--throw-loss", "grasp-label"])).throw_loss == "grasp-label"
+    assert _settings_from(build_parser().parse_args(["run"])).throw_loss == "all"
+    with pytest.raises(ValueError, match=r"throw_loss .* got 'misses'"):
+        RunSettings(throw_loss="misses")

@@ -46,3 +46,19 @@ def test_precision_setting():
     assert resolve_precision("auto", "cuda") == "fp32"  # the paper's precision on a GPU
     with pytest.raises(ValueError, match="precision"):
         TrainerConfig(precision="fp16")
+
+
+@pytest.mark.parametrize("throw_loss, miss_has_throw_loss", [("all", True), ("grasp-label", False)])
+def test_which_throws_carry_the_throw_loss(throw_loss, miss_has_throw_loss):
+    """'grasp-label' is the paper's L_g + y_i L_t: a miss (y = 0) with an observed landing teaches grasping only."""
+    rng = np.random.default_rng(1)
+    color = rng.integers(0, 255, (36, 44, 3), dtype=np.uint8)
+    height = rng.random((36, 44)).astype(np.float32) * 0.05
+    learner = Learner(build_model("cpu", width=0.0625, seed=0), prepare, TrainerConfig(throw_loss=throw_loss,
+                                                                                       precision="fp32"))
+    hit, miss = (Sample(color, height, 3, 10, 20, 1.5, y, 0.6) for y in (1, 0))
+    assert learner.losses(hit)[2] > 0  # a hit always trains the throwing head
+    _, lg, lt = learner.losses(miss)
+    assert lg > 0 and (lt > 0) == miss_has_throw_loss
+    with pytest.raises(ValueError, match=r"throw_loss .* got 'hits'"):
+        TrainerConfig(throw_loss="hits")

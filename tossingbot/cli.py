@@ -181,8 +181,8 @@ def _settings_from(args: argparse.Namespace):
     from tossingbot.run import RunSettings
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
-                                          "explored_miss_label", "anneal_steps", "checkpoint_every", "stats",
-                                          "noise", "drag", "driver",
+                                          "explored_miss_label", "throw_loss", "anneal_steps", "checkpoint_every",
+                                          "stats", "noise", "drag", "driver",
                                           "updates_per_step", "threads", "infer_threads", "precision", "calibration",
                                           "pop_updates", "pop_scenes")
           if getattr(args, k, None) is not None}
@@ -346,6 +346,10 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     p.add_argument("--grasp-label", dest="grasp_label", choices=("throw", "gripper"), default="throw",
                    help="grasp supervision (Sec. VI): throw (the throw landed in the target box, default) or "
                         "gripper (the fingers hold something)")
+    p.add_argument("--throw-loss", dest="throw_loss", choices=("all", "grasp-label"),
+                   help="which observed throws train the throwing head: all (default) or grasp-label (only those "
+                        "whose grasp label is 1: the paper's L_g + y_i L_t as written; with --grasp-label throw, "
+                        "the hits)")
     p.add_argument("--explored-miss-label", dest="explored_miss_label", choices=("throw", "gripper"),
                    help="with --grasp-label throw, the label of a grasp whose throw missed at an explored (random) "
                         "speed: throw (the miss, default: the paper's words) or gripper (the fingertip check; a "

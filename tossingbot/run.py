@@ -27,7 +27,7 @@ from tossingbot.policy import NO_EXPLORATION, Exploration, check_method, label_g
 from tossingbot.pretrained import model_config_of
 from tossingbot.replay import ReplayBuffer
 from tossingbot.rotations import rotation_angle
-from tossingbot.trainer import Learner, ModelOwner, TrainerConfig, load_checkpoint
+from tossingbot.trainer import THROW_LOSSES, Learner, ModelOwner, TrainerConfig, load_checkpoint
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 DRIVERS = ("sim", "ur")  # ur: tossingbot.urcellio (a UR over ur_rtde, or its emulator drivers/ursim)
@@ -47,6 +47,7 @@ class RunSettings:
     seed: int = 0
     grasp_label: str = "throw"
     explored_miss_label: str = "throw"  # "gripper": a miss at an explored speed is labelled by the fingertip check
+    throw_loss: str = "all"  # observed throws carrying the throw loss: "all", or "grasp-label" (the paper's y_i L_t)
     anneal_steps: int = 1000
     checkpoint_every: int = 10
     stats: str = str(DEFAULT_STATS)
@@ -65,6 +66,8 @@ class RunSettings:
     def __post_init__(self) -> None:
         check_method(self.method)
         label_grasp(self.grasp_label, False, False, explored_miss_mode=self.explored_miss_label)  # names a bad value
+        if self.throw_loss not in THROW_LOSSES:
+            raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         if self.driver not in DRIVERS:
             raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
         for k in ("pop_updates", "pop_scenes"):
@@ -164,7 +167,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     else:
         model = build_model(settings.device, settings.width, seed=settings.seed)
     learner = Learner(model, lambda c, h: normalise(c, h, stats),
-                      TrainerConfig(grasp_label=settings.grasp_label, precision=settings.precision), settings.device)
+                      TrainerConfig(grasp_label=settings.grasp_label, throw_loss=settings.throw_loss,
+                                    precision=settings.precision), settings.device)
     start, state = 0, None
     if ck is not None:
         learner.load_state_dict(ck)

@@ -7,11 +7,13 @@ store, stats, checkpoint), never through shared mutable state.
 Loss at the executed grasp (rotation r, pixel i, j):
 - L_g: binary cross-entropy of the grasp success probability against the grasp label y (throw success
   by default, Sec. VI option 2; or the fingertip-width check, option 1).
-- L_t: Huber loss (delta = 1) of the throwing head's output against the throw label, weighted by
-  w = 1 when the object was thrown and its landing observed. The paper writes y_i L_t; with y = throw
-  success that would drop every miss, yet the paper also stores every throw "regardless of where the
-  object lands" with its label relabelled to the observed landing point, so every observed throw
-  carries a throw loss here. With ``grasp_label="gripper"`` w equals the paper's y.
+- L_t: Huber loss (delta = 1) of the throwing head's output against the throw label, weighted by w.
+  The paper writes L = L_g + y_i L_t. ``throw_loss="all"`` (the default so far) gives every throw whose
+  landing was observed w = 1: the paper also stores every throw "regardless of where the object lands",
+  its label relabelled to the observed landing point. ``throw_loss="grasp-label"`` is the paper's
+  equation as written, w = y_i: with grasps supervised by throws, only throws that hit their box train
+  the throwing head; misses (most of them objects that slipped or tumbled and landed far short, whose
+  labels are outliers of +0.6 m/s) teach grasping only. With ``grasp_label="gripper"`` the two agree.
 Optimiser: SGD, learning rate 1e-4, momentum 0.9, weight decay 2e-5 (the paper's 2^-5 read as 2e-5, as in
 the authors' earlier code).
 """
@@ -35,6 +37,7 @@ CHECKPOINT_VERSION = 1
 
 
 PRECISIONS = ("auto", "fp32", "bf16")
+THROW_LOSSES = ("all", "grasp-label")
 
 
 def native_bf16(device: str | torch.device) -> bool:
@@ -60,12 +63,15 @@ class TrainerConfig:
     weight_decay: float = 2e-5
     huber_delta: float = 1.0  # m/s
     grasp_label: str = "throw"  # "throw" (Sec. VI option 2, default) or "gripper" (option 1)
+    throw_loss: str = "all"  # which observed throws carry L_t: "all", or "grasp-label" (w = y_i, the paper's equation)
     replay_alpha: float = 0.7
     precision: str = "auto"  # "fp32", "bf16" (autocast; fp32 weights and optimiser) or "auto" (see resolve_precision)
 
     def __post_init__(self) -> None:
         if self.grasp_label not in ("throw", "gripper"):
             raise ValueError(f"grasp_label must be 'throw' or 'gripper', got {self.grasp_label!r}")
+        if self.throw_loss not in THROW_LOSSES:
+            raise ValueError(f"throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         for k in ("lr", "momentum", "weight_decay", "huber_delta"):
@@ -114,7 +120,7 @@ class Learner:
                              torch.tensor([int(s.grasp_label)], device=self.device))
         total = lg
         lt_val = 0.0
-        if s.throw_label is not None:
+        if s.throw_label is not None and (self.cfg.throw_loss == "all" or int(s.grasp_label) == 1):
             lt = F.huber_loss(throw[s.row, s.col], torch.tensor(float(s.throw_label), device=self.device),
                               delta=self.cfg.huber_delta)
             total = total + lt
