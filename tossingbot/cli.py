@@ -297,6 +297,22 @@ def cmd_progress(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_throw_labels(args: argparse.Namespace) -> int:
+    from tossingbot.run import read_log
+    from tossingbot.throw_labels import format_throw_labels, throw_label_report
+
+    reps = {}
+    for d in args.runs:
+        try:
+            run = json.loads((Path(d) / "run.json").read_text())
+            reps[d] = throw_label_report(read_log(Path(d)), load_cell(run.get("cell")), args.window)
+        except (FileNotFoundError, KeyError, ValueError) as e:
+            raise ConfigError(f"{d}: {e}") from e
+        print(format_throw_labels(d, reps[d]))
+    _write_json(args.json, reps)
+    return 0
+
+
 def cmd_export_weights(args: argparse.Namespace) -> int:
     from tossingbot.pretrained import export_weights
 
@@ -460,6 +476,15 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--j", type=int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
     pr.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     pr.set_defaults(func=cmd_progress)
+
+    tl = sub.add_parser("throw-labels", help="what a run's throwing head was taught: residual labels, hits and misses",
+                        description="From each run's steps.jsonl and cell: per window of steps, the residual labels "
+                                    "delta_bar = v - v_hat(landing) (m/s) of the throws whose landing was observed, "
+                                    "hits and misses apart, and the mean offset the method added to physics.")
+    tl.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl and run.json)")
+    tl.add_argument("--window", type=int, default=500, help="steps per window (default 500)")
+    tl.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    tl.set_defaults(func=cmd_throw_labels)
 
     gh = sub.add_parser("grasp-histograms", help="Fig. 9-10: where on each object the grasps of a run closed",
                         description="2-D histograms of the grasps of a simulated run in each object's frame: all "

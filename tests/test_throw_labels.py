@@ -1,0 +1,72 @@
+"""`tossingbot throw-labels`: the residual labels a run's throws carried, hits and misses apart."""
+
+import json
+
+import numpy as np
+import pytest
+
+from planning.ballistics import landing_point, plan_release
+from tossingbot.cli import main
+from tossingbot.config import DEFAULT_CELL, load_cell
+from tossingbot.throw_labels import throw_labels
+
+
+@pytest.fixture(scope="module")
+def cell_():
+    return load_cell()
+
+
+def throw(cell, k: int, box: int, offset: float, lack: float, hit: bool, explored: bool = False) -> dict:
+    """Step ``k``: a throw at v_hat + ``offset`` into ``box`` that lands where a point mass thrown ``lack`` m/s
+    slower than executed lands (its residual label is ``lack``)."""
+    rel = plan_release(cell.boxes.targets[box], cell.release.c_d, cell.release.c_h, cell.release.gravity)
+    v = rel.horizontal_speed + offset
+    u = rel.velocity[:2] / np.linalg.norm(rel.velocity[:2])
+    vh = v - lack
+    p = landing_point(rel.position, [vh * u[0], vh * u[1], vh], float(cell.boxes.targets[box][2]),
+                      cell.release.gravity)
+    return {"step": k, "method": "residual", "target_box": box, "grasp": {"explored": False}, "grasp_success": True,
+            "throw": {"speed_xy": v, "physics_speed_xy": rel.horizontal_speed, "explored": explored},
+            "landing": {"p_hat": p.tolist()}, "throw_success": hit}
+
+
+def log(cell) -> list[dict]:
+    return [throw(cell, 0, 0, 0.1, -0.05, True), throw(cell, 1, 3, 0.1, -0.07, True),
+            throw(cell, 2, 5, 0.1, 0.6, False), throw(cell, 3, 1, 0.9, 0.9, False, explored=True),
+            {"step": 4, "method": "residual", "target_box": 2, "grasp": {"explored": False}, "grasp_success": False,
+             "throw": None, "landing": None, "throw_success": False},
+            throw(cell, 5, 2, 0.2, 0.1, True) | {"landing": {"p_hat": None}}]  # landing not seen: no label
+
+
+def test_labels_are_split_by_hits_and_misses_and_the_offset_counts_greedy_throws_only(cell_):
+    (w,) = throw_labels(log(cell_), cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h,
+                        cell_.release.gravity, window=10)
+    assert (w.first, w.last, w.throws, w.hits) == (0, 5, 4, 2)
+    assert w.label_hits_median == pytest.approx(-0.06, abs=1e-6)
+    assert w.label_misses_median == pytest.approx(0.75, abs=1e-6)  # the explored miss's label counts
+    assert w.greedy_throws == 3 and w.greedy_offset_mean == pytest.approx(0.1)  # the explored throw does not
+    # the landing error is the speed physics would have needed to land there, against the target's
+    assert w.greedy_landing_error_median == pytest.approx(0.17, abs=1e-6)  # of 0.15, 0.17, 0.5: |offset - label|
+
+
+def test_a_window_must_hold_a_step_and_a_box_must_exist(cell_):
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        throw_labels(log(cell_), *args, window=0)
+    bad = [throw(cell_, 0, 0, 0.0, 0.0, True) | {"target_box": 40}]
+    with pytest.raises(ValueError, match="target_box 40 is not one of the cell's 12 boxes"):
+        throw_labels(bad, *args)
+
+
+def test_the_command_reads_the_runs_cell_and_writes_json(tmp_path, cell_, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"cell": str(DEFAULT_CELL)}))
+    (run / "steps.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log(cell_)))
+    out = tmp_path / "labels.json"
+    assert main(["throw-labels", str(run), "--window", "3", "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())[str(run)]
+    assert rep["steps"] == 6 and [w["throws"] for w in rep["windows"]] == [3, 1]
+    assert "residual labels" in capsys.readouterr().out
+    (run / "run.json").unlink()
+    assert main(["throw-labels", str(run)]) == 2  # no run.json: the error names it

@@ -1,0 +1,119 @@
+"""What a run's throwing head was taught: the residual labels of its throws, hits and misses apart.
+
+A throw released from r at horizontal speed v that landed at p-hat has the residual label
+delta_bar = v - v_hat(p-hat) (Sec. VI), where v_hat(p) is the 45-degree ballistic speed that lands at p
+from r: the speed physics lacked on that throw. It is Residual-physics' label; for every method it says
+how far from physics the world was on that throw. Split by hits and misses it shows what a throw loss on
+every observed throw learns from: in the simulator most misses are objects that slipped or tumbled and
+landed far short, so their labels are large and positive, and a head trained on all throws is pushed
+faster on average, good grasps included (docs/RESULTS.md, session 5).
+
+The release point is recomputed from the cell (``planning.ballistics.plan_release`` for the target box, the
+point the throw plan uses), so old logs need no extra fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from planning.ballistics import horizontal_speed_for_landing, plan_release
+from planning.errors import PlanningError
+
+
+@dataclass(frozen=True)
+class LabelWindow:
+    """Steps ``first``..``last`` (inclusive) of one run; speeds in m/s.
+
+    throws / hits: throws whose landing was observed (exploration included: these are the labels the
+    replay holds), and those in the target box. label_hits_median, label_misses_median (and _mean):
+    delta_bar of those throws. greedy_throws: observed throws after a greedy grasp at a greedy speed;
+    greedy_offset_mean: the mean of v - v_hat(target) over them (what the method added to physics; 0 for
+    Physics-only); greedy_landing_error_median: the median |v_hat(p-hat) - v_hat(target)| over them (the
+    landing error, in the speed physics would need). None where the count is 0.
+    """
+
+    first: int
+    last: int
+    throws: int
+    hits: int
+    label_hits_median: float | None
+    label_hits_mean: float | None
+    label_misses_median: float | None
+    label_misses_mean: float | None
+    greedy_throws: int
+    greedy_offset_mean: float | None
+    greedy_landing_error_median: float | None
+
+
+def _stat(f, x: list[float]) -> float | None:
+    return float(f(x)) if x else None
+
+
+def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
+                 window: int = 500) -> list[LabelWindow]:
+    """Per window of ``window`` logged steps: the labels of the observed throws (see ``LabelWindow``).
+
+    ``targets`` (N, 3): the boxes' target points in the base frame (m), indexed by a record's target_box;
+    ``c_d``, ``c_h``: release circle radius and height (m); ``g``: gravity (m/s^2).
+    """
+    if window < 1:
+        raise ValueError(f"window must be >= 1 step, got {window}")
+    targets = np.asarray(targets, dtype=float)
+    release = {}
+    out = []
+    for i in range(0, len(records), window):
+        chunk = records[i:i + window]
+        hit_l, miss_l, offsets, errors = [], [], [], []
+        for r in chunk:
+            t, landing = r.get("throw"), r.get("landing") or {}
+            if not t or landing.get("p_hat") is None:
+                continue
+            box = int(r["target_box"])
+            if not 0 <= box < len(targets):
+                raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
+            if box not in release:
+                release[box] = plan_release(targets[box], c_d, c_h, g)
+            rel = release[box]
+            try:
+                v_landed = horizontal_speed_for_landing(rel.position, np.asarray(landing["p_hat"], float), g)
+            except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
+                continue
+            (hit_l if r["throw_success"] else miss_l).append(t["speed_xy"] - v_landed)
+            if not t.get("explored") and not (r.get("grasp") or {}).get("explored"):
+                offsets.append(t["speed_xy"] - t["physics_speed_xy"])
+                errors.append(abs(v_landed - rel.horizontal_speed))
+        out.append(LabelWindow(
+            first=int(chunk[0]["step"]), last=int(chunk[-1]["step"]), throws=len(hit_l) + len(miss_l),
+            hits=len(hit_l), label_hits_median=_stat(np.median, hit_l), label_hits_mean=_stat(np.mean, hit_l),
+            label_misses_median=_stat(np.median, miss_l), label_misses_mean=_stat(np.mean, miss_l),
+            greedy_throws=len(offsets), greedy_offset_mean=_stat(np.mean, offsets),
+            greedy_landing_error_median=_stat(np.median, errors)))
+    return out
+
+
+def throw_label_report(records: list[dict], cell, window: int = 500) -> dict:
+    """``throw_labels`` for a run logged in ``cell`` (a ``tossingbot.config`` cell), JSON-ready."""
+    if not records:
+        raise ValueError("the run's log has no steps")
+    rows = throw_labels(records, cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity, window)
+    return {"method": records[0].get("method"), "steps": len(records), "window": window,
+            "windows": [asdict(w) for w in rows]}
+
+
+def format_throw_labels(name: str, rep: dict) -> str:
+    """A plain-text table of ``throw_label_report``'s result."""
+    def f(x: float | None) -> str:
+        return "    -" if x is None else f"{x:+.2f}"
+
+    lines = [f"{name}: {rep['method']}, {rep['steps']} steps; residual labels delta_bar (m/s) of observed throws",
+             "  steps        throws  hits  hits: median  mean   misses: median  mean   greedy: n  offset  "
+             "landing err"]
+    for w in rep["windows"]:
+        err = "    -" if w["greedy_landing_error_median"] is None else f"{w['greedy_landing_error_median']:.2f}"
+        lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {w['throws']:5d} {w['hits']:5d}        "
+                     f"{f(w['label_hits_median'])} {f(w['label_hits_mean'])}          "
+                     f"{f(w['label_misses_median'])} {f(w['label_misses_mean'])}    {w['greedy_throws']:6d}   "
+                     f"{f(w['greedy_offset_mean'])}     {err}")
+    return "\n".join(lines)
