@@ -44,6 +44,13 @@ def test_labels_are_split_by_hits_and_misses_and_the_offset_counts_greedy_throws
     assert (w.first, w.last, w.throws, w.hits) == (0, 5, 4, 2)
     assert w.label_hits_median == pytest.approx(-0.06, abs=1e-6)
     assert w.label_misses_median == pytest.approx(0.75, abs=1e-6)  # the explored miss's label counts
+    # the misses' shortfall, from the closed form of a 45-degree flight: 2 vh^2 (d + h) = g d^2
+    p = cell_.boxes.targets[5]
+    rel = plan_release(p, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+    g, h, vh = cell_.release.gravity, rel.position[2] - p[2], rel.horizontal_speed + 0.1 - 0.6  # step 2
+    d = (vh ** 2 + np.sqrt(vh ** 4 + 2 * g * vh ** 2 * h)) / g
+    short = np.linalg.norm(p[:2] - rel.position[:2]) - d
+    assert w.misses_short_median == pytest.approx(short / 2, abs=1e-6)  # and step 3 landed on the target: 0
     assert w.greedy_throws == 3 and w.greedy_offset_mean == pytest.approx(0.1)  # the explored throw does not
     # the landing error is the speed physics would have needed to land there, against the target's
     assert w.greedy_landing_error_median == pytest.approx(0.17, abs=1e-6)  # of 0.15, 0.17, 0.5: |offset - label|

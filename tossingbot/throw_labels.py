@@ -28,10 +28,12 @@ class LabelWindow:
 
     throws / hits: throws whose landing was observed (exploration included: these are the labels the
     replay holds), and those in the target box. label_hits_median, label_misses_median (and _mean):
-    delta_bar of those throws. greedy_throws: observed throws after a greedy grasp at a greedy speed;
-    greedy_offset_mean: the mean of v - v_hat(target) over them (what the method added to physics; 0 for
-    Physics-only); greedy_landing_error_median: the median |v_hat(p-hat) - v_hat(target)| over them (the
-    landing error, in the speed physics would need). None where the count is 0.
+    delta_bar of those throws. misses_short_median (m): how far short of the target the misses landed, in
+    horizontal distance from the release point (negative: long). greedy_throws: observed throws after a
+    greedy grasp at a greedy speed; greedy_offset_mean: the mean of v - v_hat(target) over them (what the
+    method added to physics; 0 for Physics-only); greedy_landing_error_median: the median
+    |v_hat(p-hat) - v_hat(target)| over them (the landing error, in the speed physics would need). None
+    where the count is 0.
     """
 
     first: int
@@ -42,6 +44,7 @@ class LabelWindow:
     label_hits_mean: float | None
     label_misses_median: float | None
     label_misses_mean: float | None
+    misses_short_median: float | None
     greedy_throws: int
     greedy_offset_mean: float | None
     greedy_landing_error_median: float | None
@@ -65,7 +68,7 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
     out = []
     for i in range(0, len(records), window):
         chunk = records[i:i + window]
-        hit_l, miss_l, offsets, errors = [], [], [], []
+        hit_l, miss_l, short, offsets, errors = [], [], [], [], []
         for r in chunk:
             t, landing = r.get("throw"), r.get("landing") or {}
             if not t or landing.get("p_hat") is None:
@@ -81,6 +84,9 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
             except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
                 continue
             (hit_l if r["throw_success"] else miss_l).append(t["speed_xy"] - v_landed)
+            if not r["throw_success"]:
+                short.append(float(np.linalg.norm(targets[box][:2] - rel.position[:2])
+                                   - np.linalg.norm(np.asarray(landing["p_hat"], float)[:2] - rel.position[:2])))
             if not t.get("explored") and not (r.get("grasp") or {}).get("explored"):
                 offsets.append(t["speed_xy"] - t["physics_speed_xy"])
                 errors.append(abs(v_landed - rel.horizontal_speed))
@@ -88,6 +94,7 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
             first=int(chunk[0]["step"]), last=int(chunk[-1]["step"]), throws=len(hit_l) + len(miss_l),
             hits=len(hit_l), label_hits_median=_stat(np.median, hit_l), label_hits_mean=_stat(np.mean, hit_l),
             label_misses_median=_stat(np.median, miss_l), label_misses_mean=_stat(np.mean, miss_l),
+            misses_short_median=_stat(np.median, short),
             greedy_throws=len(offsets), greedy_offset_mean=_stat(np.mean, offsets),
             greedy_landing_error_median=_stat(np.median, errors)))
     return out
@@ -108,12 +115,13 @@ def format_throw_labels(name: str, rep: dict) -> str:
         return "    -" if x is None else f"{x:+.2f}"
 
     lines = [f"{name}: {rep['method']}, {rep['steps']} steps; residual labels delta_bar (m/s) of observed throws",
-             "  steps        throws  hits  hits: median  mean   misses: median  mean   greedy: n  offset  "
-             "landing err"]
+             "  steps        throws  hits  hits: median  mean   misses: median  mean  short (m)   greedy: n  "
+             "offset  landing err"]
     for w in rep["windows"]:
         err = "    -" if w["greedy_landing_error_median"] is None else f"{w['greedy_landing_error_median']:.2f}"
         lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {w['throws']:5d} {w['hits']:5d}        "
                      f"{f(w['label_hits_median'])} {f(w['label_hits_mean'])}          "
-                     f"{f(w['label_misses_median'])} {f(w['label_misses_mean'])}    {w['greedy_throws']:6d}   "
+                     f"{f(w['label_misses_median'])} {f(w['label_misses_mean'])}     {f(w['misses_short_median'])}"
+                     f"    {w['greedy_throws']:6d}   "
                      f"{f(w['greedy_offset_mean'])}     {err}")
     return "\n".join(lines)
