@@ -127,7 +127,21 @@ def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
     from tossingbot.run import RunSettings
 
-    assert _settings_from(build_parser().parse_args(["run", "--throw-loss", "grasp-label"])).throw_loss == "grasp-label"
-    assert _settings_from(build_parser().parse_args(["run"])).throw_loss == "all"
+    assert _settings_from(build_parser().parse_args(["run", "--throw-loss", "all"])).throw_loss == "all"
+    assert _settings_from(build_parser().parse_args(["run"])).throw_loss == "grasp-label"  # the paper's equation
     with pytest.raises(ValueError, match=r"throw_loss .* got 'misses'"):
         RunSettings(throw_loss="misses")
+
+
+def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trained_with(tmp_path):
+    import json
+    from dataclasses import asdict
+
+    from tossingbot.run import RunSettings, load_settings
+
+    old = asdict(RunSettings(method="regression-pop"))
+    del old["throw_loss"]
+    (tmp_path / "run.json").write_text(json.dumps(old))
+    assert load_settings(tmp_path).throw_loss == "all" and load_settings(tmp_path).method == "regression-pop"
+    (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings())))
+    assert load_settings(tmp_path).throw_loss == "grasp-label"

@@ -363,9 +363,9 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
                    help="grasp supervision (Sec. VI): throw (the throw landed in the target box, default) or "
                         "gripper (the fingers hold something)")
     p.add_argument("--throw-loss", dest="throw_loss", choices=("all", "grasp-label"),
-                   help="which observed throws train the throwing head: all (default) or grasp-label (only those "
-                        "whose grasp label is 1: the paper's L_g + y_i L_t as written; with --grasp-label throw, "
-                        "the hits)")
+                   help="which observed throws train the throwing head: grasp-label (default: only those whose "
+                        "grasp label is 1, the paper's L_g + y_i L_t as written; with --grasp-label throw, the hits) "
+                        "or all (every throw whose landing was seen: the default before session 5)")
     p.add_argument("--explored-miss-label", dest="explored_miss_label", choices=("throw", "gripper"),
                    help="with --grasp-label throw, the label of a grasp whose throw missed at an explored (random) "
                         "speed: throw (the miss, default: the paper's words) or gripper (the fingertip check; a "

@@ -33,6 +33,9 @@ DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 DRIVERS = ("sim", "ur")  # ur: tossingbot.urcellio (a UR over ur_rtde, or its emulator drivers/ursim)
 
 
+LEGACY_THROW_LOSS = "all"  # what runs saved before RunSettings.throw_loss existed trained with
+
+
 @dataclass
 class RunSettings:
     """Everything that defines a run (saved as run.json)."""
@@ -47,7 +50,7 @@ class RunSettings:
     seed: int = 0
     grasp_label: str = "throw"
     explored_miss_label: str = "throw"  # "gripper": a miss at an explored speed is labelled by the fingertip check
-    throw_loss: str = "all"  # observed throws carrying the throw loss: "all", or "grasp-label" (the paper's y_i L_t)
+    throw_loss: str = "grasp-label"  # throws carrying the throw loss: "grasp-label" (the paper's y_i L_t) or "all"
     anneal_steps: int = 1000
     checkpoint_every: int = 10
     stats: str = str(DEFAULT_STATS)
@@ -137,12 +140,20 @@ def sim_side_pose(path: str | None, cell) -> np.ndarray | None:
     return cal.camera_to_base
 
 
+def load_settings(out_dir: Path) -> RunSettings:
+    """The settings a run was started with (its ``run.json``), for ``--resume``. A setting added since the run
+    started takes the value the run trained with, not today's default."""
+    saved = json.loads((Path(out_dir) / "run.json").read_text())
+    saved.setdefault("throw_loss", LEGACY_THROW_LOSS)
+    return RunSettings(**saved)
+
+
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
         quiet: bool = False, video: str | None = None) -> list:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
-        settings = RunSettings(**json.loads((out_dir / "run.json").read_text()))
+        settings = load_settings(out_dir)
         checkpoint = str(out_dir / "checkpoint.pt") if (out_dir / "checkpoint.pt").exists() else None
     else:
         (out_dir / "run.json").write_text(json.dumps(asdict(settings), indent=1))

@@ -8,12 +8,13 @@ Loss at the executed grasp (rotation r, pixel i, j):
 - L_g: binary cross-entropy of the grasp success probability against the grasp label y (throw success
   by default, Sec. VI option 2; or the fingertip-width check, option 1).
 - L_t: Huber loss (delta = 1) of the throwing head's output against the throw label, weighted by w.
-  The paper writes L = L_g + y_i L_t. ``throw_loss="all"`` (the default so far) gives every throw whose
-  landing was observed w = 1: the paper also stores every throw "regardless of where the object lands",
-  its label relabelled to the observed landing point. ``throw_loss="grasp-label"`` is the paper's
-  equation as written, w = y_i: with grasps supervised by throws, only throws that hit their box train
-  the throwing head; misses (most of them objects that slipped or tumbled and landed far short, whose
-  labels are outliers of +0.6 m/s) teach grasping only. With ``grasp_label="gripper"`` the two agree.
+  The paper writes L = L_g + y_i L_t. ``throw_loss="grasp-label"`` (default) is that equation as
+  written, w = y_i: with grasps supervised by throws, only throws that hit their box train the throwing
+  head; misses (most of them objects that slipped or tumbled and landed far short, whose labels are
+  outliers of +0.6 m/s) teach grasping only. ``throw_loss="all"`` (the default before session 5) gives
+  every throw whose landing was observed w = 1, reading the paper's "regardless of where the object
+  lands" as a throw loss for misses too; a head trained so learns the mean of hits and outliers and throws
+  good grasps about 0.2 m/s too fast (docs/RESULTS.md). With ``grasp_label="gripper"`` the two agree.
 Optimiser: SGD, learning rate 1e-4, momentum 0.9, weight decay 2e-5 (the paper's 2^-5 read as 2e-5, as in
 the authors' earlier code).
 """
@@ -63,7 +64,7 @@ class TrainerConfig:
     weight_decay: float = 2e-5
     huber_delta: float = 1.0  # m/s
     grasp_label: str = "throw"  # "throw" (Sec. VI option 2, default) or "gripper" (option 1)
-    throw_loss: str = "all"  # which observed throws carry L_t: "all", or "grasp-label" (w = y_i, the paper's equation)
+    throw_loss: str = "grasp-label"  # throws carrying L_t: "grasp-label" (w = y_i, the paper's equation) or "all"
     replay_alpha: float = 0.7
     precision: str = "auto"  # "fp32", "bf16" (autocast; fp32 weights and optimiser) or "auto" (see resolve_precision)
 
