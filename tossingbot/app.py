@@ -60,7 +60,7 @@ class LoopConfig:
     min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
-    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (policy.grasp_label)
+    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (policy.label_grasp)
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
     updates_per_step: int = 0  # extra synchronous training steps after each step (0: only the background)
