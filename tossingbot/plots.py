@@ -26,7 +26,7 @@ def _save_rate_plot(fig, ax, ylabel: str, title: str, path: str | Path) -> None:
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left")  # the curves rise from the lower left
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path)
