@@ -33,6 +33,7 @@ from tossingbot.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_po
 from tossingbot.landing import during_times
 from tossingbot.policy import (
     Exploration,
+    check_grasp_labels,
     choose_grasp,
     choose_target,
     conditions_on_distance,
@@ -72,7 +73,7 @@ class LoopConfig:
     scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
 
     def __post_init__(self) -> None:
-        label_grasp(self.grasp_label, False, False, explored_miss_mode=self.explored_miss_label)  # names a bad value
+        check_grasp_labels(self.grasp_label, self.explored_miss_label)
 
 
 @dataclass

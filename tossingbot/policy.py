@@ -115,6 +115,13 @@ def throw_label(method: str, executed_speed: float, v_hat_at_landing: float) -> 
 GRASP_LABELS = ("throw", "gripper")
 
 
+def check_grasp_labels(mode: str, explored_miss_mode: str = "throw") -> None:
+    """ValueError naming the bad value unless both label modes are one of ``GRASP_LABELS``."""
+    for name, v in (("grasp label", mode), ("explored-miss grasp label", explored_miss_mode)):
+        if v not in GRASP_LABELS:
+            raise ValueError(f"{name} must be one of {GRASP_LABELS}, got {v!r}")
+
+
 def label_grasp(mode: str, holding: bool, throw_success: bool, throw_explored: bool = False,
                 explored_miss_mode: str = "throw") -> int:
     """The grasp label y (0/1) of one step (Sec. VI).
@@ -125,9 +132,7 @@ def label_grasp(mode: str, holding: bool, throw_success: bool, throw_explored: b
     paper's words read literally); "gripper" judges that grasp by the fingertip check instead, since a
     random speed's miss says nothing about the grasp (a variant, not the paper's stated method).
     """
-    for name, v in (("grasp label", mode), ("explored-miss grasp label", explored_miss_mode)):
-        if v not in GRASP_LABELS:
-            raise ValueError(f"{name} must be one of {GRASP_LABELS}, got {v!r}")
+    check_grasp_labels(mode, explored_miss_mode)
     if mode == "gripper" or (throw_explored and not throw_success and explored_miss_mode == "gripper"):
         return int(bool(holding))
     return int(bool(throw_success))

@@ -23,7 +23,7 @@ from tossingbot.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.landing import LandingTracker
 from tossingbot.model import build_model, parameter_count
 from tossingbot.physics_pretraining import PhysicsPretraining, pretrain_on_physics
-from tossingbot.policy import NO_EXPLORATION, Exploration, check_method, label_grasp
+from tossingbot.policy import NO_EXPLORATION, Exploration, check_grasp_labels, check_method
 from tossingbot.pretrained import model_config_of
 from tossingbot.replay import ReplayBuffer
 from tossingbot.rotations import rotation_angle
@@ -68,7 +68,7 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         check_method(self.method)
-        label_grasp(self.grasp_label, False, False, explored_miss_mode=self.explored_miss_label)  # names a bad value
+        check_grasp_labels(self.grasp_label, self.explored_miss_label)
         if self.throw_loss not in THROW_LOSSES:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         if self.driver not in DRIVERS:
