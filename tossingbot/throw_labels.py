@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from planning.ballistics import horizontal_speed_for_landing, plan_release
+from planning.ballistics import plan_release, residual_label
 from planning.errors import PlanningError
 
 
@@ -78,18 +78,18 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
                 raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
             if box not in release:
                 release[box] = plan_release(targets[box], c_d, c_h, g)
-            rel = release[box]
+            rel, p_hat = release[box], np.asarray(landing["p_hat"], float)
             try:
-                v_landed = horizontal_speed_for_landing(rel.position, np.asarray(landing["p_hat"], float), g)
+                label = residual_label(t["speed_xy"], rel.position, p_hat, g)
             except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
                 continue
-            (hit_l if r["throw_success"] else miss_l).append(t["speed_xy"] - v_landed)
+            (hit_l if r["throw_success"] else miss_l).append(label)
             if not r["throw_success"]:
                 short.append(float(np.linalg.norm(targets[box][:2] - rel.position[:2])
-                                   - np.linalg.norm(np.asarray(landing["p_hat"], float)[:2] - rel.position[:2])))
+                                   - np.linalg.norm(p_hat[:2] - rel.position[:2])))
             if not t.get("explored") and not (r.get("grasp") or {}).get("explored"):
                 offsets.append(t["speed_xy"] - t["physics_speed_xy"])
-                errors.append(abs(v_landed - rel.horizontal_speed))
+                errors.append(abs(t["speed_xy"] - label - rel.horizontal_speed))  # |v_hat(p-hat) - v_hat(target)|
         out.append(LabelWindow(
             first=int(chunk[0]["step"]), last=int(chunk[-1]["step"]), throws=len(hit_l) + len(miss_l),
             hits=len(hit_l), label_hits_median=_stat(np.median, hit_l), label_hits_mean=_stat(np.mean, hit_l),
