@@ -133,6 +133,17 @@ def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
         RunSettings(throw_loss="misses")
 
 
+def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
+    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.run import RunSettings
+
+    assert _settings_from(build_parser().parse_args(["run", "--huber-delta", "0.1"])).huber_delta == 0.1
+    assert _settings_from(build_parser().parse_args(["run"])).huber_delta == 1.0
+    for bad in (0.0, -0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=rf"huber_delta must be a finite speed > 0 m/s, got {bad!r}"):
+            RunSettings(huber_delta=bad)
+
+
 def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trained_with(tmp_path):
     import json
     from dataclasses import asdict
@@ -140,8 +151,9 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     from tossingbot.run import RunSettings, load_settings
 
     old = asdict(RunSettings(method="regression-pop"))
-    del old["throw_loss"]
+    del old["throw_loss"], old["huber_delta"]
     (tmp_path / "run.json").write_text(json.dumps(old))
     assert load_settings(tmp_path).throw_loss == "all" and load_settings(tmp_path).method == "regression-pop"
+    assert load_settings(tmp_path).huber_delta == 1.0  # the delta every run before the setting trained with
     (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings())))
     assert load_settings(tmp_path).throw_loss == "grasp-label"

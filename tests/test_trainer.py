@@ -62,3 +62,20 @@ def test_which_throws_carry_the_throw_loss(throw_loss, miss_has_throw_loss):
     assert lg > 0 and (lt > 0) == miss_has_throw_loss
     with pytest.raises(ValueError, match=r"throw_loss .* got 'hits'"):
         TrainerConfig(throw_loss="hits")
+
+
+def test_the_huber_delta_bounds_the_pull_of_a_far_off_throw_label():
+    """Past delta (m/s) the throw loss grows linearly: delta * (|error| - delta / 2), not error^2 / 2."""
+    rng = np.random.default_rng(2)
+    color = rng.integers(0, 255, (36, 44, 3), dtype=np.uint8)
+    height = rng.random((36, 44)).astype(np.float32) * 0.05
+    model = build_model("cpu", width=0.0625, seed=0)
+    slip = Sample(color, height, 3, 10, 20, 1.5, 1, 0.6)  # a label 0.6 m/s from an untrained head's output
+    _, _, lt_wide = Learner(model, prepare, TrainerConfig(huber_delta=1.0, precision="fp32")).losses(slip)
+    _, _, lt_narrow = Learner(model, prepare, TrainerConfig(huber_delta=0.1, precision="fp32")).losses(slip)
+    error = np.sqrt(2 * lt_wide)  # |error| < 1 m/s: the wide loss is quadratic there
+    assert 0.1 < error < 1.0
+    assert lt_narrow == pytest.approx(0.1 * (error - 0.05), rel=1e-4)
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="huber_delta must be a finite speed > 0 m/s"):
+            TrainerConfig(huber_delta=bad)

@@ -181,7 +181,7 @@ def _settings_from(args: argparse.Namespace):
     from tossingbot.run import RunSettings
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
-                                          "explored_miss_label", "throw_loss", "anneal_steps", "checkpoint_every",
+                                          "explored_miss_label", "throw_loss", "huber_delta", "anneal_steps", "checkpoint_every",
                                           "stats", "noise", "drag", "driver",
                                           "updates_per_step", "threads", "infer_threads", "precision", "calibration",
                                           "pop_updates", "pop_scenes")
@@ -366,6 +366,10 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
                    help="which observed throws train the throwing head: grasp-label (default: only those whose "
                         "grasp label is 1, the paper's L_g + y_i L_t as written; with --grasp-label throw, the hits) "
                         "or all (every throw whose landing was seen: the default before session 5)")
+    p.add_argument("--huber-delta", dest="huber_delta", type=float, metavar="M/S",
+                   help="the throw loss's Huber delta in m/s (default 1.0; the paper does not give it): errors beyond "
+                        "it pull linearly, so a small delta (e.g. 0.1) learns about the per-pixel median of the labels "
+                        "rather than their mean, and a few far-off labels (slipped grasps) weigh less")
     p.add_argument("--explored-miss-label", dest="explored_miss_label", choices=("throw", "gripper"),
                    help="with --grasp-label throw, the label of a grasp whose throw missed at an explored (random) "
                         "speed: throw (the miss, default: the paper's words) or gripper (the fingertip check; a "

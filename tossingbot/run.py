@@ -27,7 +27,7 @@ from tossingbot.policy import NO_EXPLORATION, Exploration, check_grasp_labels, c
 from tossingbot.pretrained import model_config_of
 from tossingbot.replay import ReplayBuffer
 from tossingbot.rotations import rotation_angle
-from tossingbot.trainer import THROW_LOSSES, Learner, ModelOwner, TrainerConfig, load_checkpoint
+from tossingbot.trainer import THROW_LOSSES, Learner, ModelOwner, TrainerConfig, check_huber_delta, load_checkpoint
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 DRIVERS = ("sim", "ur")  # ur: tossingbot.urcellio (a UR over ur_rtde, or its emulator drivers/ursim)
@@ -51,6 +51,7 @@ class RunSettings:
     grasp_label: str = "throw"
     explored_miss_label: str = "throw"  # "gripper": a miss at an explored speed is labelled by the fingertip check
     throw_loss: str = "grasp-label"  # throws carrying the throw loss: "grasp-label" (the paper's y_i L_t) or "all"
+    huber_delta: float = TrainerConfig.huber_delta  # m/s: the throw loss's Huber delta
     anneal_steps: int = 1000
     checkpoint_every: int = 10
     stats: str = str(DEFAULT_STATS)
@@ -71,6 +72,7 @@ class RunSettings:
         check_grasp_labels(self.grasp_label, self.explored_miss_label)
         if self.throw_loss not in THROW_LOSSES:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
+        check_huber_delta(self.huber_delta)
         if self.driver not in DRIVERS:
             raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
         for k in ("pop_updates", "pop_scenes"):
@@ -179,6 +181,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         model = build_model(settings.device, settings.width, seed=settings.seed)
     learner = Learner(model, lambda c, h: normalise(c, h, stats),
                       TrainerConfig(grasp_label=settings.grasp_label, throw_loss=settings.throw_loss,
+                                    huber_delta=settings.huber_delta,
                                     precision=settings.precision), settings.device)
     start, state = 0, None
     if ck is not None:

@@ -55,6 +55,12 @@ def resolve_precision(precision: str, device: str | torch.device) -> str:
     return precision
 
 
+def check_huber_delta(delta: float) -> None:
+    """The Huber loss's delta (m/s) must be finite and > 0."""
+    if isinstance(delta, bool) or not isinstance(delta, (int, float)) or not (np.isfinite(delta) and delta > 0):
+        raise ValueError(f"huber_delta must be a finite speed > 0 m/s, got {delta!r}")
+
+
 @dataclass(frozen=True)
 class TrainerConfig:
     """Optimiser and loss settings (the paper's values)."""
@@ -62,7 +68,7 @@ class TrainerConfig:
     lr: float = 1e-4
     momentum: float = 0.9
     weight_decay: float = 2e-5
-    huber_delta: float = 1.0  # m/s
+    huber_delta: float = 1.0  # m/s: errors beyond it weigh linearly (a label that far off pulls no harder)
     grasp_label: str = "throw"  # "throw" (Sec. VI option 2, default) or "gripper" (option 1)
     throw_loss: str = "grasp-label"  # throws carrying L_t: "grasp-label" (w = y_i, the paper's equation) or "all"
     replay_alpha: float = 0.7
@@ -75,10 +81,11 @@ class TrainerConfig:
             raise ValueError(f"throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
-        for k in ("lr", "momentum", "weight_decay", "huber_delta"):
+        for k in ("lr", "momentum", "weight_decay"):
             v = getattr(self, k)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"TrainerConfig.{k} must be finite and >= 0, got {v!r}")
+        check_huber_delta(self.huber_delta)
 
 
 class Learner:
