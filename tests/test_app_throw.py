@@ -81,9 +81,12 @@ def test_the_ball_is_grasped_thrown_and_tracked_into_the_target_box(step_result)
 
 
 def test_the_stored_sample_carries_both_labels(step_result):
-    _, _, sample, _ = step_result
+    cell, rec, sample, _ = step_result
     assert sample.grasp_label == 1  # supervised by the throw's success
-    assert sample.throw_label is not None and abs(sample.throw_label) < 0.3  # m/s residual: physics lands close
+    # the label's landing point is the landed box's target (the paper's estimate, the default), so a hit at
+    # the physics speed teaches the residual it threw: 0
+    np.testing.assert_allclose(rec.landing["label_point"], cell.boxes.targets[rec.target_box])
+    assert sample.throw_label == pytest.approx(rec.throw["speed_xy"] - rec.throw["physics_speed_xy"], abs=1e-9)
 
 
 def test_the_bin_is_reset_after_a_run_of_failed_grasps():

@@ -210,3 +210,20 @@ def test_landing_accuracy_on_real_throws(tmp_path, capsys):
     assert rep["n_throws"] == 1 and rep["box_accuracy"] == 1.0
     for r in rep["throws"]:
         assert r["correct"] and r["n_during"] > 0
+
+
+def test_the_label_point_is_the_landed_box_target_or_the_rest_point():
+    from tossingbot.landing import Landing, label_point
+
+    targets = np.array([[0.9, 0.1, 0.0], [1.2, 0.3, 0.0]])
+    in_box = Landing(1, np.array([1.25, 0.33, 0.0]), 400)
+    elsewhere = Landing(None, np.array([0.7, 0.2, -0.2]), 300)
+    np.testing.assert_array_equal(label_point(in_box, targets), targets[1])  # default: the paper's estimate
+    np.testing.assert_array_equal(label_point(in_box, targets, "rest"), in_box.p_hat)
+    np.testing.assert_array_equal(label_point(elsewhere, targets, "box"), elsewhere.p_hat)
+    assert label_point(Landing(None, None, 0), targets) is None
+    point = label_point(in_box, targets)
+    point[0] = 5.0  # a copy: the caller may not change the cell's targets through it
+    assert targets[1, 0] == 1.2
+    with pytest.raises(ValueError, match=r"landing_estimate must be one of \('box', 'rest'\), got 'crossing'"):
+        label_point(in_box, targets, "crossing")

@@ -144,6 +144,19 @@ def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
             RunSettings(huber_delta=bad)
 
 
+def test_the_landing_estimate_setting_reaches_the_loop_and_is_checked():
+    from tossingbot.app import LoopConfig
+    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.run import RunSettings
+
+    assert _settings_from(build_parser().parse_args(["run", "--landing-estimate", "rest"])).landing_estimate == "rest"
+    assert _settings_from(build_parser().parse_args(["run"])).landing_estimate == "box"  # the paper's
+    with pytest.raises(ValueError, match="landing_estimate must be one of .* got 'floor'"):
+        RunSettings(landing_estimate="floor")
+    with pytest.raises(ValueError, match="landing_estimate must be one of .* got 'floor'"):
+        LoopConfig(landing_estimate="floor")
+
+
 def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trained_with(tmp_path):
     import json
     from dataclasses import asdict
@@ -151,9 +164,10 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     from tossingbot.run import RunSettings, load_settings
 
     old = asdict(RunSettings(method="regression-pop"))
-    del old["throw_loss"], old["huber_delta"]
+    del old["throw_loss"], old["huber_delta"], old["landing_estimate"]
     (tmp_path / "run.json").write_text(json.dumps(old))
     assert load_settings(tmp_path).throw_loss == "all" and load_settings(tmp_path).method == "regression-pop"
     assert load_settings(tmp_path).huber_delta == 1.0  # the delta every run before the setting trained with
+    assert load_settings(tmp_path).landing_estimate == "rest"  # and the landing point
     (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings())))
     assert load_settings(tmp_path).throw_loss == "grasp-label"

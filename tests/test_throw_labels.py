@@ -8,7 +8,7 @@ import pytest
 from planning.ballistics import landing_point, plan_release
 from tossingbot.cli import main
 from tossingbot.config import DEFAULT_CELL, load_cell
-from tossingbot.throw_labels import throw_labels
+from tossingbot.throw_labels import labels_by_grasp, throw_labels
 
 
 @pytest.fixture(scope="module")
@@ -77,3 +77,34 @@ def test_the_command_reads_the_runs_cell_and_writes_json(tmp_path, cell_, capsys
     assert "residual labels" in capsys.readouterr().out
     (run / "run.json").unlink()
     assert main(["throw-labels", str(run)]) == 2  # no run.json: the error names it
+
+
+def test_the_label_is_computed_at_the_logged_label_point(cell_):
+    """Runs since session 6 log the point their label used (the landed box's target); older logs have p_hat only."""
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+    r = throw(cell_, 0, 4, 0.05, -0.08, True)
+    r["landing"] = {"p_hat": [9.0, 9.0, -0.2], "label_point": r["landing"]["p_hat"]}  # p_hat far off: not used
+    (w,) = throw_labels([r], *args, window=10)
+    assert w.label_hits_median == pytest.approx(-0.08, abs=1e-6)
+
+
+def test_labels_by_grasp_bin_the_throws_by_the_grasps_distance_from_the_centre_of_mass(cell_):
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+    com = np.array([0.10, 0.0, 0.0])
+
+    def at(k, x, lack, hit, explored=False):
+        return throw(cell_, k, 2, 0.02, lack, hit, explored) | {"truth": {"object": "hammer",
+                                                                          "grasp_in_object": [x, 0.0, 0.01]}}
+
+    recs = [at(0, 0.11, -0.05, True), at(1, 0.12, -0.07, True), at(2, 0.09, 0.5, False),  # 1-2 cm from it
+            at(3, 0.02, 0.7, False), at(4, 0.03, 0.6, False, explored=True),  # 7-8 cm: physics lands them short
+            throw(cell_, 5, 2, 0.0, 0.0, True) | {"truth": {"object": "part.urdf", "grasp_in_object": [0, 0, 0]}}]
+    near, far = labels_by_grasp(recs, *args, {"hammer": com}, edges=(0.0, 0.03, 0.10))
+    assert (near.object, near.near, near.far, near.throws) == ("hammer", 0.0, 0.03, 3)
+    assert near.hit_rate == pytest.approx(2 / 3) and near.label_hits_median == pytest.approx(-0.06, abs=1e-6)
+    assert near.label_misses_median == pytest.approx(0.5, abs=1e-6) and near.greedy_offset_mean == pytest.approx(0.02)
+    assert (far.near, far.far, far.throws, far.hit_rate) == (0.03, 0.10, 2, 0.0)
+    assert far.label_misses_median == pytest.approx(0.65, abs=1e-6)
+    assert far.greedy_offset_mean == pytest.approx(0.02)  # the explored throw is no greedy offset
+    with pytest.raises(ValueError, match=r"grasp bin edges must be >= 0 m and increasing, got \[0.0, 0.0\]"):
+        labels_by_grasp(recs, *args, {"hammer": com}, edges=(0.0, 0.0))

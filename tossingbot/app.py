@@ -30,7 +30,7 @@ from planning.tool import gripper_geometry
 from planning.trajectory import JointTrajectory
 from tossingbot.config import Cell
 from tossingbot.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_point
-from tossingbot.landing import during_times
+from tossingbot.landing import check_landing_estimate, during_times, label_point
 from tossingbot.policy import (
     Exploration,
     check_grasp_labels,
@@ -62,6 +62,7 @@ class LoopConfig:
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
     explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (policy.label_grasp)
+    landing_estimate: str = "box"  # the throw label's landing point: "box" (the landed box's target) or "rest"
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
     updates_per_step: int = 0  # extra synchronous training steps after each step (0: only the background)
@@ -74,6 +75,7 @@ class LoopConfig:
 
     def __post_init__(self) -> None:
         check_grasp_labels(self.grasp_label, self.explored_miss_label)
+        check_landing_estimate(self.landing_estimate)
 
 
 @dataclass
@@ -326,17 +328,19 @@ class PickAndThrow:
         rec.throw_success = landing.box == box
         if rec.throw_success:
             self.box_counts[box] += 1
-        if landing.p_hat is None:
+        p_label = label_point(landing, self.cell.boxes.targets, cfg.landing_estimate)
+        if p_label is None:
             return condition, None
+        rec.landing["label_point"] = p_label.tolist()
         r_pos = plan.release.position
         try:
-            v_hat_landing = horizontal_speed_for_landing(r_pos, landing.p_hat, self.cell.release.gravity)
+            v_hat_landing = horizontal_speed_for_landing(r_pos, p_label, self.cell.release.gravity)
         except PlanningError:
             return condition, None
         label = throw_label(cfg.method, v_xy, v_hat_landing)
         if label is None:  # Physics-only learns no throw
             return condition, None
-        d_landing = float(np.linalg.norm(np.asarray(landing.p_hat)[:2] - r_pos[:2]))
+        d_landing = float(np.linalg.norm(p_label[:2] - r_pos[:2]))
         return (d_landing if conditions_on_distance(cfg.method) else v_hat_landing), label
 
 

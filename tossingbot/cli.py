@@ -181,7 +181,8 @@ def _settings_from(args: argparse.Namespace):
     from tossingbot.run import RunSettings
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
-                                          "explored_miss_label", "throw_loss", "huber_delta", "anneal_steps", "checkpoint_every",
+                                          "explored_miss_label", "throw_loss", "huber_delta", "landing_estimate",
+                                          "anneal_steps", "checkpoint_every",
                                           "stats", "noise", "drag", "driver",
                                           "updates_per_step", "threads", "infer_threads", "precision", "calibration",
                                           "pop_updates", "pop_scenes")
@@ -305,7 +306,8 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
     for d in args.runs:
         try:
             run = json.loads((Path(d) / "run.json").read_text())
-            reps[d] = throw_label_report(read_log(Path(d)), load_cell(run.get("cell")), args.window)
+            reps[d] = throw_label_report(read_log(Path(d)), load_cell(run.get("cell")), args.window,
+                                         args.grasps_from)
         except (FileNotFoundError, KeyError, ValueError) as e:
             raise ConfigError(f"{d}: {e}") from e
         print(format_throw_labels(d, reps[d]))
@@ -370,6 +372,10 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
                    help="the throw loss's Huber delta in m/s (default 1.0; the paper does not give it): errors beyond "
                         "it pull linearly, so a small delta (e.g. 0.1) learns about the per-pixel median of the labels "
                         "rather than their mean, and a few far-off labels (slipped grasps) weigh less")
+    p.add_argument("--landing-estimate", dest="landing_estimate", choices=("box", "rest"),
+                   help="where a throw's label places its landing: box (default: a landing in a box at that box's "
+                        "target, the paper's \"which bin it landed in\") or rest (the object's rest point, seen by the "
+                        "overhead camera: the default before session 6; past the landing by how far it bounced)")
     p.add_argument("--explored-miss-label", dest="explored_miss_label", choices=("throw", "gripper"),
                    help="with --grasp-label throw, the label of a grasp whose throw missed at an explored (random) "
                         "speed: throw (the miss, default: the paper's words) or gripper (the fingertip check; a "
@@ -484,9 +490,13 @@ def build_parser() -> argparse.ArgumentParser:
     tl = sub.add_parser("throw-labels", help="what a run's throwing head was taught: residual labels, hits and misses",
                         description="From each run's steps.jsonl and cell: per window of steps, the residual labels "
                                     "delta_bar = v - v_hat(landing) (m/s) of the throws whose landing was observed, "
-                                    "hits and misses apart, and the mean offset the method added to physics.")
+                                    "hits and misses apart, and the mean offset the method added to physics; then "
+                                    "the same by where the fingers held the object (simulated runs).")
     tl.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl and run.json)")
     tl.add_argument("--window", type=int, default=500, help="steps per window (default 500)")
+    tl.add_argument("--grasps-from", dest="grasps_from", type=int, default=0, metavar="STEP",
+                    help="the table by grasp (distance from the object's centre of mass) counts steps from STEP on "
+                         "(default 0)")
     tl.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     tl.set_defaults(func=cmd_throw_labels)
 

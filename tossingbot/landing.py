@@ -50,7 +50,8 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
    as an estimate of where the object crossed the target height it is off by how far the object bounced
    and rolled (about 10 cm median in a box, biased outward along the throw by ~4 cm on average, also
    measured there), so the paper's box-resolution estimate, the landed box's target
-   ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median).
+   ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median). ``label_point`` chooses which
+   of the two a throw's residual label uses (the box's target by default, since session 6).
 """
 
 from __future__ import annotations
@@ -164,6 +165,31 @@ class Landing:
                 "changed_pixels": self.changed_pixels,
                 "rest_point": None if self.rest_point is None else self.rest_point.tolist(),
                 "object_pixels": self.object_pixels, "moved_regions": self.moved_regions, "source": self.source}
+
+
+LANDING_ESTIMATES = ("box", "rest")
+
+
+def check_landing_estimate(estimate: str) -> None:
+    if estimate not in LANDING_ESTIMATES:
+        raise ValueError(f"landing_estimate must be one of {LANDING_ESTIMATES}, got {estimate!r}")
+
+
+def label_point(landing: Landing, targets: np.ndarray, estimate: str = "box") -> np.ndarray | None:
+    """The landing point p-hat a throw's residual label is computed at (base frame, m), or None if not seen.
+
+    ``estimate`` "box": a landing in box k is placed at that box's target ``targets[k]``, the paper's estimate
+    ("detect which bin it landed in", Sec. VI), and ``landing.p_hat`` elsewhere. "rest": ``landing.p_hat``
+    everywhere, the object's rest point. In a box the rest point lies past where the object came down by how far
+    it bounced and slid (biased outward along the throw, ``landing_accuracy``), so rest-point labels of hits ask
+    for slower throws than the hits had: a residual trained on them drifts short (docs/RESULTS.md, session 6).
+    """
+    check_landing_estimate(estimate)
+    if landing.p_hat is None:
+        return None
+    if estimate == "box" and landing.box is not None:
+        return np.asarray(targets, dtype=float)[landing.box].copy()
+    return np.asarray(landing.p_hat, dtype=float).copy()
 
 
 @dataclass(frozen=True)

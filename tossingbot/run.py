@@ -20,7 +20,7 @@ import torch
 from tossingbot.app import LoopConfig, PickAndThrow, capture_heightmap, run_loop
 from tossingbot.config import CONFIG_DIR, load_cell
 from tossingbot.heightmap import HeightmapSpec, HeightmapStats, normalise
-from tossingbot.landing import LandingTracker
+from tossingbot.landing import LandingTracker, check_landing_estimate
 from tossingbot.model import build_model, parameter_count
 from tossingbot.physics_pretraining import PhysicsPretraining, pretrain_on_physics
 from tossingbot.policy import NO_EXPLORATION, Exploration, check_grasp_labels, check_method
@@ -34,6 +34,7 @@ DRIVERS = ("sim", "ur")  # ur: tossingbot.urcellio (a UR over ur_rtde, or its em
 
 
 LEGACY_THROW_LOSS = "all"  # what runs saved before RunSettings.throw_loss existed trained with
+LEGACY_LANDING_ESTIMATE = "rest"  # and before RunSettings.landing_estimate existed
 
 
 @dataclass
@@ -52,6 +53,7 @@ class RunSettings:
     explored_miss_label: str = "throw"  # "gripper": a miss at an explored speed is labelled by the fingertip check
     throw_loss: str = "grasp-label"  # throws carrying the throw loss: "grasp-label" (the paper's y_i L_t) or "all"
     huber_delta: float = TrainerConfig.huber_delta  # m/s: the throw loss's Huber delta
+    landing_estimate: str = "box"  # the throw label's landing point: "box" (the paper's) or "rest" (rest point)
     anneal_steps: int = 1000
     checkpoint_every: int = 10
     stats: str = str(DEFAULT_STATS)
@@ -73,6 +75,7 @@ class RunSettings:
         if self.throw_loss not in THROW_LOSSES:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         check_huber_delta(self.huber_delta)
+        check_landing_estimate(self.landing_estimate)
         if self.driver not in DRIVERS:
             raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
         for k in ("pop_updates", "pop_scenes"):
@@ -147,6 +150,7 @@ def load_settings(out_dir: Path) -> RunSettings:
     started takes the value the run trained with, not today's default."""
     saved = json.loads((Path(out_dir) / "run.json").read_text())
     saved.setdefault("throw_loss", LEGACY_THROW_LOSS)
+    saved.setdefault("landing_estimate", LEGACY_LANDING_ESTIMATE)
     return RunSettings(**saved)
 
 
@@ -214,6 +218,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
     cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
                      explored_miss_label=settings.explored_miss_label, exploration=expl,
+                     landing_estimate=settings.landing_estimate,
                      train=settings.train, updates_per_step=settings.updates_per_step)
     loop = PickAndThrow(io, cell, owner, tracker, cfg, seed=settings.seed + start,
                         theta_of_rotation=lambda r: rotation_angle(r, model.config.num_rotations))

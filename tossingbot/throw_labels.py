@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from drivers.pybullet.objects import SHAPES
 from planning.ballistics import plan_release, residual_label
 from planning.errors import PlanningError
 
@@ -54,6 +55,29 @@ def _stat(f, x: list[float]) -> float | None:
     return float(f(x)) if x else None
 
 
+def _observed(r: dict, targets: np.ndarray, release: dict, c_d: float, c_h: float, g: float):
+    """(release plan, p-hat, delta_bar) of a logged step's observed throw, or None (no throw, landing not
+    seen, or a landing no 45-degree flight reaches). ``release`` caches the plans per box."""
+    t, landing = r.get("throw"), r.get("landing") or {}
+    if not t or landing.get("p_hat") is None:
+        return None
+    box = int(r["target_box"])
+    if not 0 <= box < len(targets):
+        raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
+    if box not in release:
+        release[box] = plan_release(targets[box], c_d, c_h, g)
+    # the point the run's label used (logged since session 6; before, every run used the rest point p_hat)
+    rel, p_hat = release[box], np.asarray(landing.get("label_point") or landing["p_hat"], float)
+    try:
+        return rel, p_hat, residual_label(t["speed_xy"], rel.position, p_hat, g)
+    except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
+        return None
+
+
+def _greedy(r: dict) -> bool:
+    return not r["throw"].get("explored") and not (r.get("grasp") or {}).get("explored")
+
+
 def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
                  window: int = 500) -> list[LabelWindow]:
     """Per window of ``window`` logged steps: the labels of the observed throws (see ``LabelWindow``).
@@ -70,24 +94,16 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
         chunk = records[i:i + window]
         hit_l, miss_l, short, offsets, errors = [], [], [], [], []
         for r in chunk:
-            t, landing = r.get("throw"), r.get("landing") or {}
-            if not t or landing.get("p_hat") is None:
+            seen = _observed(r, targets, release, c_d, c_h, g)
+            if seen is None:
                 continue
-            box = int(r["target_box"])
-            if not 0 <= box < len(targets):
-                raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
-            if box not in release:
-                release[box] = plan_release(targets[box], c_d, c_h, g)
-            rel, p_hat = release[box], np.asarray(landing["p_hat"], float)
-            try:
-                label = residual_label(t["speed_xy"], rel.position, p_hat, g)
-            except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
-                continue
+            rel, p_hat, label = seen
+            t, box = r["throw"], int(r["target_box"])
             (hit_l if r["throw_success"] else miss_l).append(label)
             if not r["throw_success"]:
                 short.append(float(np.linalg.norm(targets[box][:2] - rel.position[:2])
                                    - np.linalg.norm(p_hat[:2] - rel.position[:2])))
-            if not t.get("explored") and not (r.get("grasp") or {}).get("explored"):
+            if _greedy(r):
                 offsets.append(t["speed_xy"] - t["physics_speed_xy"])
                 errors.append(abs(t["speed_xy"] - label - rel.horizontal_speed))  # |v_hat(p-hat) - v_hat(target)|
         out.append(LabelWindow(
@@ -100,13 +116,73 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
     return out
 
 
-def throw_label_report(records: list[dict], cell, window: int = 500) -> dict:
-    """``throw_labels`` for a run logged in ``cell`` (a ``tossingbot.config`` cell), JSON-ready."""
+@dataclass(frozen=True)
+class GraspBin:
+    """The observed throws of one object whose grasp lay ``near``..``far`` m (horizontally, in the object's
+    frame) from its centre of mass (simulator truth). hit_rate: the fraction that landed in the target box;
+    labels (m/s) as in ``LabelWindow``; greedy_offset_mean: the mean v - v_hat(target) of the greedy ones (what
+    the method added to physics at these grasps). None where the count is 0."""
+
+    object: str
+    near: float
+    far: float
+    throws: int
+    hit_rate: float | None
+    label_hits_median: float | None
+    label_misses_median: float | None
+    greedy_offset_mean: float | None
+
+
+GRASP_BIN_EDGES = (0.0, 0.03, 0.06, 0.10, float("inf"))  # m from the centre of mass (docs/RESULTS.md's bins)
+
+
+def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
+                    centres_of_mass: dict[str, np.ndarray], edges=GRASP_BIN_EDGES) -> list[GraspBin]:
+    """The labels of the observed throws binned by where the fingers held the object: the distance (m) of
+    ``truth.grasp_in_object`` from the object's centre of mass in its x-y plane, bins ``edges``. It says what a
+    residual must learn per grasp: where physics lands one kind of grasp short, the labels there are large.
+    Objects without a centre of mass in ``centres_of_mass`` (URDF files) are skipped."""
+    edges = np.asarray(edges, dtype=float)
+    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0) or edges[0] < 0:
+        raise ValueError(f"grasp bin edges must be >= 0 m and increasing, got {edges.tolist()}")
+    targets = np.asarray(targets, dtype=float)
+    release, rows = {}, {}
+    for r in records:
+        truth = r.get("truth") or {}
+        name, gi = truth.get("object"), truth.get("grasp_in_object")
+        if gi is None or name not in centres_of_mass:
+            continue
+        seen = _observed(r, targets, release, c_d, c_h, g)
+        if seen is None:
+            continue
+        d = float(np.linalg.norm(np.asarray(gi[:2], float) - np.asarray(centres_of_mass[name][:2], float)))
+        k = int(np.searchsorted(edges, d, side="right")) - 1
+        if 0 <= k < len(edges) - 1:
+            t = r["throw"]
+            offset = t["speed_xy"] - t["physics_speed_xy"] if _greedy(r) else None
+            rows.setdefault((name, k), []).append((bool(r["throw_success"]), seen[2], offset))
+    out = []
+    for (name, k), v in sorted(rows.items()):
+        hits = [lab for ok, lab, _ in v if ok]
+        misses = [lab for ok, lab, _ in v if not ok]
+        out.append(GraspBin(name, float(edges[k]), float(edges[k + 1]), len(v), len(hits) / len(v),
+                            _stat(np.median, hits), _stat(np.median, misses),
+                            _stat(np.mean, [o for _, _, o in v if o is not None])))
+    return out
+
+
+def throw_label_report(records: list[dict], cell, window: int = 500, first_step: int = 0) -> dict:
+    """``throw_labels`` and ``labels_by_grasp`` (over the steps from ``first_step`` on) for a run logged in
+    ``cell`` (a ``tossingbot.config`` cell), JSON-ready."""
     if not records:
         raise ValueError("the run's log has no steps")
-    rows = throw_labels(records, cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity, window)
+    args = (cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity)
+    rows = throw_labels(records, *args, window)
+    coms = {name: np.asarray(shape.center_of_mass) for name, shape in SHAPES.items()}
+    grasps = labels_by_grasp([r for r in records if r["step"] >= first_step], *args, coms)
     return {"method": records[0].get("method"), "steps": len(records), "window": window,
-            "windows": [asdict(w) for w in rows]}
+            "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,
+            "by_grasp": [asdict(b) for b in grasps]}
 
 
 def format_throw_labels(name: str, rep: dict) -> str:
@@ -124,4 +200,13 @@ def format_throw_labels(name: str, rep: dict) -> str:
                      f"{f(w['label_misses_median'])} {f(w['label_misses_mean'])}     {f(w['misses_short_median'])}"
                      f"    {w['greedy_throws']:6d}   "
                      f"{f(w['greedy_offset_mean'])}     {err}")
+    if rep.get("by_grasp"):
+        lines.append(f"  by the grasp's distance from the object's centre of mass (simulator truth), steps "
+                     f"{rep['by_grasp_from_step']}-:")
+        lines.append("  object        grasp (cm)   throws  hit %   hits: median   misses: median   greedy offset")
+        for b in rep["by_grasp"]:
+            far = "  " if b["far"] == float("inf") else f"{100 * b['far']:<2.0f}"
+            lines.append(f"  {b['object']:<12}  {100 * b['near']:4.0f}-{far}      {b['throws']:6d}  "
+                         f"{100 * b['hit_rate']:5.1f}          {f(b['label_hits_median'])}            "
+                         f"{f(b['label_misses_median'])}           {f(b['greedy_offset_mean'])}")
     return "\n".join(lines)
