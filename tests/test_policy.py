@@ -151,9 +151,9 @@ def test_the_landing_estimate_setting_reaches_the_loop_and_is_checked():
 
     assert _settings_from(build_parser().parse_args(["run", "--landing-estimate", "rest"])).landing_estimate == "rest"
     assert _settings_from(build_parser().parse_args(["run"])).landing_estimate == "box"  # the paper's
-    with pytest.raises(ValueError, match="landing_estimate must be one of .* got 'floor'"):
+    with pytest.raises(ValueError, match=r"landing_estimate must be one of .* got 'floor'"):
         RunSettings(landing_estimate="floor")
-    with pytest.raises(ValueError, match="landing_estimate must be one of .* got 'floor'"):
+    with pytest.raises(ValueError, match=r"landing_estimate must be one of .* got 'floor'"):
         LoopConfig(landing_estimate="floor")
 
 

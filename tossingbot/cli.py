@@ -371,7 +371,8 @@ def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
     p.add_argument("--huber-delta", dest="huber_delta", type=float, metavar="M/S",
                    help="the throw loss's Huber delta in m/s (default 1.0; the paper does not give it): errors beyond "
                         "it pull linearly, so a small delta (e.g. 0.1) learns about the per-pixel median of the labels "
-                        "rather than their mean, and a few far-off labels (grasps far from the centre of mass) weigh less")
+                        "rather than their mean, and a few far-off labels (grasps far from the centre of mass) "
+                        "weigh less")
     p.add_argument("--landing-estimate", dest="landing_estimate", choices=("box", "rest"),
                    help="where a throw's label places its landing: box (default: a landing in a box at that box's "
                         "target, the paper's \"which bin it landed in\") or rest (the object's rest point, seen by the "
