@@ -16,7 +16,7 @@ def arm():
 
 @pytest.fixture(scope="session")
 def cell():
-    from tossingbot.config import load_cell
+    from tossingbot.cell.config import load_cell
 
     return load_cell()
 

@@ -8,7 +8,7 @@ import sys
 import time
 
 from tossingbot.cli import main
-from tossingbot.replay import ReplayBuffer
+from tossingbot.learning.replay import ReplayBuffer
 
 FAST = ["--width", "0.0625", "--threads", "1", "--from-scratch"]
 
@@ -75,8 +75,8 @@ def test_run_records_a_video_of_the_cell(tmp_path):
 def test_video_needs_an_mp4_path_and_the_simulator(tmp_path):
     import pytest
 
-    from tossingbot.run import RunSettings, run
-    from tossingbot.video import VideoConfig
+    from tossingbot.analysis.video import VideoConfig
+    from tossingbot.loop.run import RunSettings, run
 
     with pytest.raises(ValueError, match="fps"):
         VideoConfig(fps=0.0)

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from tossingbot.app import LoopConfig, PickAndThrow
-from tossingbot.cellio import SimCellIO
-from tossingbot.config import load_cell
-from tossingbot.landing import LandingTracker
-from tossingbot.model import build_model
-from tossingbot.policy import NO_EXPLORATION
-from tossingbot.replay import ReplayBuffer
-from tossingbot.rotations import rotation_angle
-from tossingbot.trainer import Learner, ModelOwner, TrainerConfig
+from tossingbot.cell.config import load_cell
+from tossingbot.cell.sim_io import SimCellIO
+from tossingbot.learning.learner import Learner, ModelOwner, TrainerConfig
+from tossingbot.learning.methods import NO_EXPLORATION
+from tossingbot.learning.model import build_model
+from tossingbot.learning.replay import ReplayBuffer
+from tossingbot.learning.rotations import rotation_angle
+from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow
+from tossingbot.perception.landing import LandingTracker
 
 
 class SteeredOwner(ModelOwner):
@@ -143,7 +143,7 @@ def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
 
 
 def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
-    from tossingbot.app import LoopConfig, scene_changed
+    from tossingbot.loop.pick_and_throw import LoopConfig, scene_changed
 
     cell = load_cell()
     io = cell_with_one_ball(cell)

@@ -3,7 +3,7 @@ import pytest
 
 from planning.ballistics import plan_release
 from planning.release import optimal_release
-from tossingbot.config import DEFAULT_CELL, Boxes, ConfigError, box_opening_corners, load_cell
+from tossingbot.cell.config import DEFAULT_CELL, Boxes, ConfigError, box_opening_corners, load_cell
 
 
 def test_sim_cell_matches_the_paper_setup(cell):

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tossingbot.config import CONFIG_DIR, ConfigError, load_cell
-from tossingbot.run import RunSettings
-from tossingbot.urconfig import URDriverConfig, load_ur_config
+from tossingbot.cell.config import CONFIG_DIR, ConfigError, load_cell
+from tossingbot.cell.ur_config import URDriverConfig, load_ur_config
+from tossingbot.loop.run import RunSettings
 
 SIM_CELL = CONFIG_DIR / "sim.toml"
 
@@ -49,7 +49,7 @@ def _calibration_file(tmp: Path, *, host: str | None = None) -> Path:
         k, pose = CameraIntrinsics(**cam["intrinsics"]), np.asarray(cam["camera_to_base"])
     else:
         from drivers.pybullet.camera import camera_pose
-        from tossingbot.simcell import sim_spec
+        from tossingbot.cell.sim_spec import sim_spec
 
         spec = next(c for c in sim_spec(load_cell(SIM_CELL)).cameras if c.name == "side")
         k, pose = CameraIntrinsics(spec.width, spec.height, spec.fx, spec.fy, spec.cx, spec.cy), camera_pose(spec)
@@ -83,7 +83,7 @@ def test_driver_ur_runs_three_steps_of_the_loop_through_the_emulator(tmp_path):
     pytest.importorskip("rtde_control", reason="ur_rtde is not installed")
     pytest.importorskip("pyrealsense2", reason="pyrealsense2 (needs libusb-1.0-0) is not installed")
     from drivers.ursim.process import emulator_process, free_loopback_host
-    from tossingbot.run import read_log, run
+    from tossingbot.loop.run import read_log, run
 
     host = free_loopback_host()
     cell = _cell_for(host, tmp_path)
@@ -167,8 +167,8 @@ def test_the_real_cell_example_and_the_rehearsal_cell_load(tmp_path):
 
 def test_operator_refill_without_a_terminal_times_out_on_an_empty_bin_and_passes_a_full_one():
     from drivers.pybullet.camera import camera_pose
-    from tossingbot.simcell import build_sim_cell
-    from tossingbot.urcellio import BinEmpty, OperatorRefill
+    from tossingbot.cell.sim_spec import build_sim_cell
+    from tossingbot.cell.ur_io import BinEmpty, OperatorRefill
 
     cell = load_cell(SIM_CELL)
     sim = build_sim_cell(SIM_CELL, seed=1)

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from drivers.pybullet.objects import SHAPES
+from tossingbot.analysis.grasp_histograms import grasps_by_object, plot_grasp_histograms
 from tossingbot.cli import main
-from tossingbot.grasp_histograms import grasps_by_object, plot_grasp_histograms
 
 
 def test_a_point_is_expressed_in_the_objects_own_frame():
-    from tossingbot.simcell import build_sim_cell
+    from tossingbot.cell.sim_spec import build_sim_cell
 
     sim = build_sim_cell(seed=0)
     try:

@@ -8,7 +8,8 @@ import pybullet as p
 import pytest
 
 from drivers.interface import CameraIntrinsics
-from tossingbot.heightmap import (
+from tossingbot.bench.heightmap_stats import DEFAULT_STATS, record_sim_heightmap_stats
+from tossingbot.perception.heightmap import (
     HeightmapSpec,
     HeightmapStats,
     HeightmapStatsError,
@@ -18,12 +19,11 @@ from tossingbot.heightmap import (
     point_to_pixel,
     record_heightmap_stats,
 )
-from tossingbot.heightmap_stats import DEFAULT_STATS, record_sim_heightmap_stats
 
 
 @pytest.fixture(scope="module")
 def spec():
-    from tossingbot.config import load_cell
+    from tossingbot.cell.config import load_cell
 
     return HeightmapSpec.from_workspace(load_cell().workspace)
 
@@ -195,7 +195,7 @@ def test_heightmap_is_vectorised_fast(spec):
 # ------------------------------------------------------------------------------------------------ simulated cell
 @pytest.fixture(scope="module")
 def sim():
-    from tossingbot.simcell import build_sim_cell
+    from tossingbot.cell.sim_spec import build_sim_cell
 
     with build_sim_cell(seed=0) as s:
         yield s
@@ -215,7 +215,7 @@ def test_empty_bin_reads_height_zero(sim, spec):
 
 @pytest.mark.parametrize("noise", [False, True])
 def test_cube_at_a_known_position(spec, noise):
-    from tossingbot.simcell import build_sim_cell
+    from tossingbot.cell.sim_spec import build_sim_cell
 
     with build_sim_cell(seed=3, noise=noise) as s:
         body = s.place_object("cube", (0.10, -0.45), yaw=0.0)

@@ -6,13 +6,8 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from tossingbot.landing import (
-    LandingThresholds,
-    LandingTracker,
-    during_times,
-    flight_time,
-)
-from tossingbot.simcell import build_sim_cell
+from tossingbot.cell.sim_spec import build_sim_cell
+from tossingbot.perception.landing import LandingThresholds, LandingTracker, during_times, flight_time
 
 IN_BOX = ["ball", "cube", "rod", "hammer", "disc", "dumbbell", "screwdriver", "bracket"]
 P_HAT_TOL = 0.03  # m: the median of the visible surface vs the centre of mass
@@ -213,7 +208,7 @@ def test_landing_accuracy_on_real_throws(tmp_path, capsys):
 
 
 def test_the_label_point_is_the_landed_box_target_or_the_rest_point():
-    from tossingbot.landing import Landing, label_point
+    from tossingbot.perception.landing import Landing, label_point
 
     targets = np.array([[0.9, 0.1, 0.0], [1.2, 0.3, 0.0]])
     in_box = Landing(1, np.array([1.25, 0.33, 0.0]), 400)

@@ -14,10 +14,10 @@ import pytest
 import torch
 
 from planning.ballistics import horizontal_speed_for_landing, landing_point, plan_release
-from tossingbot.model import build_model
-from tossingbot.policy import throw_label, throw_speed
-from tossingbot.replay import ReplayBuffer, Sample
-from tossingbot.trainer import Learner, TrainerConfig, native_bf16
+from tossingbot.learning.learner import Learner, TrainerConfig, native_bf16
+from tossingbot.learning.methods import throw_label, throw_speed
+from tossingbot.learning.model import build_model
+from tossingbot.learning.replay import ReplayBuffer, Sample
 
 BIAS = 0.85  # fraction of the commanded release speed the object leaves with
 H, W = 140, 180

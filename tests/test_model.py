@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tossingbot.model import (
+from tossingbot.learning.model import (
     CPU_DEFAULT_WIDTH,
     MaxPool,
     ModelConfig,
@@ -21,7 +21,7 @@ from tossingbot.model import (
     default_width,
     parameter_count,
 )
-from tossingbot.rotations import (
+from tossingbot.learning.rotations import (
     RotationGrid,
     _sample_index,
     canvas_size,

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from tossingbot.model import build_model
-from tossingbot.physics_pretraining import PhysicsPretraining, physics_labels, pretrain_on_physics, target_radii
-from tossingbot.trainer import Learner, TrainerConfig
+from tossingbot.learning.learner import Learner, TrainerConfig
+from tossingbot.learning.model import build_model
+from tossingbot.learning.pretraining import PhysicsPretraining, physics_labels, pretrain_on_physics, target_radii
 
 
 def prepare(c, h):

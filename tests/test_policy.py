@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tossingbot.policy import (
+from tossingbot.learning.methods import (
     Exploration,
     choose_grasp,
     choose_target,
@@ -110,9 +110,9 @@ def test_targets_stow_evenly():
 
 
 def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
-    from tossingbot.app import LoopConfig
     from tossingbot.cli import _settings_from, build_parser
-    from tossingbot.run import RunSettings
+    from tossingbot.loop.pick_and_throw import LoopConfig
+    from tossingbot.loop.run import RunSettings
 
     args = build_parser().parse_args(["run", "--explored-miss-label", "gripper", "--objects", "hammers"])
     assert _settings_from(args).explored_miss_label == "gripper"
@@ -125,7 +125,7 @@ def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
 
 def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
-    from tossingbot.run import RunSettings
+    from tossingbot.loop.run import RunSettings
 
     assert _settings_from(build_parser().parse_args(["run", "--throw-loss", "all"])).throw_loss == "all"
     assert _settings_from(build_parser().parse_args(["run"])).throw_loss == "grasp-label"  # the paper's equation
@@ -135,7 +135,7 @@ def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
 
 def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
-    from tossingbot.run import RunSettings
+    from tossingbot.loop.run import RunSettings
 
     assert _settings_from(build_parser().parse_args(["run", "--huber-delta", "0.1"])).huber_delta == 0.1
     assert _settings_from(build_parser().parse_args(["run"])).huber_delta == 1.0
@@ -145,9 +145,9 @@ def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
 
 
 def test_the_landing_estimate_setting_reaches_the_loop_and_is_checked():
-    from tossingbot.app import LoopConfig
     from tossingbot.cli import _settings_from, build_parser
-    from tossingbot.run import RunSettings
+    from tossingbot.loop.pick_and_throw import LoopConfig
+    from tossingbot.loop.run import RunSettings
 
     assert _settings_from(build_parser().parse_args(["run", "--landing-estimate", "rest"])).landing_estimate == "rest"
     assert _settings_from(build_parser().parse_args(["run"])).landing_estimate == "box"  # the paper's
@@ -161,7 +161,7 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     import json
     from dataclasses import asdict
 
-    from tossingbot.run import RunSettings, load_settings
+    from tossingbot.loop.run import RunSettings, load_settings
 
     old = asdict(RunSettings(method="regression-pop"))
     del old["throw_loss"], old["huber_delta"], old["landing_estimate"]

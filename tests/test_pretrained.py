@@ -5,9 +5,9 @@ import json
 import pytest
 import torch
 
-from tossingbot import pretrained
+from tossingbot.learning import pretrained
 from tossingbot.cli import _checkpoint_from, build_parser, main
-from tossingbot.trainer import load_checkpoint
+from tossingbot.learning.learner import load_checkpoint
 
 FAST = ["--width", "0.0625", "--threads", "1"]
 
@@ -67,7 +67,7 @@ def test_unreadable_or_foreign_weights_are_clear_errors(tmp_path, capsys):
 def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
     import numpy as np
 
-    from tossingbot.plots import paper_success_rate
+    from tossingbot.analysis.plots import paper_success_rate
 
     np.testing.assert_allclose(paper_success_rate([1, 1, 0, 1], j=2), [0.5, 1.0, 0.5, 0.5])
     out = tmp_path / "fig8.png"
@@ -77,10 +77,10 @@ def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
 
 
 def test_the_shipped_weights_load_and_match_the_code():
-    """tossingbot/checkpoints/residual-seen.pt: what `run` and `eval` start from by default."""
+    """tossingbot/learning/checkpoints/residual-seen.pt: what `run` and `eval` start from by default."""
     from dataclasses import asdict
 
-    from tossingbot.model import ModelConfig, TossingNet
+    from tossingbot.learning.model import ModelConfig, TossingNet
 
     path = pretrained.default_weights("residual")
     assert path is not None, f"no shipped weights in {pretrained.CHECKPOINT_DIR}"

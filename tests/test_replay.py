@@ -7,7 +7,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from tossingbot.replay import ReplayBuffer, Sample
+from tossingbot.learning.replay import ReplayBuffer, Sample
 
 
 def sample(i: int, label: int = 1) -> Sample:
@@ -77,7 +77,7 @@ def test_kill_minus_9_loses_at_most_the_step_in_flight(tmp_path):
         import sys, numpy as np
         sys.path.insert(0, {str(os.getcwd())!r})
         from tests.test_replay import sample
-        from tossingbot.replay import ReplayBuffer
+        from tossingbot.learning.replay import ReplayBuffer
         rb = ReplayBuffer({str(tmp_path)!r})
         i = 0
         while True:

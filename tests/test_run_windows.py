@@ -4,8 +4,8 @@ import json
 
 import pytest
 
+from tossingbot.analysis.progress import progress, windows
 from tossingbot.cli import main
-from tossingbot.run_windows import progress, windows
 
 
 def record(k: int, grasp: bool, throw: bool, g_explored: bool = False, t_explored: bool = False,
@@ -62,7 +62,7 @@ def test_progress_has_the_fig8_measure_and_the_cli_prints_and_writes_it(tmp_path
 
 
 def test_a_torn_last_line_of_a_live_run_is_left_out_and_a_torn_middle_line_is_an_error(tmp_path):
-    from tossingbot.run import read_log
+    from tossingbot.loop.run import read_log
 
     lines = [json.dumps(r) for r in log()]
     (tmp_path / "steps.jsonl").write_text("\n".join(lines) + "\n" + lines[0][:20])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tossingbot.bench.grasps import grasp_trial
-from tossingbot.single_throw import run_single_throw
+from tossingbot.bench.single_throw import run_single_throw
 
 
 def test_ball_lands_in_the_commanded_box_for_at_least_11_of_12_boxes(cell):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from planning.ballistics import landing_point, plan_release
+from tossingbot.analysis.throw_labels import labels_by_grasp, throw_labels
+from tossingbot.cell.config import DEFAULT_CELL, load_cell
 from tossingbot.cli import main
-from tossingbot.config import DEFAULT_CELL, load_cell
-from tossingbot.throw_labels import labels_by_grasp, throw_labels
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tossingbot.model import build_model
-from tossingbot.replay import ReplayBuffer, Sample
-from tossingbot.trainer import Learner, ModelOwner, TrainerConfig
+from tossingbot.learning.learner import Learner, ModelOwner, TrainerConfig
+from tossingbot.learning.model import build_model
+from tossingbot.learning.replay import ReplayBuffer, Sample
 
 
 def prepare(c, h):
@@ -39,7 +39,7 @@ def test_owner_infers_with_its_inference_threads_and_trains_with_its_training_th
 
 
 def test_precision_setting():
-    from tossingbot.trainer import native_bf16, resolve_precision
+    from tossingbot.learning.learner import native_bf16, resolve_precision
 
     assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
     assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16("cpu") else "fp32")

@@ -8,7 +8,7 @@ from drivers.pybullet.camera import camera_pose
 from drivers.pybullet.spec import CameraSpec
 from planning.ballistics import plan_release
 from planning.release import optimal_release
-from tossingbot.config import CONFIG_DIR, DEFAULT_CELL, Boxes, box_opening_corners, load_cell
+from tossingbot.cell.config import CONFIG_DIR, DEFAULT_CELL, Boxes, box_opening_corners, load_cell
 
 UNSEEN = CONFIG_DIR / "sim_unseen_boxes.toml"
 UR5_REACH = 0.875  # m: the training cell's nearest opening point, beyond the UR5's 0.85 m reach
@@ -85,7 +85,7 @@ def test_boxes_stand_on_the_simulated_table_with_10_cm_to_spare(unseen):
     import pybullet as p
 
     from drivers.pybullet.scene import build_scene
-    from tossingbot.simcell import sim_spec
+    from tossingbot.cell.sim_spec import sim_spec
 
     client = p.connect(p.DIRECT)
     try:

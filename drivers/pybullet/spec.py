@@ -1,4 +1,4 @@
-"""Plain data describing a simulated cell. ``tossingbot.simcell`` fills it from a cell TOML file.
+"""Plain data describing a simulated cell. ``tossingbot.cell.sim_spec`` fills it from a cell TOML file.
 
 Units: metres, radians, seconds, kilograms, newtons. Frame: the robot base frame.
 """

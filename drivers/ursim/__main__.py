@@ -1,6 +1,6 @@
 """``python -m drivers.ursim --host 127.0.0.2``: the emulator around the simulated cell, in the foreground.
 
-The backing robot comes from ``tossingbot.simcell.build_sim_robot`` (or ``--robot-factory module:function``,
+The backing robot comes from ``tossingbot.cell.sim_spec.build_sim_robot`` (or ``--robot-factory module:function``,
 called with ``cell_path`` and ``seed``). Prints ``ursim ready <host>`` once every port listens; Ctrl-C or
 SIGTERM stops it. When the backing robot's cell has cameras, the sim service (``sim_service``) listens on
 ``--sim-port`` too.
@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> int:
                          f"has cameras (default {DEFAULT_SIM_PORT}; 0: off)")
     ap.add_argument("--cell", default=None, help="cell TOML file (default: the simulated cell)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--robot-factory", default="tossingbot.simcell:build_sim_robot",
-                    help="module:function building the backing robot (default tossingbot.simcell:build_sim_robot)")
+    ap.add_argument("--robot-factory", default="tossingbot.cell.sim_spec:build_sim_robot",
+                    help="module:function building the backing robot (default tossingbot.cell.sim_spec:build_sim_robot)")
     ap.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr, format="ursim %(levelname)s %(name)s: %(message)s")

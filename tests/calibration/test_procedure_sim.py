@@ -10,14 +10,14 @@ from calibration.calibration_file import CalibrationFileError, CameraCalibration
 from calibration.errors import BoardNotFound, CalibrationError
 from calibration.procedure import CalibrationView, solve_views
 from calibration.targets import BoardMount, CharucoBoardSpec
-from tossingbot.config import CONFIG_DIR
+from tossingbot.cell.config import CONFIG_DIR
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def side(tmp_path_factory):
-    from tossingbot.calibrate import run_calibrate
+    from tossingbot.cli.calibrate import run_calibrate
 
     out = tmp_path_factory.mktemp("cal") / "side.json"
     rep, outcome = run_calibrate("sim", camera="side", method="both", noise=False, poses=20, seed=0, out=out,
@@ -82,8 +82,8 @@ def test_user_cell_camera_pose_with_noise(tmp_path):
 
 
 def test_run_on_the_calibrated_pose(side, tmp_path):
-    from tossingbot.config import load_cell
-    from tossingbot.run import RunSettings, build_io, run
+    from tossingbot.cell.config import load_cell
+    from tossingbot.loop.run import RunSettings, build_io, run
 
     _, _, out = side
     s = RunSettings(calibration=str(out), width=0.0625)
@@ -99,8 +99,8 @@ def test_run_on_the_calibrated_pose(side, tmp_path):
 
 
 def test_run_refuses_another_cameras_file(side, tmp_path):
-    from tossingbot.config import load_cell
-    from tossingbot.run import sim_side_pose
+    from tossingbot.cell.config import load_cell
+    from tossingbot.loop.run import sim_side_pose
 
     _, _, out = side
     cal = CameraCalibration.load(out)
@@ -124,8 +124,8 @@ def _cell_text(without=("[driver",)) -> str:
 def test_ur_driver_devices_and_argument_checks(tmp_path, capsys):
     from drivers.ur.realsense import RealSenseCamera
     from drivers.ur.robot import URRobot
-    from tossingbot.calibrate import _ur_devices
     from tossingbot.cli import main
+    from tossingbot.cli.calibrate import _ur_devices
 
     cell = tmp_path / "ur.toml"
     cell.write_text(_cell_text() + '\n[driver.ur]\nhost = "192.0.2.7"\nside_serial = "123456789012"\n')

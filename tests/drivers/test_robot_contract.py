@@ -26,7 +26,7 @@ DT = 0.002
 @pytest.fixture(scope="module", params=["sim", "ursim"])
 def backend(request):
     if request.param == "sim":
-        from tossingbot.simcell import build_sim_robot
+        from tossingbot.cell.sim_spec import build_sim_robot
 
         yield build_sim_robot()
         return

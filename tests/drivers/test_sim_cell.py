@@ -4,7 +4,7 @@ import pytest
 
 from drivers.interface import CommandRejected, Gripper, ProtectiveStop, RGBDCamera, RobotControl, RobotReceive
 from planning.kinematics import fk
-from tossingbot.simcell import build_sim_cell
+from tossingbot.cell.sim_spec import build_sim_cell
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ from drivers.interface import CommandRejected, DeadlineMissed, ProtectiveStop
 from drivers.streaming import StreamLimits, check_stream, stream_trajectory
 from planning.limits import UR5_LIMITS
 from planning.throw import plan_throw
-from tossingbot.simcell import build_sim_cell
+from tossingbot.cell.sim_spec import build_sim_cell
 
 LIMITS = StreamLimits(UR5_LIMITS.position_min, UR5_LIMITS.position_max, UR5_LIMITS.velocity)
 

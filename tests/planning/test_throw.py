@@ -10,7 +10,7 @@ from planning.release import optimal_release
 from planning.segments import _ruckig_input, _ruckig_solve, _sample_ruckig, _sample_ruckig_loop
 from planning.throw import plan_throw, throw_start
 from tossingbot.bench.planners import landing_zone_targets, random_post_grasp_states
-from tossingbot.throwing import post_grasp_state
+from tossingbot.cell.arm import post_grasp_state
 
 LATENCY = 0.06
 

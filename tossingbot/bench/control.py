@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from drivers.streaming import StreamLimits, stream_trajectory
-from tossingbot.config import Cell
-from tossingbot.simcell import build_sim_cell
+from tossingbot.cell.config import Cell
+from tossingbot.cell.sim_spec import build_sim_cell
 
 
 def sine_stream(q0: np.ndarray, n: int, dt: float, amplitude: float = 0.2, period: float = 2.0) -> np.ndarray:

@@ -8,10 +8,10 @@ import time
 import numpy as np
 
 from drivers.pybullet.cell import SimCell
-from tossingbot.config import Cell
-from tossingbot.simcell import sim_spec
-from tossingbot.single_throw import place_and_grasp
-from tossingbot.throwing import cell_arm
+from tossingbot.bench.single_throw import place_and_grasp
+from tossingbot.cell.arm import cell_arm
+from tossingbot.cell.config import Cell
+from tossingbot.cell.sim_spec import sim_spec
 
 
 def grasp_trial(cell: Cell, object_name: str, seed: int) -> bool:

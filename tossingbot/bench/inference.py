@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from tossingbot.model import CPU_DEFAULT_WIDTH, PAPER_WIDTH, TossingNet, build_model, parameter_count
+from tossingbot.learning.model import CPU_DEFAULT_WIDTH, PAPER_WIDTH, TossingNet, build_model, parameter_count
 
 PAPER_INFERENCE_S = 0.220  # Sec. VII "Pick-and-Place Efficiency": "220ms for inference" (their GPU: a Titan X, Sec. VI)
 

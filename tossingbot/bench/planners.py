@@ -21,8 +21,8 @@ from planning.grasp import top_down_orientation
 from planning.kinematics import fk, ik, jacobian
 from planning.release import optimal_release
 from planning.throw import BACKENDS, plan_throw
-from tossingbot.config import Cell
-from tossingbot.throwing import cell_arm
+from tossingbot.cell.arm import cell_arm
+from tossingbot.cell.config import Cell
 
 
 def landing_zone_targets(cell: Cell, n: int, rng: np.random.Generator) -> np.ndarray:

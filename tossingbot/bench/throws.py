@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from tossingbot.config import Cell
-from tossingbot.single_throw import run_single_throw
+from tossingbot.bench.single_throw import run_single_throw
+from tossingbot.cell.config import Cell
 
 
 def bench_throws(cell: Cell, objects: list[str], seed: int = 0, backend: str = "ruckig") -> dict:

@@ -5,7 +5,7 @@ A run's ``checkpoint.pt`` holds the model, the optimiser's state, the loop's sta
 needs: the weights, the model config, the training steps, the settings and the step count, and drops the
 optimiser (a run that starts from shipped weights starts a fresh optimiser, as after any ``--checkpoint``).
 
-``default_weights(method)`` is the shipped file ``tossingbot/checkpoints/<method>-seen.pt`` when it
+``default_weights(method)`` is the shipped file ``tossingbot/learning/checkpoints/<method>-seen.pt`` when it
 exists, else None. ``tossingbot run`` and ``eval`` start from it unless ``--checkpoint`` or
 ``--from-scratch`` is given.
 """
@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-from tossingbot.model import ModelConfig
-from tossingbot.trainer import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from tossingbot.learning.learner import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from tossingbot.learning.model import ModelConfig
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 

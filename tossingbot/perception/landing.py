@@ -64,7 +64,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tossingbot.heightmap import backproject
+from tossingbot.perception.heightmap import backproject
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,7 @@ class LandingTracker:
 
     @classmethod
     def from_cell(cls, cell, camera, thresholds: LandingThresholds | None = None) -> LandingTracker:
-        """A tracker for a ``tossingbot.config.Cell`` and its overhead ``RGBDCamera`` (calibrated: extrinsics known).
+        """A tracker for a ``tossingbot.cell.config.Cell`` and its overhead ``RGBDCamera`` (calibrated: extrinsics known).
         The picking workspace is ignored."""
         pose = camera.extrinsics
         if pose is None:
@@ -497,7 +497,7 @@ def _at_rest(sim) -> bool:
 
 def scripted_throw(sim, cell, arm, name: str, aim, rng, capture_during: bool = True) -> dict | None:
     """One scripted grasp-and-throw of a fresh ``name`` object at ``aim`` (m) in ``sim`` (a ``SimCell``),
-    capturing the overhead frames for tracking (``tossingbot.single_throw``'s steps, plus the cameras).
+    capturing the overhead frames for tracking (``tossingbot.bench.single_throw``'s steps, plus the cameras).
 
     Returns None if the grasp or the throw could not be executed (the cell is then unusable if the arm
     stopped), else a dict: ``body``, ``before``/``after`` frames, ``during`` frames, ``crossing`` (the true
@@ -505,7 +505,7 @@ def scripted_throw(sim, cell, arm, name: str, aim, rng, capture_during: bool = T
     """
     from planning.grasp import plan_grasp
     from planning.throw import plan_throw
-    from tossingbot.single_throw import GRASP_REGION, execute, grasp_angle
+    from tossingbot.bench.single_throw import GRASP_REGION, execute, grasp_angle
 
     cam = sim.cameras["overhead"]
     ws = cell.workspace
@@ -599,8 +599,8 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
     """
     from drivers.pybullet.cell import SimCell
     from drivers.pybullet.objects import resolve_objects
-    from tossingbot.simcell import sim_spec
-    from tossingbot.throwing import cell_arm
+    from tossingbot.cell.arm import cell_arm
+    from tossingbot.cell.sim_spec import sim_spec
 
     if n_throws < 1:
         raise ValueError(f"n_throws must be >= 1, got {n_throws}")
@@ -721,9 +721,9 @@ def main(argv: list[str] | None = None) -> int:
     import json
     from pathlib import Path
 
-    from tossingbot.config import DEFAULT_CELL, load_cell
+    from tossingbot.cell.config import DEFAULT_CELL, load_cell
 
-    ap = argparse.ArgumentParser(prog="python -m tossingbot.landing",
+    ap = argparse.ArgumentParser(prog="python -m tossingbot.perception.landing",
                                  description="landing tracking accuracy against the simulator's truth")
     ap.add_argument("--cell", default=str(DEFAULT_CELL))
     ap.add_argument("--throws", type=int, default=200)

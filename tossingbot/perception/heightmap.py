@@ -24,7 +24,7 @@ network learns from; consumers that must not act on unobserved cells use the ``v
 
 Normalisation (Sec. III-A): colour on the 0-1 scale and height (m) are mean-subtracted and divided by the
 standard deviation of a pre-recorded set of 100 heightmaps (``HeightmapStats``; recorded in the simulator by
-``tossingbot.heightmap_stats``).
+``tossingbot.bench.heightmap_stats``).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ class HeightmapSpec:
 
     @classmethod
     def from_workspace(cls, workspace, max_height: float = DEFAULT_MAX_HEIGHT) -> HeightmapSpec:
-        """The grid of a ``tossingbot.config.Workspace`` (anything with ``x``, ``y``, ``z_bottom``,
+        """The grid of a ``tossingbot.cell.config.Workspace`` (anything with ``x``, ``y``, ``z_bottom``,
         ``resolution``)."""
         return cls(x=(float(workspace.x[0]), float(workspace.x[1])), y=(float(workspace.y[0]), float(workspace.y[1])),
                    z_bottom=float(workspace.z_bottom), resolution=float(workspace.resolution), max_height=max_height)
@@ -256,7 +256,7 @@ def heightmap_from_rgbd(color: np.ndarray, depth: np.ndarray, K, cam_to_base, sp
 # Normalisation
 # ----------------------------------------------------------------------------------------------------
 
-STATS_FORMAT = "tossingbot.heightmap_stats"
+STATS_FORMAT = "tossingbot.heightmap_stats"  # the file format's id (unchanged when the module moved)
 STATS_VERSION = 1
 
 

@@ -1,7 +1,7 @@
 """The cell as the pick-and-throw loop sees it: a robot, a gripper, two RGB-D cameras, a clock, resets.
 
 ``SimCellIO`` wraps the simulated cell. The real cell (``--driver ur``) provides the same attributes from
-``drivers.ur``; the loop in ``tossingbot.app`` does not know which it has.
+``drivers.ur``; the loop in ``tossingbot.loop.pick_and_throw`` does not know which it has.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.pybullet.cell import SimCell
-from tossingbot.config import Cell
-from tossingbot.simcell import sim_spec
+from tossingbot.cell.config import Cell
+from tossingbot.cell.sim_spec import sim_spec
 
 SETTLE_SPEED = 0.02  # m/s: thrown objects slower than this have come to rest
 SETTLE_TIMEOUT = 2.5  # s

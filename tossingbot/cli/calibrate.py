@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import tomllib
 
-from tossingbot.config import Cell, ConfigError, load_cell
+from tossingbot.cell.config import Cell, ConfigError, load_cell
 
 if TYPE_CHECKING:  # the heavy imports (OpenCV, Pinocchio, PyBullet) wait until a calibration runs
     from calibration.procedure import CalibrationOutcome, CalibrationScene
@@ -94,7 +94,7 @@ def nominal_camera_pose(cell: Cell, camera: str, position=None, look_at=None, up
 
 def _sim_cell(cell: Cell, seed: int, noise: bool, spec: CharucoBoardSpec, mount: BoardMount):
     from drivers.pybullet.cell import SimCell
-    from tossingbot.simcell import sim_spec
+    from tossingbot.cell.sim_spec import sim_spec
 
     return SimCell(dataclasses.replace(sim_spec(cell, seed), plate=plate_spec(spec, mount)), noise=noise)
 
@@ -168,7 +168,7 @@ def run_calibrate(driver: str = "sim", cell_path: str | Path | None = None, came
     from calibration.targets import BoardMount, CharucoBoardSpec
     from planning.kinematics import load_ur5
     from planning.tool import gripper_geometry
-    from tossingbot.config import DEFAULT_CELL
+    from tossingbot.cell.config import DEFAULT_CELL
 
     cell_path = Path(cell_path or DEFAULT_CELL)
     cell = load_cell(cell_path)
@@ -238,7 +238,7 @@ def write_board_file(path: str | Path) -> Path:
 
 def add_calibrate_options(p, func) -> None:
     """The ``tossingbot calibrate`` options (kept here so the CLI module stays a list of commands)."""
-    from tossingbot.config import DEFAULT_CELL
+    from tossingbot.cell.config import DEFAULT_CELL
 
     p.add_argument("--driver", choices=("sim", "ur"), default="sim",
                    help="sim: the simulated cell (errors against its true camera pose); ur: a real UR5 + RealSense")

@@ -173,7 +173,7 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
 
 def throw_label_report(records: list[dict], cell, window: int = 500, first_step: int = 0) -> dict:
     """``throw_labels`` and ``labels_by_grasp`` (over the steps from ``first_step`` on) for a run logged in
-    ``cell`` (a ``tossingbot.config`` cell), JSON-ready."""
+    ``cell`` (a ``tossingbot.cell.config`` cell), JSON-ready."""
     if not records:
         raise ValueError("the run's log has no steps")
     args = (cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity)

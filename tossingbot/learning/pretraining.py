@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from planning.ballistics import plan_release
-from tossingbot.config import Cell
+from tossingbot.cell.config import Cell
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tossingbot.replay import ReplayBuffer, Sample
+from tossingbot.learning.replay import ReplayBuffer, Sample
 
 CHECKPOINT_VERSION = 1
 
@@ -172,7 +172,7 @@ class Learner:
         if state.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {state.get('version')} != {CHECKPOINT_VERSION}")
         self.model.load_state_dict(state["model"])
-        if "optimizer" in state:  # shipped weights (tossingbot.pretrained) carry none: a fresh optimiser
+        if "optimizer" in state:  # shipped weights (tossingbot.learning.pretrained) carry none: a fresh optimiser
             self.opt.load_state_dict(state["optimizer"])
         self.steps = int(state["train_steps"])
 

@@ -1,7 +1,7 @@
 """A training run's progress in windows of steps, from its log: how often the policy's own choices (not the
 epsilon-greedy exploration) grasped and threw well, window by window.
 
-The paper's Fig. 8 measure (``tossingbot.plots.paper_success_rate``) mixes exploration into the rate; these
+The paper's Fig. 8 measure (``tossingbot.analysis.plots.paper_success_rate``) mixes exploration into the rate; these
 figures separate it, so that a run's learning shows before exploration has annealed.
 """
 
@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tossingbot.plots import paper_success_rate
+from tossingbot.analysis.plots import paper_success_rate
 
 
 @dataclass(frozen=True)

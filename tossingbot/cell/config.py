@@ -16,7 +16,7 @@ import tomllib
 from planning.limits import JointLimits, limits_profile
 from planning.tool import gripper_geometry
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 DEFAULT_CELL = CONFIG_DIR / "sim.toml"
 
 

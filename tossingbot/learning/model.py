@@ -26,7 +26,7 @@ Conditioning scalar (the value of every pixel of the k-channel image), passed by
 - Regression / Regression-PoP: d = ``||r_xy - p_xy||``, the horizontal distance from release position
   to target (m); the throw output is then ``||v_xy||`` itself (m/s).
 
-Rotations (see ``tossingbot.rotations`` for the exact sign convention): rotation ``r`` of
+Rotations (see ``tossingbot.learning.rotations`` for the exact sign convention): rotation ``r`` of
 ``num_rotations`` (16) is the angle ``theta_r = r * 22.5 deg``, measured from +x towards +y in the
 base frame. The canonical gripper of the network is "horizontal" on its (rotated) input: the fingers
 close along the canvas's column axis. Output pixel ``(i, j)`` of rotation ``r`` is therefore the grasp
@@ -63,7 +63,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tossingbot.rotations import RotationGrid, rotate_from_canvas, rotate_to_canvas, rotation_angle
+from tossingbot.learning.rotations import RotationGrid, rotate_from_canvas, rotate_to_canvas, rotation_angle
 
 PAPER_WIDTH = 1.0
 CPU_DEFAULT_WIDTH = 0.25

@@ -17,20 +17,27 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tossingbot.app import LoopConfig, PickAndThrow, capture_heightmap, run_loop
-from tossingbot.config import CONFIG_DIR, load_cell
-from tossingbot.heightmap import HeightmapSpec, HeightmapStats, normalise
-from tossingbot.landing import LandingTracker, check_landing_estimate
-from tossingbot.model import build_model, parameter_count
-from tossingbot.physics_pretraining import PhysicsPretraining, pretrain_on_physics
-from tossingbot.policy import NO_EXPLORATION, Exploration, check_grasp_labels, check_method
-from tossingbot.pretrained import model_config_of
-from tossingbot.replay import ReplayBuffer
-from tossingbot.rotations import rotation_angle
-from tossingbot.trainer import THROW_LOSSES, Learner, ModelOwner, TrainerConfig, check_huber_delta, load_checkpoint
+from tossingbot.cell.config import CONFIG_DIR, load_cell
+from tossingbot.learning.learner import (
+    THROW_LOSSES,
+    Learner,
+    ModelOwner,
+    TrainerConfig,
+    check_huber_delta,
+    load_checkpoint,
+)
+from tossingbot.learning.methods import NO_EXPLORATION, Exploration, check_grasp_labels, check_method
+from tossingbot.learning.model import build_model, parameter_count
+from tossingbot.learning.pretrained import model_config_of
+from tossingbot.learning.pretraining import PhysicsPretraining, pretrain_on_physics
+from tossingbot.learning.replay import ReplayBuffer
+from tossingbot.learning.rotations import rotation_angle
+from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow, capture_heightmap, run_loop
+from tossingbot.perception.heightmap import HeightmapSpec, HeightmapStats, normalise
+from tossingbot.perception.landing import LandingTracker, check_landing_estimate
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
-DRIVERS = ("sim", "ur")  # ur: tossingbot.urcellio (a UR over ur_rtde, or its emulator drivers/ursim)
+DRIVERS = ("sim", "ur")  # ur: tossingbot.cell.ur_io (a UR over ur_rtde, or its emulator drivers/ursim)
 
 
 LEGACY_THROW_LOSS = "all"  # what runs saved before RunSettings.throw_loss existed trained with
@@ -85,7 +92,7 @@ class RunSettings:
             raise ValueError("driver 'ur' needs the side camera's calibration file: RunSettings.calibration "
                              "(--calibration FILE, written by `tossingbot calibrate`)")
         if self.driver == "ur":
-            from tossingbot.urconfig import load_ur_config
+            from tossingbot.cell.ur_config import load_ur_config
 
             load_ur_config(self.cell)  # the cell file must say how to reach the cell (ConfigError names what's wrong)
             if not Path(self.calibration).is_file():
@@ -114,10 +121,10 @@ def _progress(total: int, t0: float):
 def build_io(s: RunSettings, cell, seed: int):
     if s.driver == "ur":
         from calibration.calibration_file import CameraCalibration
-        from tossingbot.urcellio import URCellIO
+        from tossingbot.cell.ur_io import URCellIO
 
         return URCellIO(cell, CameraCalibration.load(s.calibration), objects=s.objects, n_objects=s.n_objects)
-    from tossingbot.cellio import SimCellIO
+    from tossingbot.cell.sim_io import SimCellIO
 
     return SimCellIO(cell, seed=seed, objects=s.objects, n_objects=s.n_objects, noise=s.noise,
                      drag_coefficient=s.drag, side_pose=sim_side_pose(s.calibration, cell))
@@ -211,7 +218,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                        train_threads=settings.threads)
     recorder = None
     if video:
-        from tossingbot.video import VideoRecorder
+        from tossingbot.analysis.video import VideoRecorder
 
         recorder = VideoRecorder(io.sim, video)
     tracker = LandingTracker.from_cell(cell, io.overhead)
@@ -244,7 +251,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
 
 
 def pretrain_pop(learner: Learner, io, cell, settings: RunSettings, quiet: bool = False) -> dict:
-    """Regression-PoP's pre-training (tossingbot.physics_pretraining) on ``settings.pop_scenes`` bin fills of
+    """Regression-PoP's pre-training (tossingbot.learning.pretraining) on ``settings.pop_scenes`` bin fills of
     the cell's side camera; the bin is refilled between them, so the run starts on a fresh fill."""
     spec = HeightmapSpec.from_workspace(cell.workspace)
     heightmaps = []
@@ -300,7 +307,7 @@ def read_log(out_dir: Path) -> list[dict]:
 
 
 def write_plots(out_dir: Path) -> None:
-    from tossingbot.plots import plot_success
+    from tossingbot.analysis.plots import plot_success
 
     records = read_log(out_dir)
     if records:

@@ -1,9 +1,9 @@
 """Record heightmap normalisation statistics in the simulator (Sec. III-A: "a pre-recorded dataset of 100 images").
 
 Each image: the bin is emptied, 12 objects drawn from ``objects`` are dropped into it (``SimCell.drop_objects``,
-the paper's training reset), and the side camera's RGB-D frame becomes a heightmap (``tossingbot.heightmap``).
+the paper's training reset), and the side camera's RGB-D frame becomes a heightmap (``tossingbot.perception.heightmap``).
 
-    python -m tossingbot.heightmap_stats --out configs/heightmap_stats_sim.json   # 100 images, seed 0
+    python -m tossingbot.bench.heightmap_stats --out configs/heightmap_stats_sim.json   # 100 images, seed 0
 
 writes the default file shipped with the repository.
 """
@@ -15,8 +15,14 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from tossingbot.config import CONFIG_DIR, DEFAULT_CELL, load_cell
-from tossingbot.heightmap import Heightmap, HeightmapSpec, HeightmapStats, heightmap_from_rgbd, record_heightmap_stats
+from tossingbot.cell.config import CONFIG_DIR, DEFAULT_CELL, load_cell
+from tossingbot.perception.heightmap import (
+    Heightmap,
+    HeightmapSpec,
+    HeightmapStats,
+    heightmap_from_rgbd,
+    record_heightmap_stats,
+)
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 OBJECTS_PER_IMAGE = 12  # the paper's n in simulation
@@ -26,7 +32,7 @@ def sim_heightmaps(cell_path: str | Path | None = None, n: int = 100, seed: int 
                    n_objects: int = OBJECTS_PER_IMAGE, noise: bool = False,
                    camera: str = "side") -> Iterator[Heightmap]:
     """``n`` heightmaps of freshly dropped bins (one simulated cell, re-dropped for every image)."""
-    from tossingbot.simcell import build_sim_cell
+    from tossingbot.cell.sim_spec import build_sim_cell
 
     if n < 1 or n_objects < 0:
         raise ValueError(f"n ({n}) must be >= 1 and n_objects ({n_objects}) >= 0")
@@ -61,7 +67,7 @@ def record_sim_heightmap_stats(cell_path: str | Path | None = None, n: int = 100
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tossingbot.heightmap_stats", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tossingbot.bench.heightmap_stats", description=__doc__.splitlines()[0])
     ap.add_argument("--cell", default=None, help="cell TOML (default configs/sim.toml)")
     ap.add_argument("--n", type=int, default=100, help="number of images (default 100)")
     ap.add_argument("--seed", type=int, default=0)

@@ -11,7 +11,7 @@ import numpy as np
 
 from drivers.interface import DriverError
 from planning.errors import PlanningError
-from tossingbot.config import DEFAULT_CELL, ConfigError, load_cell
+from tossingbot.cell.config import DEFAULT_CELL, ConfigError, load_cell
 
 
 def _write_json(path: str | None, data: dict) -> None:
@@ -25,7 +25,7 @@ def _write_json(path: str | None, data: dict) -> None:
 
 
 def cmd_plan_throw(args: argparse.Namespace) -> int:
-    from tossingbot.throwing import cell_arm, plan_cell_throw, throw_plan_json
+    from tossingbot.cell.arm import cell_arm, plan_cell_throw, throw_plan_json
 
     cell = load_cell(args.cell)
     if (args.target is None) == (args.box is None):
@@ -62,7 +62,7 @@ def cmd_bench_planners(args: argparse.Namespace) -> int:
 
 
 def cmd_throw(args: argparse.Namespace) -> int:
-    from tossingbot.single_throw import run_single_throw
+    from tossingbot.bench.single_throw import run_single_throw
 
     cell = load_cell(args.cell)
     res = run_single_throw(cell, args.object, args.box, seed=args.seed, backend=args.backend,
@@ -90,7 +90,7 @@ def cmd_throw(args: argparse.Namespace) -> int:
 def cmd_ursim(args: argparse.Namespace) -> int:
     from drivers.ursim import serve
     from drivers.ursim.sim_service import DEFAULT_SIM_PORT
-    from tossingbot.simcell import build_sim_robot
+    from tossingbot.cell.sim_spec import build_sim_robot
 
     robot = build_sim_robot(args.cell, seed=args.seed)
     print(f"UR controller emulator on {args.host} (RTDE 30004, dashboard 29999, script 30003; sim service "
@@ -103,7 +103,7 @@ def cmd_ursim(args: argparse.Namespace) -> int:
 
 
 def cmd_record_stats(args: argparse.Namespace) -> int:
-    from tossingbot.heightmap_stats import record_sim_heightmap_stats
+    from tossingbot.bench.heightmap_stats import record_sim_heightmap_stats
 
     stats = record_sim_heightmap_stats(args.cell, n=args.n, seed=args.seed, objects=tuple(args.objects))
     path = stats.save(args.json)
@@ -126,7 +126,7 @@ def cmd_bench_grasps(args: argparse.Namespace) -> int:
 
 def cmd_bench_inference(args: argparse.Namespace) -> int:
     from tossingbot.bench.inference import bench_inference, print_report
-    from tossingbot.model import CPU_DEFAULT_WIDTH
+    from tossingbot.learning.model import CPU_DEFAULT_WIDTH
 
     widths = tuple(args.widths) if args.widths else (CPU_DEFAULT_WIDTH, 1.0)
     threads = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
@@ -149,7 +149,7 @@ def cmd_bench_throws(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_landing(args: argparse.Namespace) -> int:
-    from tossingbot.landing import landing_accuracy, print_report
+    from tossingbot.perception.landing import landing_accuracy, print_report
 
     def progress(k: int, n: int, row: dict) -> None:
         print(f"\r{k}/{n} throws", end="", file=sys.stderr, flush=True)
@@ -178,7 +178,7 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
 
 
 def _settings_from(args: argparse.Namespace):
-    from tossingbot.run import RunSettings
+    from tossingbot.loop.run import RunSettings
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "explored_miss_label", "throw_loss", "huber_delta", "landing_estimate",
@@ -191,21 +191,21 @@ def _settings_from(args: argparse.Namespace):
 
 
 def _checkpoint_from(args: argparse.Namespace) -> str | None:
-    """--checkpoint, else the shipped weights for --method (tossingbot.pretrained) unless --from-scratch."""
+    """--checkpoint, else the shipped weights for --method (tossingbot.learning.pretrained) unless --from-scratch."""
     if args.checkpoint:
         if args.from_scratch:
             raise ConfigError("--checkpoint and --from-scratch exclude each other")
         return args.checkpoint
     if args.from_scratch or getattr(args, "resume", None):
         return None
-    from tossingbot.pretrained import default_weights
+    from tossingbot.learning.pretrained import default_weights
 
     path = default_weights(args.method)
     return str(path) if path else None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from tossingbot.run import run, summarize
+    from tossingbot.loop.run import run, summarize
 
     out = Path(args.resume or args.out)
     records = run(_settings_from(args), args.steps, out, checkpoint=_checkpoint_from(args), resume=bool(args.resume),
@@ -224,7 +224,7 @@ def _eval_records(args: argparse.Namespace):
     import tempfile
     from dataclasses import asdict
 
-    from tossingbot.run import eval_settings, run
+    from tossingbot.loop.run import eval_settings, run
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
     records = run(eval_settings(_settings_from(args)), args.steps, out, checkpoint=_checkpoint_from(args))
@@ -232,7 +232,7 @@ def _eval_records(args: argparse.Namespace):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from tossingbot.run import summarize
+    from tossingbot.loop.run import summarize
 
     records, out = _eval_records(args)
     s = summarize(records)
@@ -260,8 +260,8 @@ def cmd_bench_mpph(args: argparse.Namespace) -> int:
 
 
 def cmd_grasp_histograms(args: argparse.Namespace) -> int:
-    from tossingbot.grasp_histograms import plot_grasp_histograms
-    from tossingbot.run import read_log
+    from tossingbot.analysis.grasp_histograms import plot_grasp_histograms
+    from tossingbot.loop.run import read_log
 
     counts = plot_grasp_histograms(read_log(Path(args.run)), args.out, title=args.title)
     print(f"wrote {args.out}: " + "; ".join(f"{k}: " + ", ".join(f"{n} {c}" for c, n in v.items())
@@ -271,8 +271,8 @@ def cmd_grasp_histograms(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from tossingbot.plots import plot_compare
-    from tossingbot.run import read_log
+    from tossingbot.analysis.plots import plot_compare
+    from tossingbot.loop.run import read_log
 
     labels = args.labels or [Path(d).name for d in args.runs]
     if len(labels) != len(args.runs):
@@ -284,8 +284,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_progress(args: argparse.Namespace) -> int:
-    from tossingbot.run import read_log
-    from tossingbot.run_windows import format_progress, progress
+    from tossingbot.analysis.progress import format_progress, progress
+    from tossingbot.loop.run import read_log
 
     reps = {}
     for d in args.runs:
@@ -299,8 +299,8 @@ def cmd_progress(args: argparse.Namespace) -> int:
 
 
 def cmd_throw_labels(args: argparse.Namespace) -> int:
-    from tossingbot.run import read_log
-    from tossingbot.throw_labels import format_throw_labels, throw_label_report
+    from tossingbot.analysis.throw_labels import format_throw_labels, throw_label_report
+    from tossingbot.loop.run import read_log
 
     reps = {}
     for d in args.runs:
@@ -316,7 +316,7 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
 
 
 def cmd_export_weights(args: argparse.Namespace) -> int:
-    from tossingbot.pretrained import export_weights
+    from tossingbot.learning.pretrained import export_weights
 
     info = export_weights(args.checkpoint, args.out)
     print(f"wrote {info['path']} ({info['bytes'] / 1e6:.1f} MB): width {info['width']}, {info['run_steps']} steps, "
@@ -327,7 +327,7 @@ def cmd_export_weights(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from calibration.errors import CalibrationError
-    from tossingbot.calibrate import run_calibrate, write_board_file
+    from tossingbot.cli.calibrate import run_calibrate, write_board_file
 
     if args.print_board:
         print(f"wrote {write_board_file(args.print_board)} (print at 100 % scale)")
@@ -343,7 +343,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _add_run_options(p: argparse.ArgumentParser, steps: int) -> None:
-    from tossingbot.policy import METHODS
+    from tossingbot.learning.methods import METHODS
 
     p.add_argument("--steps", type=int, default=steps)
     p.add_argument("--method", choices=METHODS, default="residual")
@@ -512,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     x = sub.add_parser("export-weights", help="strip a run's checkpoint to the weights that ship (no optimiser state)",
                        description="Keep the weights, model config, steps and settings of a run's checkpoint.pt; "
-                                   "tossingbot/checkpoints/<method>-seen.pt is what run and eval load by default.")
+                                   "tossingbot/learning/checkpoints/<method>-seen.pt is what run and eval load by default.")
     x.add_argument("checkpoint", help="a run's checkpoint.pt")
     x.add_argument("--out", required=True, help="where to write the weights")
     x.add_argument("--json", metavar="PATH")
@@ -571,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--cell", default=str(DEFAULT_CELL))
     bc.add_argument("--json", metavar="PATH")
     bc.set_defaults(func=cmd_bench_control)
-    from tossingbot.calibrate import add_calibrate_options
+    from tossingbot.cli.calibrate import add_calibrate_options
 
     add_calibrate_options(sub.add_parser(
         "calibrate", help="camera-to-robot calibration: ChArUco hand-eye and the paper's depth method",

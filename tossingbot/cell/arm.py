@@ -8,7 +8,7 @@ from planning.grasp import top_down_orientation
 from planning.kinematics import ArmModel, fk, ik, load_ur5
 from planning.throw import ThrowPlan, plan_throw
 from planning.tool import gripper_geometry
-from tossingbot.config import Cell
+from tossingbot.cell.config import Cell
 
 
 def cell_arm(cell: Cell) -> ArmModel:

@@ -1,7 +1,7 @@
 """The paper's grasp histograms (Fig. 9-10): where on each object the fingers closed, from a run's log.
 
 In simulation each held object's grasp is logged in the object's own frame (``truth.grasp_in_object``: the
-TCP, the fingertip midpoint, at the grasp; ``tossingbot.cellio``). Projected onto the object's x-y plane
+TCP, the fingertip midpoint, at the grasp; ``tossingbot.cell.sim_io``). Projected onto the object's x-y plane
 (the plane it lies flat in), these make three 2-D histograms per object: every successful grasp, the grasps
 whose throw landed in the target box, and those whose throw missed; with the object's silhouette outlined
 in black and its centre of mass as a green dot, as in the paper.

@@ -15,7 +15,7 @@
   then ``BinEmpty``); ``ursim``: the emulator's own bin reset.
 - ``truth()``: no truth on a real cell (``Truth(None, None, None)``); the emulator's simulator truth on ``ursim``.
 
-The loop (``tossingbot.app``) never asks which provider it has.
+The loop (``tossingbot.loop.pick_and_throw``) never asks which provider it has.
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from drivers.interface import CameraError, RGBDFrame
-from tossingbot.cellio import Truth
-from tossingbot.config import Cell
-from tossingbot.heightmap import HeightmapSpec, heightmap_from_rgbd
-from tossingbot.urconfig import URDriverConfig, load_ur_config
+from tossingbot.cell.config import Cell
+from tossingbot.cell.sim_io import Truth
+from tossingbot.cell.ur_config import URDriverConfig, load_ur_config
+from tossingbot.perception.heightmap import HeightmapSpec, heightmap_from_rgbd
 
 EDGE_MARGIN = 0.03  # m of the workspace's edges (bin walls) left out of the empty-bin check
 REFILL_POLL = 2.0  # s between looks at the bin while waiting for a refill without a terminal
@@ -220,10 +220,10 @@ def build_gripper(ur: URDriverConfig, robot):
 
 
 class URCellIO:
-    """The UR cell (or its emulator) for ``tossingbot.app.PickAndThrow``.
+    """The UR cell (or its emulator) for ``tossingbot.loop.pick_and_throw.PickAndThrow``.
 
     Args:
-        cell: the cell (``tossingbot.config.Cell``); its file's ``[driver.ur]`` section says how to reach it.
+        cell: the cell (``tossingbot.cell.config.Cell``); its file's ``[driver.ur]`` section says how to reach it.
         side_calibration: the side camera's ``CameraCalibration`` (pose and depth scale the heightmaps use).
         objects, n_objects: what an emulated bin reset drops (ignored on a real cell).
         ur: the ``[driver.ur]`` settings (default: read from ``cell.path``).

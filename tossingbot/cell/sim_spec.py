@@ -8,7 +8,7 @@ from drivers.pybullet.cell import SimCell
 from drivers.pybullet.robot import SimRobot
 from drivers.pybullet.spec import BoxSpec, CameraSpec, GripperSpec, SimCellSpec
 from planning.tool import gripper_geometry
-from tossingbot.config import DEFAULT_CELL, Cell, load_cell
+from tossingbot.cell.config import DEFAULT_CELL, Cell, load_cell
 
 D415_DEPTH_NOISE = 0.0015  # m at 1 m (RMS error grows with z^2; D415 spec: < 2 % at 2 m)
 D415_PIXEL_NOISE = 2.0  # std on the 0-255 scale

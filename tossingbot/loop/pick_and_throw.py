@@ -28,10 +28,10 @@ from planning.release import optimal_release
 from planning.throw import plan_throw
 from planning.tool import gripper_geometry
 from planning.trajectory import JointTrajectory
-from tossingbot.config import Cell
-from tossingbot.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_point
-from tossingbot.landing import check_landing_estimate, during_times, label_point
-from tossingbot.policy import (
+from tossingbot.cell.arm import cell_arm
+from tossingbot.cell.config import Cell
+from tossingbot.learning.learner import ModelOwner
+from tossingbot.learning.methods import (
     Exploration,
     check_grasp_labels,
     choose_grasp,
@@ -41,10 +41,10 @@ from tossingbot.policy import (
     throw_label,
     throw_speed,
 )
-from tossingbot.replay import Sample
-from tossingbot.rotations import rotation_angle
-from tossingbot.throwing import cell_arm
-from tossingbot.trainer import ModelOwner
+from tossingbot.learning.replay import Sample
+from tossingbot.learning.rotations import rotation_angle
+from tossingbot.perception.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_point
+from tossingbot.perception.landing import check_landing_estimate, during_times, label_point
 
 TABLE_CLEARANCE = 0.03  # m the TCP must keep above the table during a throw
 STALL_PERIODS = 5  # a real-time stream stops the arm after a gap of this many periods (unless the cell IO says)
@@ -379,7 +379,7 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
                      "failures_in_a_row": loop.failures_in_a_row}
             loop.owner.checkpoint(out_dir / "checkpoint.pt", {"run_state": state, **(run_extra or {})})
             if loop.last_grasp_view is not None:
-                from tossingbot.plots import plot_grasp
+                from tossingbot.analysis.plots import plot_grasp
 
                 (out_dir / "plots").mkdir(exist_ok=True)
                 plot_grasp(**loop.last_grasp_view, path=out_dir / "plots" / "grasp_latest.png")

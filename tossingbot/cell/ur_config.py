@@ -1,4 +1,4 @@
-"""The ``[driver.ur]`` section of a cell file: how ``--driver ur`` reaches the cell (``tossingbot.urcellio``).
+"""The ``[driver.ur]`` section of a cell file: how ``--driver ur`` reaches the cell (``tossingbot.cell.ur_io``).
 
     [driver.ur]
     host = "192.168.1.10"              # the UR controller (ur_rtde: RTDE 30004, dashboard 29999)
@@ -16,7 +16,7 @@
     stall_periods = 5                  # a servo stream stops the arm after a gap of this many control periods
 
 The side camera's calibration is the run's ``--calibration FILE`` (``calibration.calibration_file``).
-``load_ur_config`` raises ``tossingbot.config.ConfigError`` naming the file, the key, the value and the limit.
+``load_ur_config`` raises ``tossingbot.cell.config.ConfigError`` naming the file, the key, the value and the limit.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import tomllib
 
-from tossingbot.config import ConfigError
+from tossingbot.cell.config import ConfigError
 
 GRIPPERS = ("rg2", "robotiq")
 CAMERA_SOURCES = ("realsense", "ursim")

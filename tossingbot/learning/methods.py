@@ -9,7 +9,7 @@ speeds |v_xy| (m/s), the quantity the throwing module predicts.
   throwing head is not trained).
 - ``regression``: |v_xy| = the throwing head's output, conditioned on the xy distance d instead of v_hat.
 - ``regression-pop``: Regression whose throwing head was first pre-trained to output v_hat (physics), by
-  ``tossingbot.physics_pretraining`` before a fresh run's first step; online it acts and learns as ``regression``.
+  ``tossingbot.learning.pretraining`` before a fresh run's first step; online it acts and learns as ``regression``.
 """
 
 from __future__ import annotations

@@ -18,9 +18,9 @@ from drivers.streaming import StreamLimits, stream_trajectory
 from planning.grasp import plan_grasp
 from planning.throw import plan_throw
 from planning.trajectory import JointTrajectory
-from tossingbot.config import Cell
-from tossingbot.simcell import sim_spec
-from tossingbot.throwing import cell_arm
+from tossingbot.cell.arm import cell_arm
+from tossingbot.cell.config import Cell
+from tossingbot.cell.sim_spec import sim_spec
 
 GRASP_REGION = 0.10  # m: the object is placed within this of the workspace centre
 FLIGHT_TIMEOUT = 3.0  # s

@@ -1,0 +1,5 @@
+import sys
+
+from tossingbot.cli import main
+
+sys.exit(main())
