@@ -76,7 +76,8 @@ def test_video_needs_an_mp4_path_and_the_simulator(tmp_path):
     import pytest
 
     from tossingbot.analysis.video import VideoConfig
-    from tossingbot.loop.run import RunSettings, run
+    from tossingbot.loop.run import run
+    from tossingbot.loop.settings import RunSettings
 
     with pytest.raises(ValueError, match="fps"):
         VideoConfig(fps=0.0)

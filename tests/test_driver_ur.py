@@ -19,7 +19,7 @@ import pytest
 
 from tossingbot.cell.config import CONFIG_DIR, ConfigError, load_cell
 from tossingbot.cell.ur_config import URDriverConfig, load_ur_config
-from tossingbot.loop.run import RunSettings
+from tossingbot.loop.settings import RunSettings
 
 SIM_CELL = CONFIG_DIR / "sim.toml"
 
@@ -83,7 +83,8 @@ def test_driver_ur_runs_three_steps_of_the_loop_through_the_emulator(tmp_path):
     pytest.importorskip("rtde_control", reason="ur_rtde is not installed")
     pytest.importorskip("pyrealsense2", reason="pyrealsense2 (needs libusb-1.0-0) is not installed")
     from drivers.ursim.process import emulator_process, free_loopback_host
-    from tossingbot.loop.run import read_log, run
+    from tossingbot.loop.log import read_log
+    from tossingbot.loop.run import run
 
     host = free_loopback_host()
     cell = _cell_for(host, tmp_path)

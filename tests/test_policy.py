@@ -112,7 +112,7 @@ def test_targets_stow_evenly():
 def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
     from tossingbot.loop.pick_and_throw import LoopConfig
-    from tossingbot.loop.run import RunSettings
+    from tossingbot.loop.settings import RunSettings
 
     args = build_parser().parse_args(["run", "--explored-miss-label", "gripper", "--objects", "hammers"])
     assert _settings_from(args).explored_miss_label == "gripper"
@@ -125,7 +125,7 @@ def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
 
 def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
-    from tossingbot.loop.run import RunSettings
+    from tossingbot.loop.settings import RunSettings
 
     assert _settings_from(build_parser().parse_args(["run", "--throw-loss", "all"])).throw_loss == "all"
     assert _settings_from(build_parser().parse_args(["run"])).throw_loss == "grasp-label"  # the paper's equation
@@ -135,7 +135,7 @@ def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
 
 def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
-    from tossingbot.loop.run import RunSettings
+    from tossingbot.loop.settings import RunSettings
 
     assert _settings_from(build_parser().parse_args(["run", "--huber-delta", "0.1"])).huber_delta == 0.1
     assert _settings_from(build_parser().parse_args(["run"])).huber_delta == 1.0
@@ -147,7 +147,7 @@ def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
 def test_the_landing_estimate_setting_reaches_the_loop_and_is_checked():
     from tossingbot.cli import _settings_from, build_parser
     from tossingbot.loop.pick_and_throw import LoopConfig
-    from tossingbot.loop.run import RunSettings
+    from tossingbot.loop.settings import RunSettings
 
     assert _settings_from(build_parser().parse_args(["run", "--landing-estimate", "rest"])).landing_estimate == "rest"
     assert _settings_from(build_parser().parse_args(["run"])).landing_estimate == "box"  # the paper's
@@ -161,7 +161,7 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     import json
     from dataclasses import asdict
 
-    from tossingbot.loop.run import RunSettings, load_settings
+    from tossingbot.loop.settings import RunSettings, load_settings
 
     old = asdict(RunSettings(method="regression-pop"))
     del old["throw_loss"], old["huber_delta"], old["landing_estimate"]
@@ -171,3 +171,23 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     assert load_settings(tmp_path).landing_estimate == "rest"  # and the landing point
     (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings())))
     assert load_settings(tmp_path).throw_loss == "grasp-label"
+
+
+def test_run_json_records_its_format_version_and_refuses_a_newer_one(tmp_path):
+    import json
+
+    import pytest
+
+    from tossingbot.loop.settings import RUN_FORMAT_VERSION, RunSettings, load_settings, save_settings
+
+    save_settings(RunSettings(method="physics"), tmp_path)
+    saved = json.loads((tmp_path / "run.json").read_text())
+    assert saved["format_version"] == RUN_FORMAT_VERSION
+    assert load_settings(tmp_path).method == "physics"
+    saved["format_version"] = RUN_FORMAT_VERSION + 1
+    (tmp_path / "run.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="format_version"):
+        load_settings(tmp_path)
+    (tmp_path / "run.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not JSON"):
+        load_settings(tmp_path)

@@ -5,8 +5,8 @@ import json
 import pytest
 import torch
 
-from tossingbot.learning import pretrained
 from tossingbot.cli import _checkpoint_from, build_parser, main
+from tossingbot.learning import pretrained
 from tossingbot.learning.learner import load_checkpoint
 
 FAST = ["--width", "0.0625", "--threads", "1"]

@@ -62,7 +62,7 @@ def test_progress_has_the_fig8_measure_and_the_cli_prints_and_writes_it(tmp_path
 
 
 def test_a_torn_last_line_of_a_live_run_is_left_out_and_a_torn_middle_line_is_an_error(tmp_path):
-    from tossingbot.loop.run import read_log
+    from tossingbot.loop.log import read_log
 
     lines = [json.dumps(r) for r in log()]
     (tmp_path / "steps.jsonl").write_text("\n".join(lines) + "\n" + lines[0][:20])

@@ -83,7 +83,8 @@ def test_user_cell_camera_pose_with_noise(tmp_path):
 
 def test_run_on_the_calibrated_pose(side, tmp_path):
     from tossingbot.cell.config import load_cell
-    from tossingbot.loop.run import RunSettings, build_io, run
+    from tossingbot.loop.run import build_io, run
+    from tossingbot.loop.settings import RunSettings
 
     _, _, out = side
     s = RunSettings(calibration=str(out), width=0.0625)

@@ -178,7 +178,7 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
 
 
 def _settings_from(args: argparse.Namespace):
-    from tossingbot.loop.run import RunSettings
+    from tossingbot.loop.settings import RunSettings
 
     kw = {k: getattr(args, k) for k in ("method", "objects", "cell", "device", "width", "seed", "grasp_label",
                                           "explored_miss_label", "throw_loss", "huber_delta", "landing_estimate",
@@ -205,7 +205,8 @@ def _checkpoint_from(args: argparse.Namespace) -> str | None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from tossingbot.loop.run import run, summarize
+    from tossingbot.analysis.summary import summarize
+    from tossingbot.loop.run import run
 
     out = Path(args.resume or args.out)
     records = run(_settings_from(args), args.steps, out, checkpoint=_checkpoint_from(args), resume=bool(args.resume),
@@ -224,7 +225,8 @@ def _eval_records(args: argparse.Namespace):
     import tempfile
     from dataclasses import asdict
 
-    from tossingbot.loop.run import eval_settings, run
+    from tossingbot.loop.run import run
+    from tossingbot.loop.settings import eval_settings
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
     records = run(eval_settings(_settings_from(args)), args.steps, out, checkpoint=_checkpoint_from(args))
@@ -232,7 +234,7 @@ def _eval_records(args: argparse.Namespace):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from tossingbot.loop.run import summarize
+    from tossingbot.analysis.summary import summarize
 
     records, out = _eval_records(args)
     s = summarize(records)
@@ -261,7 +263,7 @@ def cmd_bench_mpph(args: argparse.Namespace) -> int:
 
 def cmd_grasp_histograms(args: argparse.Namespace) -> int:
     from tossingbot.analysis.grasp_histograms import plot_grasp_histograms
-    from tossingbot.loop.run import read_log
+    from tossingbot.loop.log import read_log
 
     counts = plot_grasp_histograms(read_log(Path(args.run)), args.out, title=args.title)
     print(f"wrote {args.out}: " + "; ".join(f"{k}: " + ", ".join(f"{n} {c}" for c, n in v.items())
@@ -272,7 +274,7 @@ def cmd_grasp_histograms(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from tossingbot.analysis.plots import plot_compare
-    from tossingbot.loop.run import read_log
+    from tossingbot.loop.log import read_log
 
     labels = args.labels or [Path(d).name for d in args.runs]
     if len(labels) != len(args.runs):
@@ -285,7 +287,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_progress(args: argparse.Namespace) -> int:
     from tossingbot.analysis.progress import format_progress, progress
-    from tossingbot.loop.run import read_log
+    from tossingbot.loop.log import read_log
 
     reps = {}
     for d in args.runs:
@@ -300,7 +302,7 @@ def cmd_progress(args: argparse.Namespace) -> int:
 
 def cmd_throw_labels(args: argparse.Namespace) -> int:
     from tossingbot.analysis.throw_labels import format_throw_labels, throw_label_report
-    from tossingbot.loop.run import read_log
+    from tossingbot.loop.log import read_log
 
     reps = {}
     for d in args.runs:
@@ -512,7 +514,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     x = sub.add_parser("export-weights", help="strip a run's checkpoint to the weights that ship (no optimiser state)",
                        description="Keep the weights, model config, steps and settings of a run's checkpoint.pt; "
-                                   "tossingbot/learning/checkpoints/<method>-seen.pt is what run and eval load by default.")
+                                   "tossingbot/learning/checkpoints/<method>-seen.pt is what run and eval load "
+                                   "by default.")
     x.add_argument("checkpoint", help="a run's checkpoint.pt")
     x.add_argument("--out", required=True, help="where to write the weights")
     x.add_argument("--json", metavar="PATH")

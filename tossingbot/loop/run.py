@@ -11,92 +11,30 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from tossingbot.cell.config import CONFIG_DIR, load_cell
+from tossingbot.cell.config import load_cell
 from tossingbot.learning.learner import (
-    THROW_LOSSES,
     Learner,
     ModelOwner,
     TrainerConfig,
-    check_huber_delta,
     load_checkpoint,
 )
-from tossingbot.learning.methods import NO_EXPLORATION, Exploration, check_grasp_labels, check_method
+from tossingbot.learning.methods import NO_EXPLORATION, Exploration
 from tossingbot.learning.model import build_model, parameter_count
 from tossingbot.learning.pretrained import model_config_of
 from tossingbot.learning.pretraining import PhysicsPretraining, pretrain_on_physics
 from tossingbot.learning.replay import ReplayBuffer
 from tossingbot.learning.rotations import rotation_angle
+from tossingbot.loop.log import read_log, truncate_log
 from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow, capture_heightmap, run_loop
+from tossingbot.loop.settings import RunSettings, load_settings, save_settings
 from tossingbot.perception.heightmap import HeightmapSpec, HeightmapStats, normalise
-from tossingbot.perception.landing import LandingTracker, check_landing_estimate
-
-DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
-DRIVERS = ("sim", "ur")  # ur: tossingbot.cell.ur_io (a UR over ur_rtde, or its emulator drivers/ursim)
-
-
-LEGACY_THROW_LOSS = "all"  # what runs saved before RunSettings.throw_loss existed trained with
-LEGACY_LANDING_ESTIMATE = "rest"  # and before RunSettings.landing_estimate existed
-
-
-@dataclass
-class RunSettings:
-    """Everything that defines a run (saved as run.json)."""
-
-    method: str = "residual"
-    objects: list[str] = field(default_factory=lambda: ["seen"])
-    n_objects: int = 12
-    cell: str = str(CONFIG_DIR / "sim.toml")
-    driver: str = "sim"
-    device: str = "cpu"
-    width: float | None = None
-    seed: int = 0
-    grasp_label: str = "throw"
-    explored_miss_label: str = "throw"  # "gripper": a miss at an explored speed is labelled by the fingertip check
-    throw_loss: str = "grasp-label"  # throws carrying the throw loss: "grasp-label" (the paper's y_i L_t) or "all"
-    huber_delta: float = TrainerConfig.huber_delta  # m/s: the throw loss's Huber delta
-    landing_estimate: str = "box"  # the throw label's landing point: "box" (the paper's) or "rest" (rest point)
-    anneal_steps: int = 1000
-    checkpoint_every: int = 10
-    stats: str = str(DEFAULT_STATS)
-    noise: bool = False
-    drag: float = 0.0
-    train: bool = True
-    explore: bool = True
-    updates_per_step: int = 0
-    threads: int = 1  # torch intra-op threads for background training: the simulator runs on the other core
-    infer_threads: int = 2  # torch threads for inference: the robot waits for it, the simulator is idle
-    precision: str = "auto"  # network arithmetic: fp32, bf16 (autocast), auto (bf16 on CPUs with native bf16)
-    calibration: str | None = None  # the side camera's CameraCalibration file (required with driver 'ur')
-    pop_updates: int = PhysicsPretraining.updates  # Regression-PoP: pre-training updates on v_hat before step 0
-    pop_scenes: int = 4  # Regression-PoP: bin fills whose heightmaps the pre-training uses
-
-    def __post_init__(self) -> None:
-        check_method(self.method)
-        check_grasp_labels(self.grasp_label, self.explored_miss_label)
-        if self.throw_loss not in THROW_LOSSES:
-            raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
-        check_huber_delta(self.huber_delta)
-        check_landing_estimate(self.landing_estimate)
-        if self.driver not in DRIVERS:
-            raise ValueError(f"driver {self.driver!r} must be one of {', '.join(DRIVERS)}")
-        for k in ("pop_updates", "pop_scenes"):
-            if not isinstance(getattr(self, k), int) or getattr(self, k) < 1:
-                raise ValueError(f"RunSettings.{k} must be an integer >= 1, got {getattr(self, k)!r}")
-        if self.driver == "ur" and not self.calibration:
-            raise ValueError("driver 'ur' needs the side camera's calibration file: RunSettings.calibration "
-                             "(--calibration FILE, written by `tossingbot calibrate`)")
-        if self.driver == "ur":
-            from tossingbot.cell.ur_config import load_ur_config
-
-            load_ur_config(self.cell)  # the cell file must say how to reach the cell (ConfigError names what's wrong)
-            if not Path(self.calibration).is_file():
-                raise ValueError(f"calibration file {self.calibration!r} (RunSettings.calibration) does not exist")
+from tossingbot.perception.landing import LandingTracker
 
 
 def _progress(total: int, t0: float):
@@ -152,13 +90,6 @@ def sim_side_pose(path: str | None, cell) -> np.ndarray | None:
     return cal.camera_to_base
 
 
-def load_settings(out_dir: Path) -> RunSettings:
-    """The settings a run was started with (its ``run.json``), for ``--resume``. A setting added since the run
-    started takes the value the run trained with, not today's default."""
-    saved = json.loads((Path(out_dir) / "run.json").read_text())
-    saved.setdefault("throw_loss", LEGACY_THROW_LOSS)
-    saved.setdefault("landing_estimate", LEGACY_LANDING_ESTIMATE)
-    return RunSettings(**saved)
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
@@ -169,7 +100,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         settings = load_settings(out_dir)
         checkpoint = str(out_dir / "checkpoint.pt") if (out_dir / "checkpoint.pt").exists() else None
     else:
-        (out_dir / "run.json").write_text(json.dumps(asdict(settings), indent=1))
+        save_settings(settings, out_dir)
     if video and settings.driver != "sim":
         raise ValueError(f"--video {video}: videos are rendered by the simulator (driver 'sim'), "
                          f"not with driver {settings.driver!r}")
@@ -203,7 +134,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         state = ck.get("run_state") if resume else None
         start = state["step"] if state else 0
     if resume:
-        _truncate_log(out_dir / "steps.jsonl", start)
+        truncate_log(out_dir / "steps.jsonl", start)
     io = build_io(settings, cell, seed=settings.seed + start)
     pretraining = None
     try:
@@ -275,35 +206,8 @@ def pretrain_pop(learner: Learner, io, cell, settings: RunSettings, quiet: bool 
         torch.set_num_threads(threads)
 
 
-def _truncate_log(path: Path, start: int) -> None:
-    if not path.exists():
-        return
-    keep = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            if json.loads(line)["step"] < start:
-                keep.append(line)
-        except (json.JSONDecodeError, KeyError):
-            continue  # a torn line from a kill
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(x + "\n" for x in keep), encoding="utf-8")
-    tmp.replace(path)
 
 
-def read_log(out_dir: Path) -> list[dict]:
-    """A run's step records (``steps.jsonl``). The last line may be torn (a run being written, or killed):
-    it is left out; a torn line anywhere else is a corrupt log and raises ``ValueError`` naming it."""
-    path = Path(out_dir) / "steps.jsonl"
-    lines = [x for x in path.read_text(encoding="utf-8").splitlines() if x.strip()]
-    out = []
-    for n, x in enumerate(lines, 1):
-        try:
-            out.append(json.loads(x))
-        except json.JSONDecodeError as e:
-            if n == len(lines):
-                break
-            raise ValueError(f"{path}: line {n} of {len(lines)} is not JSON ({e.msg})") from e
-    return out
 
 
 def write_plots(out_dir: Path) -> None:
@@ -316,19 +220,5 @@ def write_plots(out_dir: Path) -> None:
                      title=f"{records[0]['method']}: {len(records)} steps")
 
 
-def eval_settings(s: RunSettings) -> RunSettings:
-    """Test mode: no exploration, no training."""
-    return replace(s, train=False, explore=False)
 
 
-def summarize(records: list[dict]) -> dict:
-    """Grasp and throw success overall and per object (simulator truth names the grasped object)."""
-    out = {"steps": len(records), "grasp_success": float(np.mean([r["grasp_success"] for r in records])),
-           "throw_success": float(np.mean([r["throw_success"] for r in records])),
-           "throw_success_given_grasp": float(np.mean([r["throw_success"] for r in records if r["grasp_success"]]))
-           if any(r["grasp_success"] for r in records) else None, "per_object": {}}
-    names = {(r.get("truth") or {}).get("object") for r in records if r["grasp_success"]} - {None}
-    for n in sorted(names):
-        rs = [r for r in records if r["grasp_success"] and (r.get("truth") or {}).get("object") == n]
-        out["per_object"][n] = {"throws": len(rs), "throw_success": float(np.mean([r["throw_success"] for r in rs]))}
-    return out
