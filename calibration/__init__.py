@@ -1,1 +1,1 @@
-"""Camera-to-robot calibration (ChArUco hand-eye and the paper's depth-based method): see issue 5."""
+"""Camera-to-robot calibration (ChArUco hand-eye and the paper's depth-based method): see docs/BENCHMARKS.md."""

@@ -9,13 +9,18 @@ IK: the closed form of the UR's spherical-wrist-free geometry (all 8 branches; H
 inverse kinematics for the Universal Robots UR-5/UR-10 arms", 2013) gives candidates, each refined by
 damped least squares on the Pinocchio model to machine precision, then each joint is wrapped by
 multiples of 2 pi to the value nearest the seed that lies inside the joint limits.
+
+Threads: Pinocchio's rule is one ``pin.Data`` (scratch space) per thread. An ``ArmModel`` shares its
+immutable ``pin.Model`` and hands every thread its own ``pin.Data`` (``ArmModel.data``, created on the
+thread's first call), so the cached ``load_ur5()`` arm may be used from several threads at once.
 """
 
 from __future__ import annotations
 
 import functools
 import importlib.metadata
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,13 +50,13 @@ def ur5_urdf_path(joint_limited: bool = False) -> Path:
 
 @dataclass(frozen=True, eq=False)
 class ArmModel:
-    """A loaded arm: Pinocchio model and scratch data, frame ids, the base transform and joint limits.
+    """A loaded arm: Pinocchio model, frame ids, the base transform and joint limits.
 
-    Build it with :func:`load_ur5`; pass it to the functions of this module.
+    Build it with :func:`load_ur5`; pass it to the functions of this module. The model is never written
+    after loading; the scratch ``data`` is per thread (see :attr:`data`).
     """
 
     model: pin.Model
-    data: pin.Data
     tcp_frame: int
     base_in_world: np.ndarray  # 4x4: URDF base frame in the Pinocchio world (= base_link)
     world_in_base: np.ndarray  # its inverse
@@ -59,6 +64,16 @@ class ArmModel:
     q_max: np.ndarray  # rad
     gripper: GripperGeometry
     tcp_in_tool0: np.ndarray  # 4x4
+    _local: threading.local = field(default_factory=threading.local, init=False, repr=False)
+
+    @property
+    def data(self) -> pin.Data:
+        """This thread's Pinocchio scratch data for ``model`` (created on the thread's first use, then reused)."""
+        try:
+            return self._local.data
+        except AttributeError:
+            d = self._local.data = self.model.createData()
+            return d
 
 
 @functools.lru_cache(maxsize=8)
@@ -74,7 +89,7 @@ def load_ur5(gripper: GripperGeometry = RG2) -> ArmModel:
     q0 = pin.neutral(model)
     pin.framesForwardKinematics(model, data, q0)
     base = data.oMf[model.getFrameId("base")].homogeneous.copy()
-    return ArmModel(model=model, data=model.createData(), tcp_frame=tcp, base_in_world=base,
+    return ArmModel(model=model, tcp_frame=tcp, base_in_world=base,
                     world_in_base=np.linalg.inv(base),
                     q_min=np.array(model.lowerPositionLimit), q_max=np.array(model.upperPositionLimit),
                     gripper=gripper, tcp_in_tool0=T_tcp)
@@ -92,22 +107,23 @@ def _check_q(q: np.ndarray) -> np.ndarray:
 def fk(arm: ArmModel, q: np.ndarray) -> np.ndarray:
     """TCP pose in the base frame (4x4) for joint angles ``q`` (rad)."""
     q = _check_q(q)
-    pin.framesForwardKinematics(arm.model, arm.data, q)
-    T = arm.data.oMf[arm.tcp_frame].homogeneous
-    return _base_from_world(arm) @ T
+    data = arm.data
+    pin.framesForwardKinematics(arm.model, data, q)
+    return _base_from_world(arm) @ data.oMf[arm.tcp_frame].homogeneous
 
 
 def fk_frames(arm: ArmModel, q: np.ndarray, frames: tuple[str, ...]) -> np.ndarray:
     """Positions (k, 3) in the base frame of the named URDF frames, e.g. ``("wrist_1_link", "tcp")``."""
     q = _check_q(q)
-    pin.framesForwardKinematics(arm.model, arm.data, q)
+    data = arm.data
+    pin.framesForwardKinematics(arm.model, data, q)
     Tb = _base_from_world(arm)
     out = np.empty((len(frames), 3))
     for i, name in enumerate(frames):
         fid = arm.model.getFrameId(name)
         if fid >= arm.model.nframes:
             raise InvalidInput(f"unknown frame {name!r}")
-        out[i] = Tb[:3, :3] @ arm.data.oMf[fid].translation + Tb[:3, 3]
+        out[i] = Tb[:3, :3] @ data.oMf[fid].translation + Tb[:3, 3]
     return out
 
 
@@ -222,18 +238,19 @@ def _refine(arm: ArmModel, T_target: np.ndarray, q: np.ndarray, iters: int = 20,
     Tw = arm.base_in_world @ T_target
     oMtarget = pin.SE3(Tw[:3, :3], Tw[:3, 3])
     q = q.copy()
+    model, data = arm.model, arm.data
     for _ in range(iters):
-        pin.framesForwardKinematics(arm.model, arm.data, q)
-        err = pin.log6(arm.data.oMf[arm.tcp_frame].actInv(oMtarget)).vector  # local frame error
+        pin.framesForwardKinematics(model, data, q)
+        err = pin.log6(data.oMf[arm.tcp_frame].actInv(oMtarget)).vector  # local frame error
         if np.dot(err, err) < tol * tol:
             break
-        J = pin.computeFrameJacobian(arm.model, arm.data, q, arm.tcp_frame, pin.LOCAL)
-        Jl = pin.Jlog6(arm.data.oMf[arm.tcp_frame].actInv(oMtarget))
+        J = pin.computeFrameJacobian(model, data, q, arm.tcp_frame, pin.LOCAL)
+        Jl = pin.Jlog6(data.oMf[arm.tcp_frame].actInv(oMtarget))
         A = Jl @ J
         dq = np.linalg.solve(A.T @ A + damping * np.eye(6), A.T @ err)
         q += dq
-    pin.framesForwardKinematics(arm.model, arm.data, q)
-    T = _base_from_world(arm) @ arm.data.oMf[arm.tcp_frame].homogeneous
+    pin.framesForwardKinematics(model, data, q)
+    T = _base_from_world(arm) @ data.oMf[arm.tcp_frame].homogeneous
     dp, dr = pose_error(T, T_target)
     return q, dp, dr
 

@@ -29,6 +29,7 @@ from planning.limits import JointLimits
 
 RELEASE_DIRECTION_X = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)  # 45 degrees up along +x
 FINGER_AXIS_X = np.array([0.0, 1.0, 0.0])  # orthogonal to the x-z throw plane
+DEFAULT_VELOCITY_MARGIN = 0.05  # fraction of each joint's velocity limit kept in reserve at release
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,8 @@ def _optimal_release_cached(arm: ArmModel, c_d: float, c_h: float, limits: Joint
 
 
 def optimal_release(arm: ArmModel, c_d: float, c_h: float, limits: JointLimits,
-                    velocity_margin: float = 0.05, pitch_step: float = np.deg2rad(5.0)) -> ReleaseConfiguration:
+                    velocity_margin: float = DEFAULT_VELOCITY_MARGIN,
+                    pitch_step: float = np.deg2rad(5.0)) -> ReleaseConfiguration:
     """The release configuration of greatest speed margin (cached per arguments; ~0.5 s the first time)."""
     for name, v in (("c_d", c_d), ("c_h", c_h), ("velocity_margin", velocity_margin), ("pitch_step", pitch_step)):
         if not np.isfinite(v):

@@ -15,10 +15,16 @@ Backends (one API, ``backend=``):
 
 Events on the returned trajectory: ``release`` (the release tick), ``gripper_open_command``
 (``release_latency`` seconds earlier, rounded to a tick) and ``stop`` (at rest).
+
+Inputs are split like Ruckig's ``InputParameter``: a ``ThrowInput`` holds what stays fixed for a cell (the
+release constants, control period, gravity, gripper latency, joint limits, backend, TCP floor) and is
+validated once when it is built; ``plan_throw(arm, inp, target, start_q, ...)`` takes what changes per throw
+(the target, the post-grasp state and an optional commanded release speed).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +34,12 @@ from planning.ballistics import GRAVITY, BallisticRelease, plan_release
 from planning.errors import InfeasibleThrow, InvalidInput, TrajectoryGenerationFailed
 from planning.kinematics import ArmModel, fk
 from planning.limits import JointLimits
-from planning.release import ReleaseConfiguration, optimal_release, release_joint_state
+from planning.release import (
+    DEFAULT_VELOCITY_MARGIN,
+    ReleaseConfiguration,
+    optimal_release,
+    release_joint_state,
+)
 from planning.segments import ruckig_brake, ruckig_state_to_state, toppra_path
 from planning.trajectory import DEFAULT_DT, JointTrajectory, concatenate
 
@@ -59,23 +70,109 @@ class ThrowPlan:
     backend: str
 
 
-def throw_release_state(arm: ArmModel, limits: JointLimits, target, c_d: float, c_h: float,
-                        q_seed: np.ndarray, speed: float | None = None, g: float = GRAVITY,
-                        release_cfg: ReleaseConfiguration | None = None
+@dataclass(frozen=True, eq=False)
+class ThrowInput:
+    """The per-cell inputs of ``plan_throw``, validated on construction (compared by identity).
+
+    Units: m, s, rad; heights in the robot base frame (z up). Build one per cell (``tossingbot.cell.arm.
+    throw_input``) or per experiment and pass it to every ``plan_throw`` call; ``dataclasses.replace`` makes
+    a variant (another backend, another latency) and validates it again.
+
+    Attributes:
+        limits: joint limits the trajectory must respect (position, velocity, acceleration, jerk).
+        c_d: release circle radius: horizontal distance of the release position from the base z axis (m, > 0).
+        c_h: release height: base-frame z of the release position (m).
+        dt: control period (s), in (0, 0.1]; the release falls exactly on a tick.
+        gravity: magnitude of gravitational acceleration along base -z (m/s^2, > 0).
+        release_latency: gripper opening latency (s, >= 0): ``gripper_open_command`` comes that much before
+            the release tick (rounded to a tick).
+        velocity_margin: fraction of each joint's velocity limit kept in reserve at release, in [0, 1); used
+            to compute the release configuration when ``release_cfg`` is None.
+        release_cfg: a precomputed release configuration (``planning.release.optimal_release``) for these
+            c_d, c_h and velocity_margin; None computes (and caches) it on the first plan.
+        min_tcp_height: if given (m, base z), every 5th sample's TCP must stay above it (e.g. the table plus a
+            clearance), else ``InfeasibleThrow``; costs about 0.2 ms per plan. None: no check.
+        backend: "ruckig" (any start state) or "toppra" (start at rest).
+
+    Raises:
+        InvalidInput: a value is NaN/inf or outside its domain (the message names the value and the limit).
+    """
+
+    limits: JointLimits
+    c_d: float
+    c_h: float
+    dt: float = DEFAULT_DT
+    gravity: float = GRAVITY
+    release_latency: float = 0.0
+    velocity_margin: float = DEFAULT_VELOCITY_MARGIN
+    release_cfg: ReleaseConfiguration | None = None
+    min_tcp_height: float | None = None
+    backend: str = "ruckig"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.limits, JointLimits):
+            raise InvalidInput(f"ThrowInput.limits must be a JointLimits, got {type(self.limits).__name__}")
+        for name in ("c_d", "c_h", "dt", "gravity", "release_latency", "velocity_margin"):
+            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        if self.min_tcp_height is not None:
+            object.__setattr__(self, "min_tcp_height", _finite("min_tcp_height", self.min_tcp_height))
+        if self.c_d <= 0:
+            raise InvalidInput(f"ThrowInput.c_d = {self.c_d!r} m must be > 0 m")
+        if not 0 < self.dt <= 0.1:
+            raise InvalidInput(f"ThrowInput.dt = {self.dt!r} s must be in (0, 0.1] s")
+        if self.gravity <= 0:
+            raise InvalidInput(f"ThrowInput.gravity = {self.gravity!r} m/s^2 must be > 0 m/s^2")
+        if self.release_latency < 0:
+            raise InvalidInput(f"ThrowInput.release_latency = {self.release_latency!r} s must be >= 0 s")
+        if not 0 <= self.velocity_margin < 1:
+            raise InvalidInput(f"ThrowInput.velocity_margin = {self.velocity_margin!r} must be in [0, 1)")
+        if self.backend not in BACKENDS:
+            raise InvalidInput(f"unknown throw backend {self.backend!r}; choose one of {BACKENDS}")
+        cfg = self.release_cfg
+        if cfg is not None:
+            if not isinstance(cfg, ReleaseConfiguration):
+                raise InvalidInput(f"ThrowInput.release_cfg must be a ReleaseConfiguration or None, "
+                                   f"got {type(cfg).__name__}")
+            for name, mine, theirs in (("c_d", self.c_d, cfg.c_d), ("c_h", self.c_h, cfg.c_h),
+                                       ("velocity_margin", self.velocity_margin, cfg.velocity_margin)):
+                if not math.isclose(mine, theirs, rel_tol=1e-12, abs_tol=1e-12):
+                    raise InvalidInput(f"ThrowInput.release_cfg was computed for {name} = {theirs!r}, "
+                                       f"not this input's {name} = {mine!r}")
+
+    def release_configuration(self, arm: ArmModel) -> ReleaseConfiguration:
+        """``release_cfg``, or the optimal one for (c_d, c_h, velocity_margin) on ``arm`` (cached)."""
+        if self.release_cfg is not None:
+            return self.release_cfg
+        return optimal_release(arm, self.c_d, self.c_h, self.limits, self.velocity_margin)
+
+
+def _finite(name: str, v) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"ThrowInput.{name} must be a number, got {v!r}") from None
+    if not math.isfinite(f):
+        raise InvalidInput(f"ThrowInput.{name} must be finite, got {v!r}")
+    return f
+
+
+def throw_release_state(arm: ArmModel, inp: ThrowInput, target, q_seed: np.ndarray, speed: float | None = None
                         ) -> tuple[BallisticRelease, np.ndarray, np.ndarray, ReleaseConfiguration]:
-    """The ballistic release for ``target`` and the joint state that realises it.
+    """The ballistic release for ``target`` (m, base frame) and the joint state that realises it.
 
     ``speed`` overrides the ballistic |v| (m/s) while keeping the release position and direction (used by
-    the learned residual and by exploration). Returns (release, q_r, qd_r, release configuration).
+    the learned residual and by exploration); ``q_seed`` (rad) picks joint 1's turn. Returns (release, q_r
+    (rad), qd_r (rad/s), release configuration).
     """
-    cfg = release_cfg or optimal_release(arm, c_d, c_h, limits)
-    rel = plan_release(target, c_d, c_h, g)
+    cfg = inp.release_configuration(arm)
+    rel = plan_release(target, inp.c_d, inp.c_h, inp.gravity)
     if speed is not None:
         if not (np.isfinite(speed) and speed > 0):
             raise InvalidInput(f"release speed must be finite and > 0 m/s, got {speed!r}")
         scale = float(speed) / rel.speed
         rel = BallisticRelease(rel.position, rel.velocity * scale, float(speed), rel.horizontal_speed * scale,
                                rel.azimuth, float("nan"))
+    limits = inp.limits
     q_r, qd_r = release_joint_state(cfg, rel.azimuth, rel.speed, float(q_seed[0]),
                                     float(limits.position_min[0]), float(limits.position_max[0]))
     return rel, q_r, qd_r, cfg
@@ -96,32 +193,26 @@ def throw_start(q_release: np.ndarray, qd_release: np.ndarray, limits: JointLimi
     return q_release - u * run_up * speed ** 2 / (2 * a)
 
 
-def plan_throw(arm: ArmModel, limits: JointLimits, target, c_d: float, c_h: float, start_q,
-               start_qd=None, start_qdd=None, backend: str = "ruckig", dt: float = DEFAULT_DT,
-               release_latency: float = 0.0, speed: float | None = None, g: float = GRAVITY,
-               release_cfg: ReleaseConfiguration | None = None, min_tcp_height: float | None = None) -> ThrowPlan:
-    """Plan a throw that lands the grasped object (a point mass at the TCP) on ``target`` (base frame, m).
+def plan_throw(arm: ArmModel, inp: ThrowInput, target, start_q, start_qd=None, start_qdd=None,
+               speed: float | None = None) -> ThrowPlan:
+    """Plan a throw that lands the grasped object (a point mass at the TCP) on ``target``.
 
     Args:
-        start_q, start_qd, start_qdd: the post-grasp state (rad, rad/s, rad/s^2); velocities default 0.
-        c_d, c_h: release circle radius and height (m).
-        backend: "ruckig" or "toppra" (the latter needs a start at rest).
-        dt: control period (s).
-        release_latency: gripper opening latency (s): ``gripper_open_command`` comes that much earlier.
-        speed: release speed |v| (m/s) instead of the ballistic one (residual physics, exploration).
-        min_tcp_height: if given (m, base z), every 5th sample's TCP must stay above it (e.g. the table plus a
-            clearance); else ``InfeasibleThrow``. Costs about 0.2 ms.
+        arm: the arm model (``planning.kinematics.load_ur5``); its TCP is the thrown point.
+        inp: the per-cell inputs (release constants, dt, gravity, latency, limits, backend, TCP floor).
+        target: landing point (x, y, z) in the robot base frame (m).
+        start_q, start_qd, start_qdd: the post-grasp joint state (rad, rad/s, rad/s^2); velocity and
+            acceleration default to 0 (the "toppra" backend needs them 0).
+        speed: release speed |v| (m/s) instead of the ballistic one (residual physics, exploration); the
+            release position and direction stay the ballistic ones.
 
     Raises:
         InvalidInput, InfeasibleThrow, ReleaseSpeedTooHigh, Unreachable, TrajectoryGenerationFailed,
         LimitViolation (all ``PlanningError``); nothing is partially planned.
     """
-    if backend not in BACKENDS:
-        raise InvalidInput(f"unknown throw backend {backend!r}; choose one of {BACKENDS}")
-    if not (np.isfinite(dt) and 0 < dt <= 0.1):
-        raise InvalidInput(f"dt must be in (0, 0.1] s, got {dt!r}")
-    if not (np.isfinite(release_latency) and release_latency >= 0):
-        raise InvalidInput(f"release_latency must be finite and >= 0 s, got {release_latency!r}")
+    if not isinstance(inp, ThrowInput):
+        raise InvalidInput(f"plan_throw needs a ThrowInput as its second argument, got {type(inp).__name__}")
+    limits, dt, backend = inp.limits, inp.dt, inp.backend
     q0 = np.asarray(start_q, dtype=float)
     qd0 = np.zeros(6) if start_qd is None else np.asarray(start_qd, dtype=float)
     qdd0 = np.zeros(6) if start_qdd is None else np.asarray(start_qdd, dtype=float)
@@ -133,7 +224,7 @@ def plan_throw(arm: ArmModel, limits: JointLimits, target, c_d: float, c_h: floa
         j = int(np.argmax(bad))
         raise InvalidInput(f"start_q[{j}] = {q0[j]:.4f} rad is outside [{limits.position_min[j]:.4f}, "
                            f"{limits.position_max[j]:.4f}]")
-    rel, q_r, qd_r, cfg = throw_release_state(arm, limits, target, c_d, c_h, q0, speed, g, release_cfg)
+    rel, q_r, qd_r, cfg = throw_release_state(arm, inp, target, q0, speed)
 
     if backend == "ruckig":
         to_release = ruckig_state_to_state(q0, qd0, qdd0, q_r, qd_r, limits, dt)
@@ -145,12 +236,13 @@ def plan_throw(arm: ArmModel, limits: JointLimits, target, c_d: float, c_h: floa
         brake = _line_brake(q_r, qd_r, limits, dt)
     traj = concatenate(to_release, brake)
     k_rel = len(to_release.q) - 1
-    k_open = k_rel - int(round(release_latency / dt))
+    k_open = k_rel - int(round(inp.release_latency / dt))
     if k_open < 0:
-        raise InvalidInput(f"release_latency {release_latency} s is longer than the motion before release "
+        raise InvalidInput(f"release_latency {inp.release_latency} s is longer than the motion before release "
                            f"({k_rel * dt:.3f} s)")
     traj.events.update({"gripper_open_command": k_open, "release": k_rel, "stop": len(traj.q) - 1})
     traj.validate(limits, check_jerk=(backend == "ruckig"))
+    min_tcp_height = inp.min_tcp_height
     if min_tcp_height is not None:
         z = np.array([fk(arm, q)[2, 3] for q in traj.q[::5]])
         if z.min() < min_tcp_height:

@@ -28,7 +28,9 @@ class GripperGeometry:
         finger_depth: finger pad extent across the closing axis (along tool0 x) (m).
         close_time: time from a close command until the fingers have closed on a 4 cm object (s).
         open_latency: time from an open command until the fingers have separated enough to
-            release the object (s); the throw planner commands the opening this much early.
+            release the object (s); the throw planner commands the opening this much early. The simulated
+            gripper is built to open with this latency (``drivers.pybullet.spec.GripperSpec.from_geometry``),
+            so the simulator, the loop in it and the offline planners (``plan-throw``, the benches) agree.
     """
 
     name: str = "rg2"
@@ -39,7 +41,10 @@ class GripperGeometry:
     finger_thickness: float = 0.008
     finger_depth: float = 0.022
     close_time: float = 0.20
-    open_latency: float = 0.06
+    # the simulated RG2's: its 0.055 s command delay (tool IO + controller) plus 5 mm of fingertip separation at
+    # 0.25 m/s per finger (2 x 2.5 mm, 0.010 s), the latency the loop has always thrown with in the simulator;
+    # a real gripper's measured latency is the cell file's [driver.ur] gripper_latency (tossingbot.cell.ur_io)
+    open_latency: float = 0.065
 
     def __post_init__(self) -> None:
         for field in ("tcp_offset", "max_opening", "finger_length", "body_length", "finger_thickness", "finger_depth",
@@ -64,12 +69,14 @@ def tcp_in_tool0(gripper: GripperGeometry = RG2) -> np.ndarray:
     return T
 
 
-GRIPPERS = {"rg2": RG2}
+GRIPPER_GEOMETRIES: dict[str, GripperGeometry] = {"rg2": RG2}
+"""The gripper geometries by the name a cell file gives (``[gripper] name``)."""
 
 
 def gripper_geometry(name: str) -> GripperGeometry:
-    """A named gripper geometry (``rg2``)."""
+    """The geometry of the gripper called ``name`` (a key of ``GRIPPER_GEOMETRIES``); ``ValueError`` naming the
+    known ones for another name."""
     try:
-        return GRIPPERS[name]
-    except KeyError:
-        raise ValueError(f"unknown gripper {name!r}; known: {sorted(GRIPPERS)}") from None
+        return GRIPPER_GEOMETRIES[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown gripper {name!r}; known: {', '.join(sorted(GRIPPER_GEOMETRIES))}") from None

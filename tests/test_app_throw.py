@@ -12,9 +12,10 @@ import torch
 
 from tossingbot.cell.config import load_cell
 from tossingbot.cell.sim_io import SimCellIO
-from tossingbot.learning.learner import Learner, ModelOwner, TrainerConfig
-from tossingbot.learning.methods import NO_EXPLORATION
+from tossingbot.learning.exploration import NO_EXPLORATION
+from tossingbot.learning.learner import Learner, TrainerConfig
 from tossingbot.learning.model import build_model
+from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import ReplayBuffer
 from tossingbot.learning.rotations import rotation_angle
 from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow
@@ -36,8 +37,8 @@ class SteeredOwner(ModelOwner):
 def cell_with_one_ball(cell, xy=(0.05, -0.5)) -> SimCellIO:
     """The simulated cell with a single ball lying at ``xy`` (m) in the bin."""
     io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
-    io.sim.clear_objects()
-    io.sim.place_object("ball", xy)
+    io.sim_cell.clear_objects()
+    io.sim_cell.place_object("ball", xy)
     return io
 
 
@@ -100,9 +101,9 @@ def test_the_bin_is_reset_after_a_run_of_failed_grasps():
         first, _ = loop.step(0)
         assert not first.reset and not first.grasp_success and loop.failures_in_a_row == 2
         second, _ = loop.step(1)
-        assert second.reset and len(io.sim.objects) == 1
-        (body,) = io.sim.objects
-        assert np.linalg.norm(io.sim.object_pose(body)[0][:2] - [0.44, -0.84]) > 0.05  # a fresh drop
+        assert second.reset and len(io.sim_cell.objects) == 1
+        (body,) = io.sim_cell.objects
+        assert np.linalg.norm(io.sim_cell.object_pose(body)[0][:2] - [0.44, -0.84]) > 0.05  # a fresh drop
     finally:
         owner.close()
         io.close()
@@ -172,17 +173,17 @@ def test_the_coupled_fingers_centre_an_off_centre_ball():
     io = cell_with_one_ball(cell, xy=(0.0, -0.5))
     loop, owner = make_loop(cell, io)
     try:
-        ball = io.sim.objects_in_workspace()[0]
-        start, _ = io.sim.object_pose(ball)
+        ball = io.sim_cell.objects_in_workspace()[0]
+        start, _ = io.sim_cell.object_pose(ball)
         x = start + np.array([0.02, 0.0, 0.0])  # the fingers close along x (theta 0)
         gp = plan_grasp(loop.arm, cell.limits, np.array(io.robot.getTargetQ()), x, 0.0, dt=cell.dt,
                         ik_seed=cell.grasp_seed)
         loop._execute(gp.trajectory, {"gripper_close_command": lambda: io.gripper.close(blocking=False)})
         io.wait(0.1)
         assert io.gripper.is_holding()
-        left, right = io.sim.finger_openings()
+        left, right = io.sim_cell.finger_openings()
         assert left == pytest.approx(right, abs=1e-3) and left + right == pytest.approx(0.04, abs=2e-3)
-        held, _ = io.sim.object_pose(ball)
+        held, _ = io.sim_cell.object_pose(ball)
         tcp = np.array(io.robot.getActualTCPPose()[:3])
         assert np.linalg.norm(held - tcp) < 3e-3  # centred on the TCP, lifted with it
         assert held[0] - start[0] == pytest.approx(0.02, abs=3e-3)  # pushed 2 cm to the middle

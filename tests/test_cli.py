@@ -75,3 +75,108 @@ def test_every_subcommand_has_help():
     r = subprocess.run([sys.executable, "-m", "tossingbot.cli", "bench", "planners", "--help"],
                        capture_output=True, text=True)
     assert r.returncode == 0 and "--json" in r.stdout
+
+
+def test_every_bench_of_the_registry_is_a_subcommand_with_its_shared_options():
+    import importlib
+
+    from tossingbot.bench.registry import BENCHES
+    from tossingbot.cell.config import DEFAULT_CELL
+
+    assert list(BENCHES) == ["planners", "grasps", "mpph", "inference", "throws", "landing", "control"]
+    for name, bench in BENCHES.items():
+        module = importlib.import_module(bench.module)
+        for fn in ("add_arguments", "run_from_args", "print_report"):
+            assert callable(getattr(module, fn, None)), f"{bench.module} has no {fn}"
+        args = build_parser().parse_args(["bench", name, "--json", "r.json"])
+        assert args.bench == name and args.json == "r.json"
+        if "seed" in bench.shared:
+            assert args.seed == 0
+        if "cell" in bench.shared:
+            assert args.cell == str(DEFAULT_CELL)
+    assert not hasattr(build_parser().parse_args(["bench", "inference"]), "cell")
+    assert build_parser().parse_args(["bench", "control"]).cell == str(DEFAULT_CELL)
+
+
+def test_a_bench_is_a_module_and_an_entry(tmp_path, monkeypatch, capsys):
+    """The shared wiring: --seed and --cell defaults, the report printed and written to --json."""
+    from tossingbot.bench.registry import BENCHES, Bench
+
+    (tmp_path / "echo_bench.py").write_text(
+        "def add_arguments(p):\n"
+        "    p.add_argument('--times', type=int, default=2)\n"
+        "def run_from_args(args):\n"
+        "    return {'bench': 'echo', 'seed': args.seed, 'cell': args.cell, 'times': args.times}\n"
+        "def print_report(rep):\n"
+        "    print('echo', rep['seed'], rep['times'])\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(BENCHES, "echo", Bench("echo", "repeat the options", "echo_bench"))
+    out = tmp_path / "r" / "echo.json"
+    assert main(["bench", "echo", "--seed", "7", "--json", str(out)]) == 0
+    assert capsys.readouterr().out == f"echo 7 2\nwrote {out}\n"
+    rep = json.loads(out.read_text())
+    assert rep["seed"] == 7 and rep["times"] == 2 and rep["cell"].endswith("sim.toml")
+    with pytest.raises(ValueError, match=r"bench 'x': shared options \['robot'\] are not among \('seed', 'cell'\)"):
+        Bench("x", "help", "echo_bench", shared=("seed", "robot"))
+
+
+def test_dataclass_options_pass_only_what_was_given():
+    import argparse
+    from dataclasses import dataclass, field
+
+    from tossingbot.cli.options import add_dataclass_options, dataclass_from_args
+
+    @dataclass
+    class Settings:
+        rate: float = field(default=0.5, metadata={"flag": "--rate", "help": "per second (default {default})"})
+        names: list[str] = field(default_factory=lambda: ["a"], metadata={"flag": "--names"})
+        loud: bool = field(default=False, metadata={"flag": "--loud"})
+        mode: str = field(default="x", metadata={"flag": "--mode", "choices": ("x", "y"), "training": True})
+        internal: int = 3  # no flag: not an option
+
+    p = argparse.ArgumentParser()
+    add_dataclass_options(p, Settings)
+    assert vars(p.parse_args([])) == {}  # nothing given: no values, so the dataclass's defaults apply
+    assert dataclass_from_args(Settings, p.parse_args([])) == Settings()
+    s = dataclass_from_args(Settings, p.parse_args(["--rate", "2", "--names", "b", "c", "--loud", "--mode", "y"]))
+    assert s == Settings(rate=2.0, names=["b", "c"], loud=True, mode="y", internal=3)
+    assert "per second (default 0.5)" in p.format_help()
+    with pytest.raises(SystemExit):
+        p.parse_args(["--mode", "z"])
+    q = argparse.ArgumentParser()
+    add_dataclass_options(q, Settings, where=lambda f: not f.metadata.get("training"))
+    with pytest.raises(SystemExit):
+        q.parse_args(["--mode", "y"])
+
+    @dataclass
+    class OnByDefault:
+        on: bool = field(default=True, metadata={"flag": "--on"})
+
+    with pytest.raises(ValueError, match=r"OnByDefault.on: a switch \(--on, store_true\) needs the default False"):
+        add_dataclass_options(argparse.ArgumentParser(), OnByDefault)
+
+
+def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones():
+    from dataclasses import fields
+
+    from tossingbot.cli.run_commands import settings_from_args
+    from tossingbot.loop.settings import RunSettings
+
+    ap = build_parser()
+    assert settings_from_args(ap.parse_args(["run"])) == RunSettings()
+    assert settings_from_args(ap.parse_args(["eval"])) == RunSettings()
+    training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
+    assert training == ["--anneal-steps", "--checkpoint-every", "--updates-per-step", "--pop-updates", "--pop-scenes"]
+    s = settings_from_args(ap.parse_args(["run", "--grasp-label", "gripper", "--anneal-steps", "5", "--noise"]))
+    assert (s.grasp_label, s.anneal_steps, s.noise) == ("gripper", 5, True)
+    for command in (["eval"], ["bench", "mpph"]):
+        with pytest.raises(SystemExit):
+            ap.parse_args([*command, "--anneal-steps", "5"])
+        assert settings_from_args(ap.parse_args([*command, "--drag", "0.2"])).drag == 0.2
+
+
+def test_building_the_command_line_imports_no_command_s_modules():
+    code = ("import sys; from tossingbot.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('torch', 'pybullet', 'tossingbot.loop.settings') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stderr

@@ -83,12 +83,13 @@ def test_driver_ur_runs_three_steps_of_the_loop_through_the_emulator(tmp_path):
     pytest.importorskip("rtde_control", reason="ur_rtde is not installed")
     pytest.importorskip("pyrealsense2", reason="pyrealsense2 (needs libusb-1.0-0) is not installed")
     from drivers.ursim.process import emulator_process, free_loopback_host
+    from tossingbot.cell.sim_spec import SIM_ROBOT_FACTORY
     from tossingbot.loop.log import read_log
     from tossingbot.loop.run import run
 
     host = free_loopback_host()
     cell = _cell_for(host, tmp_path)
-    with emulator_process(host, ["--cell", str(cell), "--seed", "3"]) as h:
+    with emulator_process(host, ["--cell", str(cell), "--seed", "3"], robot_factory=SIM_ROBOT_FACTORY) as h:
         cal = _calibration_file(tmp_path, host=h)
         watcher = JointWatcher(h)
         try:

@@ -208,7 +208,8 @@ def test_landing_accuracy_on_real_throws(tmp_path, capsys):
 
 
 def test_the_label_point_is_the_landed_box_target_or_the_rest_point():
-    from tossingbot.perception.landing import Landing, label_point
+    from tossingbot.learning.labels import label_point
+    from tossingbot.perception.landing import Landing
 
     targets = np.array([[0.9, 0.1, 0.0], [1.2, 0.3, 0.0]])
     in_box = Landing(1, np.array([1.25, 0.33, 0.0]), 400)

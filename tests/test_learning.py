@@ -15,7 +15,7 @@ import torch
 
 from planning.ballistics import horizontal_speed_for_landing, landing_point, plan_release
 from tossingbot.learning.learner import Learner, TrainerConfig, native_bf16
-from tossingbot.learning.methods import throw_label, throw_speed
+from tossingbot.learning.methods import get_method
 from tossingbot.learning.model import build_model
 from tossingbot.learning.replay import ReplayBuffer, Sample
 
@@ -39,6 +39,7 @@ def run_method(method: str, updates: int = 100, precision: str = "fp32") -> list
     learner = Learner(model, prepare, TrainerConfig(precision=precision))
     replay = ReplayBuffer(tempfile.mkdtemp(), seed=0)
     errors = []
+    m = get_method(method)
     for _ in range(updates):
         rho, az = rng.uniform(1.0, 1.28), rng.uniform(-0.26, 0.78)
         p = np.array([rho * np.cos(az), rho * np.sin(az), 0.0])
@@ -47,11 +48,11 @@ def run_method(method: str, updates: int = 100, precision: str = "fp32") -> list
         with torch.no_grad():
             maps = model.forward_rotation(learner._input(color, height), rel.horizontal_speed, ROT)
         out = float(maps.throw[ROW, COL])
-        v, _ = throw_speed(method, rel.horizontal_speed, out, 0.0, rng, 5.0)
+        v, _ = m.throw_speed(rel.horizontal_speed, out, 0.0, rng, 5.0)
         landed = landing_point(rel.position, rel.velocity / rel.horizontal_speed * v * BIAS, p[2])
         errors.append(float(np.linalg.norm(landed[:2] - p[:2])))
         v_hat_landed = horizontal_speed_for_landing(rel.position, landed)
-        replay.add(Sample(color, height, ROT, ROW, COL, v_hat_landed, 1, throw_label(method, v, v_hat_landed)))
+        replay.add(Sample(color, height, ROT, ROW, COL, v_hat_landed, 1, m.throw_label(v, v_hat_landed)))
         s = replay.sample()
         replay.update_priority(s.id, learner.train_step(s)["loss"])
     return errors

@@ -1,15 +1,8 @@
 import numpy as np
 import pytest
 
-from tossingbot.learning.methods import (
-    Exploration,
-    choose_grasp,
-    choose_target,
-    conditions_on_distance,
-    label_grasp,
-    throw_label,
-    throw_speed,
-)
+from tossingbot.learning.exploration import Exploration, choose_grasp, choose_target
+from tossingbot.learning.labels import label_grasp
 
 
 def test_epsilon_anneals_from_half_to_a_tenth():
@@ -55,30 +48,6 @@ def test_greedy_grasp_skips_infeasible_grasps_and_ignores_an_empty_mask():
     assert choose_grasp(q, 1.0, rng, feasible, np.zeros_like(occupied))[0] != 7  # empty: the feasible set
 
 
-@pytest.mark.parametrize("method,expected", [("physics", 2.0), ("residual", 2.3), ("regression", 0.3),
-                                             ("regression-pop", 0.3)])
-def test_throw_speed_per_method(method, expected):
-    v, explored = throw_speed(method, 2.0, 0.3, 0.0, np.random.default_rng(0), 2.5)
-    assert v == pytest.approx(expected) and not explored
-
-
-def test_random_throw_speeds_are_positive_and_feasible():
-    rng = np.random.default_rng(1)
-    vs = [throw_speed("residual", 2.0, 0.0, 1.0, rng, 2.5) for _ in range(100)]
-    assert all(e and 0.5 <= v <= 2.5 for v, e in vs)
-    # Physics-only has no throw to learn: even at epsilon 1 it throws v_hat
-    assert all(throw_speed("physics", 2.0, 0.7, 1.0, rng, 2.5) == (2.0, False) for _ in range(20))
-
-
-def test_labels():
-    assert throw_label("residual", 2.2, 2.0) == pytest.approx(0.2)
-    assert throw_label("regression", 2.2, 2.0) == pytest.approx(2.2)
-    assert throw_label("physics", 2.2, 2.0) is None  # Physics-only trains no throw loss
-    assert conditions_on_distance("regression-pop") and not conditions_on_distance("residual")
-    with pytest.raises(ValueError, match="unknown method"):
-        throw_label("magic", 1.0, 1.0)
-
-
 @pytest.mark.parametrize("mode, miss_mode, holding, hit, explored, y", [
     ("throw", "throw", True, True, False, 1),  # a hit is a good grasp
     ("throw", "throw", True, False, False, 0),  # the network's own throw missed: the grasp is blamed
@@ -101,6 +70,16 @@ def test_grasp_label_modes_are_checked():
         label_grasp("throw", True, True, explored_miss_mode="none")
 
 
+def test_the_trainer_the_loop_and_the_run_settings_check_the_grasp_label_by_one_rule():
+    from tossingbot.learning.learner import TrainerConfig
+    from tossingbot.loop.pick_and_throw import LoopConfig
+    from tossingbot.loop.settings import RunSettings
+
+    for make in (TrainerConfig, LoopConfig, RunSettings):
+        with pytest.raises(ValueError, match=r"^grasp label must be one of \('throw', 'gripper'\), got 'width'$"):
+            make(grasp_label="width")
+
+
 def test_targets_stow_evenly():
     rng = np.random.default_rng(0)
     counts = [0] * 12
@@ -110,13 +89,14 @@ def test_targets_stow_evenly():
 
 
 def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
-    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.cli import build_parser
+    from tossingbot.cli.run_commands import settings_from_args
     from tossingbot.loop.pick_and_throw import LoopConfig
     from tossingbot.loop.settings import RunSettings
 
     args = build_parser().parse_args(["run", "--explored-miss-label", "gripper", "--objects", "hammers"])
-    assert _settings_from(args).explored_miss_label == "gripper"
-    assert _settings_from(build_parser().parse_args(["run"])).explored_miss_label == "throw"  # the paper's reading
+    assert settings_from_args(args).explored_miss_label == "gripper"
+    assert settings_from_args(build_parser().parse_args(["run"])).explored_miss_label == "throw"  # the paper's reading
     with pytest.raises(ValueError, match="got 'gripper-width'"):
         RunSettings(explored_miss_label="gripper-width")
     with pytest.raises(ValueError, match="got 'nope'"):
@@ -124,33 +104,37 @@ def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
 
 
 def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
-    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.cli import build_parser
+    from tossingbot.cli.run_commands import settings_from_args
     from tossingbot.loop.settings import RunSettings
 
-    assert _settings_from(build_parser().parse_args(["run", "--throw-loss", "all"])).throw_loss == "all"
-    assert _settings_from(build_parser().parse_args(["run"])).throw_loss == "grasp-label"  # the paper's equation
+    assert settings_from_args(build_parser().parse_args(["run", "--throw-loss", "all"])).throw_loss == "all"
+    assert settings_from_args(build_parser().parse_args(["run"])).throw_loss == "grasp-label"  # the paper's equation
     with pytest.raises(ValueError, match=r"throw_loss .* got 'misses'"):
         RunSettings(throw_loss="misses")
 
 
 def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
-    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.cli import build_parser
+    from tossingbot.cli.run_commands import settings_from_args
     from tossingbot.loop.settings import RunSettings
 
-    assert _settings_from(build_parser().parse_args(["run", "--huber-delta", "0.1"])).huber_delta == 0.1
-    assert _settings_from(build_parser().parse_args(["run"])).huber_delta == 1.0
+    assert settings_from_args(build_parser().parse_args(["run", "--huber-delta", "0.1"])).huber_delta == 0.1
+    assert settings_from_args(build_parser().parse_args(["run"])).huber_delta == 1.0
     for bad in (0.0, -0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match=rf"huber_delta must be a finite speed > 0 m/s, got {bad!r}"):
             RunSettings(huber_delta=bad)
 
 
 def test_the_landing_estimate_setting_reaches_the_loop_and_is_checked():
-    from tossingbot.cli import _settings_from, build_parser
+    from tossingbot.cli import build_parser
+    from tossingbot.cli.run_commands import settings_from_args
     from tossingbot.loop.pick_and_throw import LoopConfig
     from tossingbot.loop.settings import RunSettings
 
-    assert _settings_from(build_parser().parse_args(["run", "--landing-estimate", "rest"])).landing_estimate == "rest"
-    assert _settings_from(build_parser().parse_args(["run"])).landing_estimate == "box"  # the paper's
+    args = build_parser().parse_args(["run", "--landing-estimate", "rest"])
+    assert settings_from_args(args).landing_estimate == "rest"
+    assert settings_from_args(build_parser().parse_args(["run"])).landing_estimate == "box"  # the paper's
     with pytest.raises(ValueError, match=r"landing_estimate must be one of .* got 'floor'"):
         RunSettings(landing_estimate="floor")
     with pytest.raises(ValueError, match=r"landing_estimate must be one of .* got 'floor'"):

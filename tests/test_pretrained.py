@@ -5,9 +5,10 @@ import json
 import pytest
 import torch
 
-from tossingbot.cli import _checkpoint_from, build_parser, main
+from tossingbot.cli import build_parser, main
+from tossingbot.cli.run_commands import checkpoint_to_load, settings_from_args
 from tossingbot.learning import pretrained
-from tossingbot.learning.learner import load_checkpoint
+from tossingbot.learning.checkpoint_file import load_checkpoint
 
 FAST = ["--width", "0.0625", "--threads", "1"]
 
@@ -43,14 +44,19 @@ def test_eval_from_exported_weights_rebuilds_the_network_and_checks_the_width(ru
 def test_the_shipped_weights_are_the_default_unless_told_otherwise(tmp_path, monkeypatch):
     parser = build_parser()
     monkeypatch.setattr(pretrained, "CHECKPOINT_DIR", tmp_path)
-    assert _checkpoint_from(parser.parse_args(["run"])) is None  # nothing ships in tmp_path
+
+    def _checkpoint_from(argv: list[str]) -> str | None:
+        args = parser.parse_args(argv)
+        return checkpoint_to_load(args, settings_from_args(args).method)
+
+    assert _checkpoint_from(["run"]) is None  # nothing ships in tmp_path
     (tmp_path / "residual-seen.pt").write_bytes(b"")
-    assert _checkpoint_from(parser.parse_args(["run"])) == str(tmp_path / "residual-seen.pt")
-    assert _checkpoint_from(parser.parse_args(["eval"])) == str(tmp_path / "residual-seen.pt")
-    assert _checkpoint_from(parser.parse_args(["run", "--method", "physics"])) is None
-    assert _checkpoint_from(parser.parse_args(["run", "--from-scratch"])) is None
-    assert _checkpoint_from(parser.parse_args(["run", "--resume", "x"])) is None  # resume: the run's own checkpoint
-    assert _checkpoint_from(parser.parse_args(["run", "--checkpoint", "c.pt"])) == "c.pt"
+    assert _checkpoint_from(["run"]) == str(tmp_path / "residual-seen.pt")
+    assert _checkpoint_from(["eval"]) == str(tmp_path / "residual-seen.pt")
+    assert _checkpoint_from(["run", "--method", "physics"]) is None
+    assert _checkpoint_from(["run", "--from-scratch"]) is None
+    assert _checkpoint_from(["run", "--resume", "x"]) is None  # resume: the run's own checkpoint
+    assert _checkpoint_from(["run", "--checkpoint", "c.pt"]) == "c.pt"
 
 
 def test_unreadable_or_foreign_weights_are_clear_errors(tmp_path, capsys):
@@ -97,7 +103,7 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     pretrained.export_weights(run_dir / "checkpoint.pt", slim)
     ev, mp = tmp_path / "eval.json", tmp_path / "mpph.json"
     assert main(["eval", "--checkpoint", str(slim), "--steps", "2", "--json", str(ev)]) == 0
-    assert "grasping" in capsys.readouterr().out
+    assert "eval (residual, objects seen, 2 test steps" in capsys.readouterr().out  # the settings' defaults
     s = json.loads(ev.read_text())
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
     assert main(["bench", "mpph", "--checkpoint", str(slim), "--steps", "2", "--json", str(mp)]) == 0
@@ -105,3 +111,4 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     m = json.loads(mp.read_text())
     assert m["steps"] == 2 and m["mpph"] >= 0 and m["cycle_time_s"]["mean"] > 0
     assert m["phases"]["perception_and_inference_wall"]["count"] == 2
+    assert (m["bench"], m["method"], m["objects"], m["checkpoint"]) == ("mpph", "residual", ["seen"], str(slim))

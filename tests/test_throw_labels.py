@@ -80,7 +80,7 @@ def test_the_command_reads_the_runs_cell_and_writes_json(tmp_path, cell_, capsys
 
 
 def test_the_label_is_computed_at_the_logged_label_point(cell_):
-    """Runs since session 6 log the point their label used (the landed box's target); older logs have p_hat only."""
+    """Runs from 2026-12-13 on log the point their label used (the landed box's target); older logs have p_hat only."""
     args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
     r = throw(cell_, 0, 4, 0.05, -0.08, True)
     r["landing"] = {"p_hat": [9.0, 9.0, -0.2], "label_point": r["landing"]["p_hat"]}  # p_hat far off: not used

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tossingbot.learning.learner import Learner, ModelOwner, TrainerConfig
+from tossingbot.learning.learner import Learner, TrainerConfig
 from tossingbot.learning.model import build_model
+from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import ReplayBuffer, Sample
 
 

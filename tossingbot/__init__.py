@@ -1,3 +1,4 @@
-"""TossingBot: the application (configs, heightmaps, networks, the pick-and-throw loop, benchmarks, CLI)."""
-
-__version__ = "0.1.0"
+"""TossingBot: the application. Rooms (see docs/ARCHITECTURE.md): ``cell`` (the cell file and the cell IO the
+loop talks to), ``perception`` (heightmaps, landing tracking), ``learning`` (network, methods, labels, replay,
+training), ``loop`` (Algorithm 1 and run wiring), ``analysis`` (reading run logs), ``bench`` (benchmarks) and
+``cli`` (the ``tossingbot`` command)."""

@@ -6,7 +6,7 @@ import numpy as np
 import pybullet as p
 
 from drivers.pybullet.assets import robot_urdf
-from drivers.pybullet.camera import SimCamera
+from drivers.pybullet.camera import RenderMirror, SceneState, SimCamera
 from drivers.pybullet.gripper import SimGripper
 from drivers.pybullet.objects import SHAPES, create_object, object_half_height, resolve_objects
 from drivers.pybullet.robot import SimRobot
@@ -20,6 +20,19 @@ COLLIDING_LINKS = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_li
                    "gripper_body", "finger_left", "finger_right")
 AIR_DENSITY = 1.2  # kg/m^3
 DROP_MARGIN = 0.12  # m kept free between dropped objects and the workspace edge
+
+
+def _load_arm(client: int, spec: SimCellSpec) -> int:
+    """The UR5 + gripper (+ plate) body, base at the origin turned by pi about z."""
+    return p.loadURDF(str(robot_urdf(spec.gripper, plate=spec.plate)), [0, 0, 0],
+                      p.getQuaternionFromEuler([0, 0, np.pi]), useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE,
+                      physicsClientId=client)
+
+
+def _texture_plate(client: int, spec: SimCellSpec, body: int, link: int) -> None:
+    """The calibration board's image on the plate's face."""
+    tex = p.loadTexture(str(spec.plate.texture), physicsClientId=client)
+    p.changeVisualShape(body, link, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
 
 
 class SimCell:
@@ -43,9 +56,7 @@ class SimCell:
                                     deterministicOverlappingPairs=1, physicsClientId=c)
         p.setGravity(0, 0, -spec.gravity, physicsClientId=c)
         self.scene = build_scene(c, spec)
-        urdf = robot_urdf(spec.gripper, plate=spec.plate)
-        self.body = p.loadURDF(str(urdf), [0, 0, 0], p.getQuaternionFromEuler([0, 0, np.pi]),
-                               useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        self.body = _load_arm(c, spec)
         names = {p.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
                  for j in range(p.getNumJoints(self.body, physicsClientId=c))}
         links = {p.getJointInfo(self.body, j, physicsClientId=c)[12].decode(): j
@@ -66,14 +77,17 @@ class SimCell:
         self.objects: dict[int, str] = {}
         self.drag_coefficient = float(drag_coefficient)
         if spec.plate is not None:  # the calibration board: its image on the plate's face; it collides like the arm
-            tex = p.loadTexture(str(spec.plate.texture), physicsClientId=c)
-            p.changeVisualShape(self.body, links["calibration_plate"], textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
-                                physicsClientId=c)
+            _texture_plate(c, spec, self.body, links["calibration_plate"])
         colliding = [*COLLIDING_LINKS, *(("calibration_plate",) if spec.plate is not None else ())]
         self.robot = SimRobot(c, self.body, spec, joints, links["tcp"], [links[n] for n in colliding],
                               self._static_bodies)
         self.gripper = SimGripper(c, self.body, fingers, spec.gripper, self.robot)
-        self.cameras = {cs.name: SimCamera(c, cs, self.robot.getTimestamp, self.rng, noise) for cs in spec.cameras}
+        movable = [j for j in range(p.getNumJoints(self.body, physicsClientId=c))
+                   if p.getJointInfo(self.body, j, physicsClientId=c)[2] != p.JOINT_FIXED]
+        # the render-only copy for lazy frames (camera.snapshot()); its client starts on the first render
+        self.mirror = RenderMirror(self._build_mirror, movable, create_object)
+        self.cameras = {cs.name: SimCamera(c, cs, self.robot.getTimestamp, self.rng, noise, mirror=self.mirror,
+                                           capture=self.scene_state) for cs in spec.cameras}
         if self.drag_coefficient > 0:
             self.robot.add_pre_substep_hook(self._apply_drag)
         self._tool_do0 = False
@@ -92,6 +106,20 @@ class SimCell:
     def _static_bodies(self) -> list[int]:
         return [b for ids in self.scene.values() for b in ids]
 
+    def _build_mirror(self, client: int) -> int:
+        """The static scene and the arm in the render mirror's ``client``: the visible bodies of ``__init__``,
+        created by the same calls in the same order. Returns the arm's body id there."""
+        build_scene(client, self.spec)
+        body = _load_arm(client, self.spec)
+        if self.spec.plate is not None:
+            _texture_plate(client, self.spec, body, self.link_index["calibration_plate"])
+        return body
+
+    def scene_state(self) -> SceneState:
+        """What a lazy frame records (``SimCamera.snapshot``): the arm's joint positions and every object's pose
+        now, read from the physics client without changing it."""
+        return self.mirror.capture(self.client, self.body, self.objects)
+
     def _apply_drag(self) -> None:
         for body, name in self.objects.items():
             v = np.array(p.getBaseVelocity(body, physicsClientId=self.client)[0])
@@ -108,13 +136,26 @@ class SimCell:
     def add_object(self, name: str, position, yaw: float = 0.0, orientation=None) -> int:
         """Create one object at ``position`` (its centre of mass, m) with a random colour."""
         quat = orientation if orientation is not None else p.getQuaternionFromEuler((0, 0, yaw))
-        body = create_object(self.client, name, list(position), quat, self.random_color())
+        rgba = self.random_color()
+        spec = self.spec
+        body = create_object(self.client, name, list(position), quat, rgba,
+                             sleep_threshold=spec.sleep_threshold if spec.object_sleeping else None)
         self.objects[body] = name
+        self.mirror.object_added(body, name, list(position), quat, rgba)
         return body
 
     def remove_object(self, body: int) -> None:
         p.removeBody(body, physicsClientId=self.client)
-        self.objects.pop(body, None)
+        if self.objects.pop(body, None) is not None:
+            self.mirror.object_removed(body)
+        if self.spec.object_sleeping:  # an object resting on the removed one must not stay asleep in mid-air
+            self.wake_objects()
+
+    def wake_objects(self) -> None:
+        """Wake every sleeping object (``SimCellSpec.object_sleeping``): each is simulated again and may fall
+        asleep again after Bullet's 2 s below ``sleep_threshold``. Does nothing to awake ones."""
+        for b in self.objects:
+            p.changeDynamics(b, -1, activationState=p.ACTIVATION_STATE_WAKE_UP, physicsClientId=self.client)
 
     def clear_objects(self) -> None:
         for body in list(self.objects):
@@ -195,6 +236,7 @@ class SimCell:
                                                                    physicsClientId=self.client))
 
     def close(self) -> None:
+        self.mirror.close()
         if p.isConnected(self.client):
             p.disconnect(self.client)
 

@@ -44,8 +44,9 @@ class SimGripper:
 
     @property
     def actuation_latency(self) -> float:
-        """Command delay plus the time to open 5 mm (the fingers then clear a held object) (s)."""
-        return self._spec.command_delay + 0.0025 / self._spec.finger_speed
+        """Command delay plus the time to open ``spec.RELEASE_OPENING`` (5 mm: the fingers then clear a held
+        object) (s): ``GripperSpec.open_latency``, built from ``planning.tool.GripperGeometry.open_latency``."""
+        return self._spec.open_latency
 
     def open(self, blocking: bool = True) -> None:
         self._command(self._spec.max_opening / 2, closed=False, blocking=blocking)

@@ -108,8 +108,13 @@ def resolve_objects(names: list[str] | tuple[str, ...]) -> list[str]:
 
 
 
-def create_object(client: int, name: str, position, orientation, rgba, friction: float = 1.0) -> int:
-    """Create one object (a named shape or a URDF path) and return its body id."""
+def create_object(client: int, name: str, position, orientation, rgba, friction: float = 1.0,
+                  sleep_threshold: float | None = None) -> int:
+    """Create one object (a named shape or a URDF path) and return its body id.
+
+    ``sleep_threshold`` ((m/s)^2 + (rad/s)^2): if given, the object may fall asleep once its squared speed stays
+    below it for Bullet's 2 s (``SimCellSpec.object_sleeping``); None (the default) keeps it always awake.
+    """
     if name.endswith(".urdf"):
         body = p.loadURDF(name, position, orientation, physicsClientId=client)
     else:
@@ -134,6 +139,9 @@ def create_object(client: int, name: str, position, orientation, rgba, friction:
     for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
         p.changeDynamics(body, link, lateralFriction=friction, rollingFriction=1e-4, spinningFriction=1e-4,
                          restitution=0.1, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
+    if sleep_threshold is not None:  # sleeping is a property of the whole multibody (link -1 addresses it)
+        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,
+                         sleepThreshold=float(sleep_threshold), physicsClientId=client)
     return body
 
 

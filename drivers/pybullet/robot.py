@@ -486,19 +486,42 @@ class SimRobot:
                                     positionGains=[POSITION_GAIN] * 6, velocityGains=[VELOCITY_GAIN] * 6,
                                     physicsClientId=self._c)
 
+    def _scene_contacts(self) -> list[tuple[int, list]]:
+        """The arm's contact points with each static scene body now, as (scene body, points) in
+        ``scene_bodies`` order: one ``getContactPoints(bodyA=arm)`` query, filtered here.
+
+        PyBullet answers a query by walking the dispatcher's contact manifolds in order and keeping those that
+        involve the filtered bodies, each point reported with the arm as body A; the points of one scene body
+        filtered from the arm's query are thus exactly, and in the same order, those of a
+        ``getContactPoints(bodyA=arm, bodyB=scene body)`` query (``tests/drivers/test_sim_speed.py`` compares
+        the two period by period). One query instead of one per scene body (15 with the 12 boxes).
+        """
+        scene = self._scene_bodies()
+        points: dict[int, list] = {b: [] for b in scene}
+        for cp in p.getContactPoints(bodyA=self._body, physicsClientId=self._c):
+            found = points.get(cp[2])
+            if found is not None:
+                found.append(cp)
+        return [(b, points[b]) for b in scene]
+
     def _contacts(self) -> set[tuple[int, int]]:
         """(arm link, scene body) pairs in contact now."""
-        return {(cp[3], other) for other in self._scene_bodies()
-                for cp in p.getContactPoints(bodyA=self._body, bodyB=other, physicsClientId=self._c)
+        return {(cp[3], other) for other, points in self._scene_contacts() for cp in points
                 if cp[3] in self._arm_links}
 
     def _check_collisions(self) -> None:
+        """Protective stop on a contact between the arm and the static scene above ``collision_force`` (N).
+
+        Checked once per control period, after its last physics step (as the controller sees the arm once a
+        period)."""
         if self._stopped_at is not None:
             return
+        contacts = self._scene_contacts()
         if self._exempt:
-            self._exempt &= self._contacts()
-        for other in self._scene_bodies():
-            for cp in p.getContactPoints(bodyA=self._body, bodyB=other, physicsClientId=self._c):
+            self._exempt &= {(cp[3], other) for other, points in contacts for cp in points
+                             if cp[3] in self._arm_links}
+        for other, points in contacts:
+            for cp in points:
                 if (cp[3], other) in self._exempt:
                     continue
                 if cp[3] in self._arm_links and cp[9] > self._spec.collision_force:

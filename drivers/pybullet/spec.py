@@ -9,6 +9,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planning.tool import GripperGeometry
+
+RELEASE_OPENING = 0.005  # m the fingertips must separate (both fingers together) before a held object is free
+
+
+SLEEP_THRESHOLD = 1e-3  # (m/s)^2 + (rad/s)^2: at rest = below ~3 cm/s and ~0.03 rad/s (Bullet's own 0.05 lets an
+# object creep at 0.2 m/s for 2 s and then freeze; resting objects here jitter at ~1e-4 m/s and sleep under both)
+
 
 def _finite(name: str, values) -> None:
     a = np.asarray(values, dtype=float)
@@ -18,7 +26,9 @@ def _finite(name: str, values) -> None:
 
 @dataclass(frozen=True)
 class GripperSpec:
-    """The parallel-jaw gripper built on tool0 (numbers from ``planning.tool.GripperGeometry``)."""
+    """The parallel-jaw gripper built on tool0. ``from_geometry`` takes its dimensions and open latency from a
+    ``planning.tool.GripperGeometry`` (the one source the planners read too); masses, force, finger speed and
+    friction are the simulator's own."""
 
     tcp_offset: float = 0.195  # m, tool0 z to the fingertip midpoint
     body_length: float = 0.140  # m, flange to finger knuckles
@@ -35,6 +45,28 @@ class GripperSpec:
         _finite("GripperSpec", [getattr(self, f) for f in self.__dataclass_fields__])
         if abs(self.body_length + self.finger_length - self.tcp_offset) > 1e-9:
             raise ValueError("GripperSpec: body_length + finger_length must equal tcp_offset")
+        if self.finger_speed <= 0 or self.command_delay < 0:
+            raise ValueError(f"GripperSpec: finger_speed = {self.finger_speed} m/s must be > 0 and command_delay = "
+                             f"{self.command_delay} s >= 0")
+
+    @property
+    def open_latency(self) -> float:
+        """Time from an open command until the fingertips are ``RELEASE_OPENING`` further apart (s): the command
+        delay, then each finger moving half of it at ``finger_speed``."""
+        return self.command_delay + RELEASE_OPENING / 2 / self.finger_speed
+
+    @classmethod
+    def from_geometry(cls, g: GripperGeometry, **actuation) -> GripperSpec:
+        """The simulated gripper of ``g``: its dimensions, and the command delay that makes ``open_latency``
+        equal ``g.open_latency``. ``actuation``: other fields (masses, force, finger_speed, friction).
+        ``ValueError`` when ``g.open_latency`` is shorter than the fingers take to open ``RELEASE_OPENING``."""
+        speed = actuation.get("finger_speed", cls.finger_speed)
+        opening = RELEASE_OPENING / 2 / speed
+        if g.open_latency < opening:
+            raise ValueError(f"GripperGeometry {g.name!r}: open_latency = {g.open_latency} s is below the {opening} s "
+                             f"the simulated fingers take to open {RELEASE_OPENING * 1e3:.0f} mm at {speed} m/s each")
+        return cls(tcp_offset=g.tcp_offset, body_length=g.body_length, finger_length=g.finger_length,
+                   max_opening=g.max_opening, command_delay=g.open_latency - opening, **actuation)
 
 
 @dataclass(frozen=True)
@@ -110,6 +142,10 @@ class SimCellSpec:
         cameras: the RGB-D cameras.
         gripper: the gripper geometry and actuation.
         dt: control period (s); physics runs ``substeps`` steps per period.
+        substeps: physics steps per control period (an integer >= 1); the physics time step is
+            ``dt / substeps`` s. Default 2 (1 kHz physics under the 500 Hz controller: the motor gains of
+            ``robot.POSITION_GAIN`` are tuned for it); 1 runs physics at the control rate.
+        solver_iterations: the contact solver's iteration cap per physics step.
         joint_position_min/max, joint_velocity_max (rad, rad/s): the controller's limits; a command
             beyond them triggers a protective stop.
         joint_torque_max (N m): the motors' torque limits (UR5: 150, 150, 150, 28, 28, 28).
@@ -120,6 +156,13 @@ class SimCellSpec:
             controller stops the arm (a stalled stream).
         seed: the cell's random seed (object drops, colours, noise).
         plate: an optional calibration plate fixed to the TCP (link ``calibration_plate``).
+        object_sleeping: let objects fall asleep (PyBullet ``ACTIVATION_STATE_ENABLE_SLEEPING``): an object
+            whose squared speed ``|v|^2 + |w|^2`` ((m/s)^2 + (rad/s)^2) stays below ``sleep_threshold`` for
+            Bullet's fixed 2 s is no longer simulated until a contact with a moving body (the fingers, a
+            thrown object) or ``SimCell.wake_objects`` wakes it. Its pose is frozen meanwhile, so it costs no
+            contact-solver time. False (the default) = every object is simulated every step.
+        sleep_threshold: the squared-speed bound above ((m/s)^2 + (rad/s)^2, > 0); used only with
+            ``object_sleeping``. Default 1e-3 (about 3 cm/s or 0.03 rad/s); Bullet's own is 0.05.
     """
 
     table_height: float = -0.20
@@ -142,14 +185,22 @@ class SimCellSpec:
     gravity: float = 9.81
     seed: int = 0
     plate: PlateSpec | None = None
+    object_sleeping: bool = False
+    sleep_threshold: float = SLEEP_THRESHOLD
 
     def __post_init__(self) -> None:
         _finite("SimCellSpec", [self.table_height, *self.workspace_x, *self.workspace_y, self.bin_wall_height,
                                 self.dt, *self.joint_position_min, *self.joint_position_max,
                                 *self.joint_velocity_max, *self.joint_torque_max, *self.home,
-                                self.collision_force, self.servo_timeout, self.gravity])
+                                self.collision_force, self.servo_timeout, self.gravity, self.sleep_threshold])
+        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool):
+            raise ValueError(f"SimCellSpec: substeps must be an integer, got {self.substeps!r}")
         if self.dt <= 0 or self.substeps < 1:
             raise ValueError(f"SimCellSpec: dt ({self.dt}) must be > 0 and substeps ({self.substeps}) >= 1")
+        if not isinstance(self.object_sleeping, bool):
+            raise ValueError(f"SimCellSpec: object_sleeping must be True or False, got {self.object_sleeping!r}")
+        if self.sleep_threshold <= 0:
+            raise ValueError(f"SimCellSpec: sleep_threshold ({self.sleep_threshold} (m/s)^2 + (rad/s)^2) must be > 0")
         for name in ("joint_position_min", "joint_position_max", "joint_velocity_max", "joint_torque_max", "home"):
             if len(getattr(self, name)) != 6:
                 raise ValueError(f"SimCellSpec.{name} must have 6 entries")

@@ -1,5 +1,5 @@
 """The real cell: a UR robot over ur_rtde (``drivers.ur.robot``), grippers (``rg2``, ``robotiq``) and a
-RealSense camera (``realsense``).
+RealSense camera (``realsense``; ``emulated_realsense`` runs that driver on rendered frames).
 
 Importing this package imports no vendor SDK: ur_rtde and pyrealsense2 are imported when a driver connects.
 ``from drivers.ur import URRobot`` loads ``drivers.ur.robot`` on first use.

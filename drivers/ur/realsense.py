@@ -14,9 +14,10 @@ is depth along the colour camera's optical axis, so the driver converts it exact
 small on a D415 (a near-identity rotation): a 0.25-degree rotation makes it 1-2 mm at the image edges at 0.7 m.
 
 The device source is injectable: ``RealSenseCamera(config, device=dev)`` streams from ``dev`` (any
-``rs.device``, e.g. an ``rs.software_device`` fed with synthetic frames) through ``pipeline.set_device``;
-everything after that (pipeline, syncer, align, scale, intrinsics) is the same code path as with a USB
-camera. ``pyrealsense2`` is imported on ``connect()``; it needs the system library ``libusb-1.0-0``.
+``rs.device``, e.g. an ``rs.software_device`` fed with synthetic frames, as ``drivers.ur.emulated_realsense``
+does with the UR emulator's rendered frames) through ``pipeline.set_device``; everything after that (pipeline,
+syncer, align, scale, intrinsics) is the same code path as with a USB camera. ``pyrealsense2`` is imported on
+``connect()``; it needs the system library ``libusb-1.0-0``.
 """
 
 from __future__ import annotations

@@ -14,8 +14,10 @@ The control loop (``controller``) runs in real time at the robot's period: input
 program, ``robot.step_period()``, safety, outputs. A protective stop pauses the program: commands then fail
 in ur_rtde until the stop is unlocked and the script re-uploaded.
 
-Run it in its own process (``python -m drivers.ursim --host 127.0.0.2``, ``process.emulator_process``, or
-``serve`` in a subprocess): ur_rtde's constructors hold the GIL while they wait for the controller.
+Run it in its own process (``python -m drivers.ursim --robot-factory module:function --host 127.0.0.2``,
+``process.emulator_process(robot_factory=...)``, or ``serve`` in a subprocess): ur_rtde's constructors hold the
+GIL while they wait for the controller. The backing robot always comes from the caller (the application's
+factory); the emulator has none of its own.
 """
 
 from __future__ import annotations

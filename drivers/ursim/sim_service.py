@@ -11,6 +11,10 @@ default 30020; not a UR port, emulator-only):
   with ``force``, clear the bin and drop them anyway);
 - ``note_grasp`` / ``truth``: which object the fingers hold, and where it came to rest (evaluation only).
 
+Refills and truth are ``drivers.pybullet.bin``'s, the same functions the loop's simulated cell IO uses: an
+object is in a box when its centre of mass lies in the box's footprint below the box tops (the table top
+plus the first box's height).
+
 Every call into PyBullet runs on the controller's loop thread (``Controller.call``), between periods, so the
 scene is never touched from two threads. Rendering a 640 x 480 frame takes ~0.1 s: that period runs late
 (the loop catches up), which is harmless while the arm stands still, as it does when the app captures.
@@ -145,6 +149,8 @@ class SimService:
     # --- requests --------------------------------------------------------------------------------
     def handle(self, req: dict) -> tuple[dict, tuple[bytes, ...]]:
         """One request -> (reply header, payloads). Raises ``ValueError`` naming a bad argument."""
+        from drivers.pybullet.bin import held_object, refill_bin  # the service side only: clients need no PyBullet
+
         op = req.get("op")
         if op == "info":
             return self._info(), ()
@@ -159,10 +165,10 @@ class SimService:
             force = req.get("force", False)
             if not isinstance(force, bool):
                 raise ValueError(f"force = {force!r} must be true or false")
-            refilled = self.controller.call(lambda: self._refill(objects, n, force), timeout=REFILL_TIMEOUT)
+            refilled = self.controller.call(lambda: refill_bin(self.cell, objects, n, force), timeout=REFILL_TIMEOUT)
             return {"refilled": bool(refilled)}, ()
         if op == "note_grasp":
-            self._held = self.controller.call(self._held_object)
+            self._held = self.controller.call(lambda: held_object(self.cell))
             return {"held": self._held is not None}, ()
         if op == "truth":
             return self.controller.call(self._truth), ()
@@ -188,24 +194,13 @@ class SimService:
         return ({"camera": name, "timestamp": float(frame.timestamp), "width": w, "height": h},
                 (color.tobytes(), depth.tobytes()))
 
-    def _refill(self, objects: list[str], n: int, force: bool) -> bool:
-        if not force:
-            return self.cell.refill_if_empty(objects, n)
-        self.cell.clear_objects()
-        self.cell.drop_objects(objects, n)
-        return True
-
-    def _held_object(self) -> int | None:
-        held = [b for b in self.cell.objects if self.cell.in_contact_with_gripper(b)]
-        return held[0] if held else None
-
     def _truth(self) -> dict:
-        """Where the last grasped object is: its box (if it fell below the box tops inside one), rest point (m)."""
-        b = self._held
-        if b is None or b not in self.cell.objects:
+        """Where the last grasped object is (``drivers.pybullet.bin.rest_truth``): its box (if it lies below the
+        box tops inside one), its rest point (m, base frame) and its name; all None without a noted object."""
+        from drivers.pybullet.bin import rest_truth
+
+        found = rest_truth(self.cell, self._held)
+        if found is None:
             return {"box": None, "rest_point": None, "object": None}
-        pos, _ = self.cell.object_pose(b)
-        spec = self.cell.spec
-        top = spec.table_height + min(x.height for x in spec.boxes) if spec.boxes else -np.inf
-        box = self.cell.box_of(pos) if pos[2] < top else None
-        return {"box": box, "rest_point": [float(v) for v in pos], "object": self.cell.objects[b]}
+        box, pos = found
+        return {"box": box, "rest_point": [float(v) for v in pos], "object": self.cell.objects[self._held]}

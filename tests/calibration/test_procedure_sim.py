@@ -101,7 +101,7 @@ def test_run_on_the_calibrated_pose(side, tmp_path):
 
 def test_run_refuses_another_cameras_file(side, tmp_path):
     from tossingbot.cell.config import load_cell
-    from tossingbot.loop.run import sim_side_pose
+    from tossingbot.cell.drivers import sim_side_pose
 
     _, _, out = side
     cal = CameraCalibration.load(out)

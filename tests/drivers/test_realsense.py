@@ -309,3 +309,62 @@ def test_a_missing_pyrealsense2_is_a_camera_error_with_the_install_line(monkeypa
     monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # makes 'import pyrealsense2' raise ImportError
     with pytest.raises(CameraError, match=r"apt-get install -y libusb-1.0-0 && pip install pyrealsense2"):
         RealSenseCamera().connect()
+
+
+class _RenderedFrames:
+    """A ``drivers.ur.emulated_realsense.FrameSource``: one 'side' camera rendering a tilted plane with a fresh
+    colour pattern per frame, on a clock that advances 0.1 s per frame."""
+
+    K = CameraIntrinsics(width=160, height=120, fx=154.0, fy=154.0, cx=80.0, cy=60.0)
+
+    def __init__(self) -> None:
+        self.t, self.sent = 10.0, []
+        self.pose = np.eye(4)
+        self.pose[:3, 3] = [0.0, -1.45, 0.45]
+
+    def info(self) -> dict:
+        k = self.K
+        return {"cameras": {"side": {"intrinsics": {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy,
+                                                    "cx": k.cx, "cy": k.cy},
+                                     "camera_to_base": self.pose.tolist(), "near": 0.1, "far": 3.0}}}
+
+    def frame(self, camera: str):
+        k = self.K
+        rx, ry = _rays((k.fx, k.fy, k.cx, k.cy), k.width, k.height)
+        depth = (0.8 / (1 - 0.2 * rx + 0.1 * ry)).astype(np.float32)
+        color = np.random.default_rng(len(self.sent)).integers(0, 256, (k.height, k.width, 3), dtype=np.uint8)
+        self.t += 0.1
+        self.sent.append((color, depth, self.t))
+        return color, depth, self.t
+
+
+def test_the_emulated_realsense_reads_rendered_frames_through_the_real_driver():
+    from drivers.interface import NotConnected
+    from drivers.ur.emulated_realsense import DEPTH_UNITS as PUSHED_UNITS
+    from drivers.ur.emulated_realsense import EmulatedRealSense
+
+    src = _RenderedFrames()
+    with pytest.raises(CameraError, match=r"no camera 'top' \(it has side\)"):
+        EmulatedRealSense(src, "top")
+    cam = EmulatedRealSense(src, "side")
+    np.testing.assert_array_equal(cam.true_pose, src.pose)
+    with pytest.raises(NotConnected, match="call connect"):
+        cam.read()
+    cam.connect()
+    try:
+        assert isinstance(cam, RGBDCamera) and cam.extrinsics is None
+        k = cam.intrinsics
+        assert (k.width, k.height, k.fx, k.cx) == (160, 120, 154.0, 80.0)
+        for _ in range(2):  # each read pushes one fresh frame pair and gets that pair back
+            frame = cam.read()
+            color, depth, t = src.sent[-1]
+            np.testing.assert_array_equal(frame.color, color)
+            assert frame.timestamp == pytest.approx(t, abs=1e-6)
+            valid = frame.depth > 0
+            # rs.align splats each depth pixel over the colour pixels it covers, even for an identity extrinsic:
+            # a few holes, and a few pixels take a neighbour's depth (~1 mm per pixel on this slope)
+            assert valid.mean() > 0.9
+            err = np.abs(frame.depth[valid] - depth[valid])
+            assert np.median(err) < PUSHED_UNITS and np.max(err) < 2e-3
+    finally:
+        cam.disconnect()

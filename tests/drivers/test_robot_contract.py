@@ -32,8 +32,9 @@ def backend(request):
         return
     from drivers.ur.robot import URRobot, URRobotConfig
     from drivers.ursim.process import emulator_process
+    from tossingbot.cell.sim_spec import SIM_ROBOT_FACTORY
 
-    with emulator_process() as host:
+    with emulator_process(robot_factory=SIM_ROBOT_FACTORY) as host:
         robot = URRobot(URRobotConfig(host=host)).connect()
         try:
             yield robot

@@ -4,7 +4,7 @@ import pytest
 from drivers.interface import CommandRejected, DeadlineMissed, ProtectiveStop
 from drivers.streaming import StreamLimits, check_stream, stream_trajectory
 from planning.limits import UR5_LIMITS
-from planning.throw import plan_throw
+from planning.throw import ThrowInput, plan_throw
 from tossingbot.cell.sim_spec import build_sim_cell
 
 LIMITS = StreamLimits(UR5_LIMITS.position_min, UR5_LIMITS.position_max, UR5_LIMITS.velocity)
@@ -19,7 +19,7 @@ def sim():
 
 def throw_plan(sim, arm, cell):
     q0 = np.array(sim.robot.getActualQ())
-    return plan_throw(arm, cell.limits, cell.boxes.targets[4], 0.7, 0.04, q0, release_latency=0.06)
+    return plan_throw(arm, ThrowInput(cell.limits, c_d=0.7, c_h=0.04, release_latency=0.06), cell.boxes.targets[4], q0)
 
 
 def test_a_planned_throw_streams_and_hits_its_release_state(sim, arm, cell):

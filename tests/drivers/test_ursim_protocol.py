@@ -16,6 +16,7 @@ from drivers.ursim import protocol as P
 from drivers.ursim.control_script import Cmd
 from drivers.ursim.process import emulator_process, free_loopback_host
 from drivers.ursim.programs import ProgramSplitter
+from tossingbot.cell.sim_spec import SIM_ROBOT_FACTORY
 
 # ---------------------------------------------------------------------------------------------------- pure
 
@@ -59,6 +60,69 @@ def test_programs_are_cut_at_their_column_zero_end():
     out = list(s.feed(text[:20])) + list(s.feed(text[20:]))
     assert [(p.kind, p.name) for p in out] == [("def", "rtde_control"), ("line", "set_tool_digital_out(0, True)")]
     assert out[0].text.endswith("  end\nend\n")
+
+
+def test_the_emulator_has_no_robot_of_its_own_the_caller_names_the_factory(capsys):
+    """drivers know no application: ``python -m drivers.ursim`` requires --robot-factory (or a callable)."""
+    from drivers.ursim.__main__ import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--host", "127.0.0.2"])
+    assert e.value.code == 2 and "--robot-factory" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match=r"--robot-factory must be module:function, got 'nocolon'"):
+        main(["--robot-factory", "nocolon"])
+    with pytest.raises(SystemExit, match=r"--robot-factory 'drivers.ursim:no_such_factory'"):
+        main(["--robot-factory", "drivers.ursim:no_such_factory"])
+    with pytest.raises(ValueError, match=r"robot_factory must be 'module:function', got 'nocolon'"):
+        with emulator_process(robot_factory="nocolon"):
+            pass
+    with pytest.raises(TypeError, match="robot_factory"):
+        with emulator_process():  # keyword-only and required
+            pass
+    assert SIM_ROBOT_FACTORY == "tossingbot.cell.sim_spec:build_sim_robot"
+
+
+class _InlineController:
+    """Stands in for the emulator's control loop: runs each scene call at once, on this thread."""
+
+    def call(self, f, timeout=None):
+        return f()
+
+
+def test_the_sim_service_refills_and_judges_the_box_like_the_loops_sim_cell():
+    """The sim service and ``SimCellIO`` share ``drivers.pybullet.bin``: same refill, same box-top rule."""
+    import numpy as np
+
+    from drivers.pybullet.bin import box_top, resting_box
+    from drivers.ursim.sim_service import SimService
+    from tossingbot.cell.config import load_cell
+    from tossingbot.cell.sim_spec import build_sim_cell
+
+    cell = load_cell()
+    sim = build_sim_cell(seed=0)
+    try:
+        service = SimService(_InlineController(), sim, "127.0.0.1")
+        assert service.handle({"op": "truth"})[0] == {"box": None, "rest_point": None, "object": None}
+        assert service.handle({"op": "refill_if_empty", "objects": ["cube"], "n": 2})[0] == {"refilled": True}
+        assert len(sim.objects) == 2
+        assert service.handle({"op": "refill_if_empty", "objects": ["cube"], "n": 2})[0] == {"refilled": False}
+        assert service.handle({"op": "refill_if_empty", "objects": ["ball"], "n": 1, "force": True})[0] == {
+            "refilled": True}
+        assert list(sim.objects.values()) == ["ball"]
+        assert box_top(sim.spec) == float(cell.boxes.targets[0][2])  # the box openings: SimCellIO's top
+        b = sim.spec.boxes[3]
+        body = sim.add_object("cube", [b.x, b.y, sim.spec.table_height + 0.05])
+        sim.robot.wait(0.5)
+        service._held = body  # what note_grasp records when the fingers hold it
+        truth = service.handle({"op": "truth"})[0]
+        pos, _ = sim.object_pose(body)
+        assert truth == {"box": 3, "rest_point": [float(v) for v in pos], "object": "cube"}
+        top = box_top(sim.spec)
+        assert resting_box(sim, [b.x, b.y, top - 1e-6]) == 3
+        assert resting_box(sim, [b.x, b.y, top]) is None  # on the rim's height or above: in no box
+        assert resting_box(sim, np.array([0.0, -0.5, -0.19])) is None  # in the bin
+    finally:
+        sim.close()
 
 
 # ---------------------------------------------------------------------------------------------------- live
@@ -125,7 +189,7 @@ def dashboard(host: str, *commands: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def host():
-    with emulator_process() as h:
+    with emulator_process(robot_factory=SIM_ROBOT_FACTORY) as h:
         yield h
 
 
@@ -296,7 +360,7 @@ def test_an_emulator_that_cannot_bind_its_address_is_reported_at_once():
         s.listen()
         t0 = time.monotonic()
         with pytest.raises(RuntimeError, match=f"emulator on {host} exited with 1"):
-            with emulator_process(host):
+            with emulator_process(host, robot_factory=SIM_ROBOT_FACTORY):
                 pass
         assert time.monotonic() - t0 < 30
 
@@ -312,7 +376,7 @@ def test_a_drawn_address_taken_before_the_bind_is_replaced(monkeypatch):
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((busy, 30004))
         s.listen()
-        with emulator_process() as h:
+        with emulator_process(robot_factory=SIM_ROBOT_FACTORY) as h:
             with socket.create_connection((h, 29999), timeout=5) as c:
                 assert c.recv(200).startswith(b"Connected")
             assert h != busy

@@ -1,3 +1,6 @@
+import sys
+import threading
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -9,6 +12,7 @@ from planning.kinematics import (
     ik,
     ik_all,
     jacobian,
+    load_ur5,
     pose_error,
     ur5_urdf_path,
 )
@@ -124,3 +128,43 @@ def test_gripper_geometry_validates():
         GripperGeometry(tcp_offset=float("nan"))
     with pytest.raises(ValueError, match="must equal tcp_offset"):
         GripperGeometry(tcp_offset=0.3)
+
+
+def test_fk_and_jacobian_from_two_threads_on_the_cached_arm_match_sequential_calls():
+    """Pinocchio's rule is one Data per thread: the cached arm hands each thread its own, so concurrent
+    fk/jacobian calls give exactly the sequential answers (a shared Data mixes them up)."""
+    arm = load_ur5()
+    assert arm is load_ur5()  # the shared, cached model
+    qs = np.random.default_rng(11).uniform(arm.q_min, arm.q_max, size=(300, 6))
+    want = [(fk(arm, q), jacobian(arm, q)) for q in qs]
+    got: dict[str, list] = {}
+    datas: dict[str, pin.Data] = {}
+    start = threading.Barrier(2)
+
+    def work(name: str, order) -> None:
+        start.wait()
+        out = [None] * len(qs)
+        for _ in range(3):
+            for i in order:
+                out[i] = (fk(arm, qs[i]), jacobian(arm, qs[i]))
+        got[name] = out
+        datas[name] = arm.data  # kept alive past the thread's end
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible: between the FK and the read of its frames
+    try:
+        threads = [threading.Thread(target=work, args=("forward", range(len(qs)))),
+                   threading.Thread(target=work, args=("backward", range(len(qs) - 1, -1, -1)))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+    finally:
+        sys.setswitchinterval(old)
+    assert set(got) == {"forward", "backward"}
+    for name, out in got.items():
+        for i, ((T, J), (T0, J0)) in enumerate(zip(out, want, strict=True)):
+            np.testing.assert_array_equal(T, T0, err_msg=f"{name} thread, fk of sample {i}")
+            np.testing.assert_array_equal(J, J0, err_msg=f"{name} thread, jacobian of sample {i}")
+    mine = arm.data
+    assert datas["forward"] is not datas["backward"] and mine is not datas["forward"] and mine is not datas["backward"]

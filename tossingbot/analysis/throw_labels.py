@@ -6,7 +6,7 @@ from r: the speed physics lacked on that throw. It is Residual-physics' label; f
 how far from physics the world was on that throw. Split by hits and misses it shows what a throw loss on
 every observed throw learns from: in the simulator most misses are objects that slipped or tumbled and
 landed far short, so their labels are large and positive, and a head trained on all throws is pushed
-faster on average, good grasps included (docs/RESULTS.md, session 5).
+faster on average, good grasps included (docs/RESULTS.md).
 
 The release point is recomputed from the cell (``planning.ballistics.plan_release`` for the target box, the
 point the throw plan uses), so old logs need no extra fields.
@@ -66,7 +66,7 @@ def _observed(r: dict, targets: np.ndarray, release: dict, c_d: float, c_h: floa
         raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
     if box not in release:
         release[box] = plan_release(targets[box], c_d, c_h, g)
-    # the point the run's label used (logged since session 6; before, every run used the rest point p_hat)
+    # the point the run's label used (logged from 2026-12-13 on; older logs have the rest point p_hat only)
     rel, p_hat = release[box], np.asarray(landing.get("label_point") or landing["p_hat"], float)
     try:
         return rel, p_hat, residual_label(t["speed_xy"], rel.position, p_hat, g)

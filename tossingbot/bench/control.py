@@ -10,13 +10,14 @@
 
 from __future__ import annotations
 
+import argparse
 import platform
 import time
 
 import numpy as np
 
 from drivers.streaming import StreamLimits, stream_trajectory
-from tossingbot.cell.config import Cell
+from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import build_sim_cell
 
 
@@ -84,3 +85,20 @@ def print_report(rep: dict) -> None:
               f"max {e['period_max_s'] * 1e3:.3f} ms")
         print(f"    jitter p50 {e['jitter_p50_s'] * 1e6:.0f} us, p99 {e['jitter_p99_s'] * 1e6:.0f} us, "
               f"max {e['jitter_max_s'] * 1e6:.0f} us; deadline misses (> 1.5 dt) {e['deadline_misses']}")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--periods", type=int, default=2500, help="servo periods streamed (default 2500 = 5 s)")
+    p.add_argument("--emulator", action="store_true", help="also run the loop through ur_rtde + the emulator")
+    p.add_argument("--host", default=None, help="loopback address for the emulator (default: a free 127.0.0.x)")
+
+
+def run_from_args(args: argparse.Namespace) -> dict:
+    cell = load_cell(args.cell)
+    if not args.emulator:
+        return bench_control(cell, periods=args.periods)
+    from drivers.ursim.process import emulator_process
+    from tossingbot.cell.sim_spec import SIM_ROBOT_FACTORY
+
+    with emulator_process(args.host, extra_args=["--cell", args.cell], robot_factory=SIM_ROBOT_FACTORY) as host:
+        return bench_control(cell, periods=args.periods, emulator_host=host)

@@ -3,14 +3,16 @@ through the lift, per object, over seeded trials (each trial a fresh cell and a 
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
 
 from drivers.pybullet.cell import SimCell
+from drivers.pybullet.objects import resolve_objects
 from tossingbot.bench.single_throw import place_and_grasp
 from tossingbot.cell.arm import cell_arm
-from tossingbot.cell.config import Cell
+from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import sim_spec
 
 
@@ -39,3 +41,12 @@ def print_report(rep: dict) -> None:
     for name, r in rep["objects"].items():
         print(f"  {name:12s} held through the lift {r['held']:3d}/{rep['trials']}  ({r['rate']:.0%}), "
               f"{r['wall_s_per_trial']:.2f} s per trial")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--objects", nargs="+", default=["seen"], help="object names, sets or URDF paths")
+    p.add_argument("--trials", type=int, default=20)
+
+
+def run_from_args(args: argparse.Namespace) -> dict:
+    return bench_grasps(load_cell(args.cell), resolve_objects(args.objects), trials=args.trials, seed=args.seed)

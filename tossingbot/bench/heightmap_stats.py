@@ -1,17 +1,16 @@
 """Record heightmap normalisation statistics in the simulator (Sec. III-A: "a pre-recorded dataset of 100 images").
 
 Each image: the bin is emptied, 12 objects drawn from ``objects`` are dropped into it (``SimCell.drop_objects``,
-the paper's training reset), and the side camera's RGB-D frame becomes a heightmap (``tossingbot.perception.heightmap``).
+the paper's training reset), and the side camera's RGB-D frame becomes a heightmap
+(``tossingbot.perception.heightmap``).
 
-    python -m tossingbot.bench.heightmap_stats --out configs/heightmap_stats_sim.json   # 100 images, seed 0
+    tossingbot record-heightmap-stats --json configs/heightmap_stats_sim.json   # 100 images, seed 0
 
 writes the default file shipped with the repository.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -64,27 +63,3 @@ def record_sim_heightmap_stats(cell_path: str | Path | None = None, n: int = 100
     source = (f"simulator: cell {cell.name}, {n} images, {n_objects} objects from {list(objects)} each, "
               f"side camera, seed {seed}, noise {'on' if noise else 'off'}")
     return record_heightmap_stats(counted(), source=source)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tossingbot.bench.heightmap_stats", description=__doc__.splitlines()[0])
-    ap.add_argument("--cell", default=None, help="cell TOML (default configs/sim.toml)")
-    ap.add_argument("--n", type=int, default=100, help="number of images (default 100)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--objects", nargs="+", default=["seen"], help="object sets or URDF paths (default: seen)")
-    ap.add_argument("--noise", action="store_true", help="camera noise model on")
-    ap.add_argument("--out", default=str(DEFAULT_STATS), help=f"output JSON (default {DEFAULT_STATS})")
-    args = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    stats = record_sim_heightmap_stats(args.cell, args.n, args.seed, tuple(args.objects), noise=args.noise,
-                                       progress=lambda k, n: print(f"\rimage {k}/{n}", end="", flush=True))
-    print()
-    path = stats.save(args.out)
-    print(f"colour mean {[round(v, 4) for v in stats.color_mean]} std {[round(v, 4) for v in stats.color_std]}; "
-          f"height mean {stats.height_mean:.5f} m std {stats.height_std:.5f} m")
-    print(f"wrote {path} in {time.perf_counter() - t0:.1f} s")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

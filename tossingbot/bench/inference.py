@@ -19,6 +19,7 @@ for inference (Sec. VII, "Pick-and-Place Efficiency"; trained and run on an NVID
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import time
@@ -193,3 +194,19 @@ def _ms(s: float) -> str:
 
 def _load(load: Sequence[float] | None) -> str:
     return "n/a" if load is None else "/".join(f"{x:.2f}" for x in load)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--widths", nargs="+", type=float, help="width multipliers (default: the CPU default and 1.0)")
+    p.add_argument("--devices", nargs="+", help="cpu and/or cuda (default: cpu, plus cuda when available)")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", help="comma-separated torch thread counts to compare, e.g. 1,2")
+    p.add_argument("--bf16", action="store_true", help="also measure bf16 autocast (channels-last)")
+
+
+def run_from_args(args: argparse.Namespace) -> dict:
+    widths = tuple(args.widths) if args.widths else (CPU_DEFAULT_WIDTH, PAPER_WIDTH)
+    threads = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
+    return bench_inference(widths=widths, devices=tuple(args.devices) if args.devices else None,
+                           repeats=args.repeats, threads=threads,
+                           precisions=("fp32", "bf16") if args.bf16 else ("fp32",))

@@ -9,6 +9,8 @@ steps per hour on this machine are reported separately (the simulator runs faste
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 
 
@@ -47,3 +49,19 @@ def print_report(rep: dict) -> None:
     print(f"  cycle time mean {rep['cycle_time_s']['mean']:.2f} s: " + ", ".join(
         f"{k} {v['mean_s']:.2f} s (x{v['count']})" for k, v in rep["phases"].items()))
     print(f"  wall clock on this machine: {rep['wall_steps_per_hour']:.0f} steps per hour")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from tossingbot.cli.run_commands import add_eval_options
+
+    add_eval_options(p, steps=100)
+
+
+def run_from_args(args: argparse.Namespace) -> dict:
+    """The test-mode run of ``tossingbot eval`` (its options), measured."""
+    from tossingbot.cli.run_commands import eval_records
+
+    records, _, settings = eval_records(args)
+    rep = mpph_from_records(records)
+    rep.update({"bench": "mpph", "method": settings.method, "objects": settings.objects, "checkpoint": args.checkpoint})
+    return rep

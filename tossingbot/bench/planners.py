@@ -10,6 +10,7 @@ peak fraction of each limit, time to release, total duration and the lowest TCP 
 
 from __future__ import annotations
 
+import argparse
 import platform
 import time
 from collections import Counter
@@ -21,8 +22,8 @@ from planning.grasp import top_down_orientation
 from planning.kinematics import fk, ik, jacobian
 from planning.release import optimal_release
 from planning.throw import BACKENDS, plan_throw
-from tossingbot.cell.arm import cell_arm
-from tossingbot.cell.config import Cell
+from tossingbot.cell.arm import cell_arm, throw_input
+from tossingbot.cell.config import Cell, load_cell
 
 
 def landing_zone_targets(cell: Cell, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -66,11 +67,10 @@ def bench_planners(cell: Cell, n: int = 200, seed: int = 0) -> dict:
     setup_s = time.perf_counter() - t0
     targets = landing_zone_targets(cell, n, rng)
     starts = random_post_grasp_states(cell, n, rng)
-    lat = arm.gripper.open_latency
+    throw_inputs = {b: throw_input(cell, backend=b, release_cfg=cfg) for b in BACKENDS}
     results = {}
     for backend in BACKENDS:  # warm-up: imports, first-call allocations
-        plan_throw(arm, cell.limits, targets[0], cell.release.c_d, cell.release.c_h, starts[0], backend=backend,
-                   dt=cell.dt, release_latency=lat)
+        plan_throw(arm, throw_inputs[backend], targets[0], starts[0])
     per = {b: {"time": [], "fail": Counter(), "pos_err": [], "vel_err": [], "peak": {}, "t_release": [],
                "duration": [], "min_tcp_z": []} for b in BACKENDS}
     for backend in BACKENDS:  # one pass per backend over the same inputs, in the same process
@@ -78,8 +78,7 @@ def bench_planners(cell: Cell, n: int = 200, seed: int = 0) -> dict:
             r = per[backend]
             t0 = time.perf_counter()
             try:
-                plan = plan_throw(arm, cell.limits, targets[i], cell.release.c_d, cell.release.c_h, starts[i],
-                                  backend=backend, dt=cell.dt, release_latency=lat)
+                plan = plan_throw(arm, throw_inputs[backend], targets[i], starts[i])
             except PlanningError as e:
                 r["time"].append(time.perf_counter() - t0)
                 r["fail"][type(e).__name__] += 1
@@ -159,3 +158,11 @@ def print_report(rep: dict) -> None:
             print(f"  {n} failures: {rep['backends'][n]['failures_by_reason']}")
     if rep["toppra_over_ruckig_median_time"]:
         print(f"  TOPP-RA / Ruckig median planning time: {rep['toppra_over_ruckig_median_time']:.1f}x")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--n", type=int, default=200, help="number of random throws (default 200)")
+
+
+def run_from_args(args: argparse.Namespace) -> dict:
+    return bench_planners(load_cell(args.cell), n=args.n, seed=args.seed)

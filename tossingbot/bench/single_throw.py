@@ -18,7 +18,7 @@ from drivers.streaming import StreamLimits, stream_trajectory
 from planning.grasp import plan_grasp
 from planning.throw import plan_throw
 from planning.trajectory import JointTrajectory
-from tossingbot.cell.arm import cell_arm
+from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell
 from tossingbot.cell.sim_spec import sim_spec
 
@@ -101,9 +101,7 @@ def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, back
         res.grasped = sim.gripper.is_holding() and sim.in_contact_with_gripper(body)
         if not res.grasped:
             return res
-        plan = plan_throw(arm, cell.limits, target, cell.release.c_d, cell.release.c_h,
-                          np.array(sim.robot.getActualQ()), backend=backend, dt=cell.dt,
-                          release_latency=arm.gripper.open_latency, g=cell.release.gravity)
+        plan = plan_throw(arm, throw_input(cell, backend=backend), target, np.array(sim.robot.getActualQ()))
         k_rel = plan.trajectory.events["release"]
         measured = {}
         contact_lost = []

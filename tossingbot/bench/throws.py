@@ -6,12 +6,15 @@ and when the object left the fingers relative to the release tick. One seed, one
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
 
+from drivers.pybullet.objects import resolve_objects
+from planning.throw import BACKENDS
 from tossingbot.bench.single_throw import run_single_throw
-from tossingbot.cell.config import Cell
+from tossingbot.cell.config import Cell, load_cell
 
 
 def bench_throws(cell: Cell, objects: list[str], seed: int = 0, backend: str = "ruckig") -> dict:
@@ -45,3 +48,12 @@ def print_report(rep: dict) -> None:
         for t in r["throws"]:
             e = "-" if t["landing_error"] is None else f"{t['landing_error'] * 100:5.1f} cm"
             print(f"      box {t['box']:2d}: landed in {t['landed_box']!s:>4}  error {e}")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--objects", nargs="+", default=["ball"], help="object names, sets or URDF paths")
+    p.add_argument("--backend", choices=BACKENDS, default="ruckig")
+
+
+def run_from_args(args: argparse.Namespace) -> dict:
+    return bench_throws(load_cell(args.cell), resolve_objects(args.objects), seed=args.seed, backend=args.backend)

@@ -6,7 +6,8 @@ import numpy as np
 
 from planning.grasp import top_down_orientation
 from planning.kinematics import ArmModel, fk, ik, load_ur5
-from planning.throw import ThrowPlan, plan_throw
+from planning.release import ReleaseConfiguration
+from planning.throw import ThrowInput, ThrowPlan, plan_throw
 from planning.tool import gripper_geometry
 from tossingbot.cell.config import Cell
 
@@ -28,14 +29,32 @@ def post_grasp_state(cell: Cell, arm: ArmModel, xy=None, theta: float = 0.0) -> 
     return ik(arm, T, seed=cell.grasp_seed)
 
 
+def throw_input(cell: Cell, release_latency: float | None = None, backend: str = "ruckig",
+                release_cfg: ReleaseConfiguration | None = None, min_tcp_height: float | None = None) -> ThrowInput:
+    """The cell's inputs to ``planning.throw.plan_throw``.
+
+    From ``cell``: the release constants c_d, c_h (m), the velocity margin and gravity (m/s^2) of
+    ``[release]``, the control period ``dt`` (s) and the joint limits. ``release_latency`` (s) defaults to
+    the cell gripper's ``GripperGeometry.open_latency`` (``planning/tool.py``, the one source of the
+    gripper's timing); a cell IO that knows its gripper's actuation latency passes that instead.
+    ``release_cfg`` is a precomputed ``optimal_release`` for the same constants (None: computed and cached
+    on the first plan); ``min_tcp_height`` (m, base z) is the floor the TCP must keep above (None: no check).
+    """
+    latency = gripper_geometry(cell.gripper).open_latency if release_latency is None else release_latency
+    rel = cell.release
+    return ThrowInput(limits=cell.limits, c_d=rel.c_d, c_h=rel.c_h, dt=cell.dt, gravity=rel.gravity,
+                      release_latency=latency, velocity_margin=rel.velocity_margin, release_cfg=release_cfg,
+                      min_tcp_height=min_tcp_height, backend=backend)
+
+
 def plan_cell_throw(cell: Cell, target, start_q=None, backend: str = "ruckig", release_latency: float | None = None,
                     speed: float | None = None, arm: ArmModel | None = None) -> ThrowPlan:
-    """Plan a throw to ``target`` (m, base frame) from ``start_q`` (default: the post-grasp state)."""
+    """Plan a throw to ``target`` (m, base frame) from ``start_q`` (rad; default: the post-grasp state) with the
+    cell's ``throw_input`` (``release_latency`` in s, default the gripper's; ``speed`` in m/s, default ballistic)."""
     arm = arm or cell_arm(cell)
     q0 = post_grasp_state(cell, arm) if start_q is None else np.asarray(start_q, dtype=float)
-    latency = arm.gripper.open_latency if release_latency is None else release_latency
-    return plan_throw(arm, cell.limits, target, cell.release.c_d, cell.release.c_h, q0, backend=backend,
-                      dt=cell.dt, release_latency=latency, speed=speed, g=cell.release.gravity)
+    return plan_throw(arm, throw_input(cell, release_latency=release_latency, backend=backend), target, q0,
+                      speed=speed)
 
 
 def throw_plan_json(plan: ThrowPlan, cell: Cell, arm: ArmModel, target) -> dict:

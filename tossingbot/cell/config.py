@@ -7,7 +7,7 @@ Units: metres, radians, seconds; frame: the robot base frame (see ``planning``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +94,7 @@ class Cell:
     home: np.ndarray  # rad
     grasp_seed: np.ndarray  # rad: the IK branch for grasps over the workspace is the one nearest this
     post_grasp_height: float  # m above the workspace bottom
+    sim: dict = field(default_factory=dict)  # the optional [sim] keys given (SIM_KEYS); the simulator's defaults else
 
 
 class _Reader:
@@ -127,6 +128,34 @@ class _Reader:
         if positive and np.any(arr <= 0):
             raise ConfigError(f"{where} must be > 0")
         return float(arr) if shape is None else arr
+
+
+# Optional [sim] keys: simulator settings, passed as they are to drivers.pybullet.spec.SimCellSpec (documented there).
+SIM_KEYS = {
+    "substeps": "physics steps per control period (integer >= 1)",
+    "object_sleeping": "true: resting objects may fall asleep (boolean)",
+    "sleep_threshold": "(m/s)^2 + (rad/s)^2 below which an object counts as at rest (> 0)",
+}
+
+
+def _sim_settings(path: Path, data: dict) -> dict:
+    table = data.get("sim", {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: 'sim' = {table!r} must be a table")
+    out: dict = {}
+    for key, value in table.items():
+        where = f"{path}: 'sim.{key}' = {value!r}"
+        if key not in SIM_KEYS:
+            raise ConfigError(f"{path}: unknown key 'sim.{key}'; known: {', '.join(SIM_KEYS)}")
+        if key == "object_sleeping" and not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false")
+        if key == "substeps" and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+            raise ConfigError(f"{where} must be an integer >= 1")
+        if key == "sleep_threshold" and (isinstance(value, bool) or not isinstance(value, int | float)
+                                         or not math.isfinite(value) or value <= 0):
+            raise ConfigError(f"{where} must be a number > 0")
+        out[key] = float(value) if key == "sleep_threshold" else value
+    return out
 
 
 def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
@@ -202,7 +231,8 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
     return Cell(home=home, grasp_seed=grasp_seed,
                 post_grasp_height=r.get("robot.post_grasp_height", float, positive=True),
                 name=r.get("name", str), path=path, table_height=r.get("table_height", float), workspace=ws,
-                release=rel, limits=limits, dt=dt, gripper=gripper, boxes=boxes, cameras=cams)
+                release=rel, limits=limits, dt=dt, gripper=gripper, boxes=boxes, cameras=cams,
+                sim=_sim_settings(path, data))
 
 
 def box_opening_corners(boxes: Boxes, k: int) -> np.ndarray:

@@ -1,49 +1,54 @@
-"""The cell as the pick-and-throw loop sees it: a robot, a gripper, two RGB-D cameras, a clock, resets.
+"""The simulated cell for the pick-and-throw loop: ``SimCellIO`` implements ``tossingbot.cell.io.CellIO``.
 
-``SimCellIO`` wraps the simulated cell. The real cell (``--driver ur``) provides the same attributes from
-``drivers.ur``; the loop in ``tossingbot.loop.pick_and_throw`` does not know which it has.
+The real cell (``--driver ur``, ``tossingbot.cell.ur_io.URCellIO``) implements the same contract; the loop in
+``tossingbot.loop.pick_and_throw`` does not know which it has. Only ``SimCellIO`` has ``sim_cell``, the
+simulator itself, for callers that need more than the contract (videos, scripted scenes).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from drivers.pybullet.bin import held_object, refill_bin, rest_truth
+from drivers.pybullet.camera import SimCamera
 from drivers.pybullet.cell import SimCell
+from drivers.pybullet.gripper import SimGripper
+from drivers.pybullet.robot import SimRobot
 from tossingbot.cell.config import Cell
+from tossingbot.cell.io import Truth
 from tossingbot.cell.sim_spec import sim_spec
 
 SETTLE_SPEED = 0.02  # m/s: thrown objects slower than this have come to rest
 SETTLE_TIMEOUT = 2.5  # s
 
 
-@dataclass
-class Truth:
-    """Simulator truth about a throw, logged beside the tracker's estimate for evaluation only."""
-
-    box: int | None
-    rest_point: list[float] | None
-    object: str | None
-    grasp_in_object: list[float] | None = None  # the TCP (fingertip midpoint) at the grasp, in the object's own
-    #   frame (m; the frame its shape's parts are given in, drivers/pybullet/objects.py): Fig. 9-10 histograms
-
-
 class SimCellIO:
-    """The simulated cell for the app: objects from ``objects`` (sets or URDF paths), ``n`` per bin fill."""
+    """The simulated cell (``tossingbot.cell.io.CellIO``): objects from ``objects`` (sets or URDF paths),
+    ``n_objects`` per bin fill; ``side_pose`` (4x4, m): the side camera's pose the heightmaps use (default: the
+    simulator's truth). ``sim_cell`` is the ``drivers.pybullet.cell.SimCell`` behind it."""
 
-    driver = "sim"
+    robot: SimRobot
+    gripper: SimGripper  # its actuation_latency is planning.tool's GripperGeometry.open_latency (sim_spec)
+    side: SimCamera
+    overhead: SimCamera
+    side_pose: np.ndarray  # 4x4 camera-to-base (m) the heightmaps use
+    sim_cell: SimCell  # the simulator itself: only the simulated cell has one
+
+    # each servo target steps the physics: simulated time, no wall clock to keep up with
+    realtime = False
     # reading a camera inside the servo loop costs no robot time: simulated time stands still while it renders
     frames_in_control_loop = True
+    # control periods; only a real-time stream can stall (drivers.streaming), so the simulator never uses it
+    stall_periods = 5
 
     def __init__(self, cell: Cell, seed: int = 0, objects=("seen",), n_objects: int = 12, noise: bool = False,
                  drag_coefficient: float = 0.0, side_pose: np.ndarray | None = None):
         self.cell = cell
-        self.sim = SimCell(sim_spec(cell, seed), noise=noise, drag_coefficient=drag_coefficient)
-        self.robot = self.sim.robot
-        self.gripper = self.sim.gripper
-        self.side = self.sim.cameras["side"]
-        self.overhead = self.sim.cameras["overhead"]
+        self.sim_cell = SimCell(sim_spec(cell, seed), noise=noise, drag_coefficient=drag_coefficient)
+        self.robot = self.sim_cell.robot
+        self.gripper = self.sim_cell.gripper
+        self.side = self.sim_cell.cameras["side"]
+        self.overhead = self.sim_cell.cameras["overhead"]
         # the pose the heightmaps use: a calibration's estimate when given, else simulator truth
         self.side_pose = self.side.extrinsics if side_pose is None else np.asarray(side_pose, dtype=float)
         self.objects, self.n_objects = list(objects), n_objects
@@ -51,24 +56,21 @@ class SimCellIO:
         self.grasp_in_object: list[float] | None = None
 
     def now(self) -> float:
+        """Simulated time (s)."""
         return self.robot.getTimestamp()
 
     def wait(self, seconds: float) -> None:
+        """Step the physics for ``seconds`` (s) of simulated time, the arm holding its target."""
         self.robot.wait(seconds)
 
     def reset_if_empty(self, force: bool = False) -> bool:
         """Refill the bin when no object is left in it (or always, with ``force``); True if it refilled."""
-        if force:
-            self.sim.clear_objects()
-            self.sim.drop_objects(self.objects, self.n_objects)
-            return True
-        return self.sim.refill_if_empty(self.objects, self.n_objects)
+        return refill_bin(self.sim_cell, self.objects, self.n_objects, force)
 
     def note_grasp(self) -> None:
         """Remember which object is in the fingers (truth, for the evaluation log)."""
-        held = [b for b in self.sim.objects if self.sim.in_contact_with_gripper(b)]
-        self.held = held[0] if held else None
-        self.grasp_in_object = None if self.held is None else self.sim.point_in_object(
+        self.held = held_object(self.sim_cell)
+        self.grasp_in_object = None if self.held is None else self.sim_cell.point_in_object(
             self.held, self.robot.getActualTCPPose()[:3]).tolist()
 
     def settle(self) -> None:
@@ -76,17 +78,31 @@ class SimCellIO:
         t_end = self.now() + SETTLE_TIMEOUT
         self.wait(0.3)
         while self.now() < t_end:
-            if self.held is None or np.linalg.norm(self.sim.object_velocity(self.held)) < SETTLE_SPEED:
+            if self.held is None or np.linalg.norm(self.sim_cell.object_velocity(self.held)) < SETTLE_SPEED:
                 break
             self.wait(0.05)
 
+    def stop_reason(self) -> str | None:
+        """The simulator's account of the protective stop the arm is in (the contact that caused it), else None."""
+        return self.robot.protective_stop_reason or None
+
     def truth(self) -> Truth:
-        if self.held is None or self.held not in self.sim.objects:
+        """Where the object noted at the grasp lies now (m, base frame) and which box holds it (below the
+        boxes' openings); all None when nothing was noted or the object left the simulation."""
+        found = rest_truth(self.sim_cell, self.held, top=float(self.cell.boxes.targets[0][2]))
+        if found is None:
             return Truth(None, None, None)
-        pos, _ = self.sim.object_pose(self.held)
-        top = float(self.cell.boxes.targets[0][2])
-        box = self.sim.box_of(pos) if pos[2] < top else None
-        return Truth(box, pos.tolist(), self.sim.objects[self.held], self.grasp_in_object)
+        box, pos = found
+        return Truth(box, pos.tolist(), self.sim_cell.objects[self.held], self.grasp_in_object)
 
     def close(self) -> None:
-        self.sim.close()
+        """Disconnect the simulator."""
+        self.sim_cell.close()
+
+
+def sim_cell_of(io, what: str) -> SimCell:
+    """The simulator behind ``io`` (a ``SimCellIO``'s ``sim_cell``), for ``what`` that needs the simulator itself;
+    ``TypeError`` naming ``what`` and the cell IO's type when ``io`` is another cell (a real UR has none)."""
+    if not isinstance(io, SimCellIO):
+        raise TypeError(f"{what} needs the simulator (driver 'sim'); this cell is a {type(io).__name__}")
+    return io.sim_cell

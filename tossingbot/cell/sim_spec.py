@@ -17,8 +17,7 @@ D415_PIXEL_NOISE = 2.0  # std on the 0-255 scale
 def sim_spec(cell: Cell, seed: int = 0) -> SimCellSpec:
     """The simulator's description of ``cell``."""
     g = gripper_geometry(cell.gripper)
-    gripper = GripperSpec(tcp_offset=g.tcp_offset, body_length=g.body_length, finger_length=g.finger_length,
-                          max_opening=g.max_opening)
+    gripper = GripperSpec.from_geometry(g)  # dimensions and open latency: the planner's numbers
     b = cell.boxes
     boxes = tuple(BoxSpec(float(t[0]), float(t[1]), float(y), b.size[0], b.size[1], b.size[2], b.wall)
                   for t, y in zip(b.targets, b.yaw, strict=True))
@@ -31,7 +30,7 @@ def sim_spec(cell: Cell, seed: int = 0) -> SimCellSpec:
                        boxes=boxes, cameras=cams, gripper=gripper, dt=cell.dt,
                        joint_position_min=tuple(lim.position_min), joint_position_max=tuple(lim.position_max),
                        joint_velocity_max=tuple(lim.velocity), home=tuple(cell.home), gravity=cell.release.gravity,
-                       seed=seed)
+                       seed=seed, **cell.sim)  # the cell file's optional [sim] settings
 
 
 def build_sim_cell(cell_path: str | Path | None = None, seed: int = 0, noise: bool = False,
@@ -46,3 +45,8 @@ def build_sim_robot(cell_path: str | Path | None = None, seed: int = 0) -> SimRo
     sim = build_sim_cell(cell_path, seed)
     sim.robot.cell = sim  # keep the PyBullet client referenced by whoever holds the robot
     return sim.robot
+
+
+SIM_ROBOT_FACTORY = f"{__name__}:{build_sim_robot.__name__}"
+"""``build_sim_robot`` as ``module:function``: the backing robot the UR emulator's subprocess builds
+(``drivers.ursim.process.emulator_process(robot_factory=...)``, ``python -m drivers.ursim --robot-factory``)."""

@@ -29,8 +29,10 @@ import tomllib
 
 from tossingbot.cell.config import ConfigError
 
-GRIPPERS = ("rg2", "robotiq")
-CAMERA_SOURCES = ("realsense", "ursim")
+# the names the keyed factories of tossingbot.cell.ur_io take (UR_GRIPPER_BUILDERS, CAMERA_PROVIDERS), checked
+# here so that a bad name is a ConfigError when the file loads, before anything connects
+UR_GRIPPER_DRIVERS = ("rg2", "robotiq")  # [driver.ur] gripper: the UR gripper drivers (not the planner's geometry)
+CAMERA_SOURCES = ("realsense", "ursim")  # [driver.ur] cameras
 
 
 def _number(name: str, v, lo: float, hi: float, unit: str) -> None:
@@ -59,8 +61,8 @@ class URDriverConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip():
             raise ValueError(f"'host' = {self.host!r} must be the UR controller's address")
-        if self.gripper not in GRIPPERS:
-            raise ValueError(f"'gripper' = {self.gripper!r} must be one of {', '.join(GRIPPERS)}")
+        if self.gripper not in UR_GRIPPER_DRIVERS:
+            raise ValueError(f"'gripper' = {self.gripper!r} must be one of {', '.join(UR_GRIPPER_DRIVERS)}")
         if self.cameras not in CAMERA_SOURCES:
             raise ValueError(f"'cameras' = {self.cameras!r} must be one of {', '.join(CAMERA_SOURCES)}")
         for name in ("side_serial", "overhead_serial"):

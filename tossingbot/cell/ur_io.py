@@ -1,11 +1,15 @@
-"""The real cell for the pick-and-throw loop (``--driver ur``): the same attributes as ``cellio.SimCellIO``.
+"""The real cell for the pick-and-throw loop (``--driver ur``): ``URCellIO`` implements
+``tossingbot.cell.io.CellIO``, as ``tossingbot.cell.sim_io.SimCellIO`` does.
 
 - ``robot``: ``drivers.ur.URRobot`` over ur_rtde (connects, uploads ur_rtde's control script).
-- ``gripper``: from ``[driver.ur] gripper``: an OnRobot RG2 on the tool IO (tool DO0 grips; tool DI0 is its
-  grip-detected line, read through ur_rtde as digital input 16) or a Robotiq 2F-85 through its URCap socket.
-- ``side`` / ``overhead``: RGB-D cameras from a provider factory keyed by ``[driver.ur] cameras``:
+- ``gripper``: from a factory keyed by ``[driver.ur] gripper`` (``UR_GRIPPER_BUILDERS``): an OnRobot RG2 on the
+  tool IO (tool DO0 grips; tool DI0 is its grip-detected line, read through ur_rtde as digital input 16) or a
+  Robotiq 2F-85 through its URCap socket. Its ``actuation_latency`` (the loop's release latency) is
+  ``[driver.ur] gripper_latency`` when measured, else the driver's estimate.
+- ``side`` / ``overhead``: RGB-D cameras from a provider factory keyed by ``[driver.ur] cameras``
+  (``CAMERA_PROVIDERS``):
   ``realsense`` opens two USB D415s by serial; ``ursim`` reads the emulator's rendered frames through the same
-  RealSense driver (``drivers.ursim.sim_client.EmulatedRealSense``). The side camera takes its pose and depth
+  RealSense driver (``drivers.ur.emulated_realsense.EmulatedRealSense``). The side camera takes its pose and depth
   scale from the run's calibration file; the overhead one from ``overhead_calibration`` (on the emulator,
   without one, from the emulator's true pose: a rehearsal cell is calibrated exactly).
 - ``now()``: the controller's clock (s); ``wait(s)``: wall time (the robot runs in real time);
@@ -13,7 +17,9 @@
 - ``reset_if_empty()``: ``realsense``: the side heightmap shows an empty bin -> ask the operator to refill it
   (Enter at a terminal; without one, poll the camera until the bin is full again, up to ``refill_timeout``,
   then ``BinEmpty``); ``ursim``: the emulator's own bin reset.
-- ``truth()``: no truth on a real cell (``Truth(None, None, None)``); the emulator's simulator truth on ``ursim``.
+- ``truth()``: no truth on a real cell (None); the emulator's simulator truth on ``ursim``.
+- ``realtime``: True (trajectories stream at the controller's rate); ``frames_in_control_loop``: False (a camera
+  read blocks); ``stall_periods``: ``[driver.ur] stall_periods``.
 
 The loop (``tossingbot.loop.pick_and_throw``) never asks which provider it has.
 """
@@ -27,9 +33,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from drivers.interface import CameraError, RGBDFrame
+from drivers.interface import CameraError, Gripper, RGBDCamera, RGBDFrame
 from tossingbot.cell.config import Cell
-from tossingbot.cell.sim_io import Truth
+from tossingbot.cell.io import CellRobot, Truth
 from tossingbot.cell.ur_config import URDriverConfig, load_ur_config
 from tossingbot.perception.heightmap import HeightmapSpec, heightmap_from_rgbd
 
@@ -146,7 +152,7 @@ class CellProviders:
     overhead: object  # RGBDCamera with a known pose
     reset_if_empty: Callable[..., bool]  # (force: bool = False) -> refilled
     note_grasp: Callable[[], None] = lambda: None
-    truth: Callable[[], Truth] = lambda: Truth(None, None, None)
+    truth: Callable[[], Truth | None] = lambda: None  # None: no simulator behind the cell
     closers: list[Callable[[], None]] = field(default_factory=list)  # in opening order; closed in reverse
 
 
@@ -175,7 +181,8 @@ def realsense_providers(cell: Cell, ur: URDriverConfig, side_calibration, object
 
 def ursim_providers(cell: Cell, ur: URDriverConfig, side_calibration, objects, n_objects) -> CellProviders:
     """The emulator's cameras through the RealSense driver, its bin reset and its simulator truth."""
-    from drivers.ursim.sim_client import EmulatedRealSense, SimServiceClient
+    from drivers.ur.emulated_realsense import EmulatedRealSense
+    from drivers.ursim.sim_client import SimServiceClient
 
     client = SimServiceClient(ur.host, ur.sim_port)
     closers: list = [client.close]
@@ -199,24 +206,72 @@ def ursim_providers(cell: Cell, ur: URDriverConfig, side_calibration, objects, n
                          note_grasp=client.note_grasp, truth=lambda: Truth(**client.truth()), closers=closers)
 
 
-PROVIDERS: dict[str, Callable[..., CellProviders]] = {"realsense": realsense_providers, "ursim": ursim_providers}
+CAMERA_PROVIDERS: dict[str, Callable[..., CellProviders]] = {"realsense": realsense_providers,
+                                                             "ursim": ursim_providers}
+"""``[driver.ur] cameras`` -> the factory that opens the cell's cameras (and with them, its bin resets and truth);
+its keys are ``tossingbot.cell.ur_config.CAMERA_SOURCES``."""
 
 
-def build_gripper(ur: URDriverConfig, robot):
-    """The cell's gripper, connected and open."""
-    if ur.gripper == "rg2":
-        from drivers.ur.rg2 import RG2, RG2Config
+def build_cameras(cell: Cell, ur: URDriverConfig, side_calibration, objects, n_objects: int) -> CellProviders:
+    """The cameras ``[driver.ur] cameras`` names, connected (their bin resets and truth with them).
 
-        g = RG2(robot, RG2Config(mode="tool_io", actuation_latency=ur.gripper_latency),
-                grip_detected=lambda: robot.getToolDigitalInState(0))
-    else:
-        from drivers.ur.robotiq import Robotiq2F85, Robotiq2F85Config
+    Raises ``ValueError`` naming the known camera sources for another name."""
+    try:
+        factory = CAMERA_PROVIDERS[ur.cameras]
+    except KeyError:
+        raise ValueError(f"[driver.ur] cameras = {ur.cameras!r} is not a camera source; known: "
+                         f"{', '.join(CAMERA_PROVIDERS)}") from None
+    return factory(cell, ur, side_calibration, list(objects), n_objects)
 
-        g = Robotiq2F85(Robotiq2F85Config(host=ur.host, actuation_latency=ur.gripper_latency))
-        g.connect()
+
+def rg2_gripper(ur: URDriverConfig, robot) -> tuple[Gripper, list[Callable[[], None]]]:
+    """An OnRobot RG2 on the tool IO: tool DO0 grips, tool DI0 (ur_rtde's digital input 16) is its grip-detected
+    line. Nothing to close: it lives on the robot's connection."""
+    from drivers.ur.rg2 import RG2, RG2Config
+
+    g = RG2(robot, RG2Config(mode="tool_io", actuation_latency=ur.gripper_latency),
+            grip_detected=lambda: robot.getToolDigitalInState(0))
+    return g, []
+
+
+def robotiq_gripper(ur: URDriverConfig, robot) -> tuple[Gripper, list[Callable[[], None]]]:
+    """A Robotiq 2F-85 through its URCap socket on the controller (``[driver.ur] host``), connected and activated."""
+    from drivers.ur.robotiq import Robotiq2F85, Robotiq2F85Config
+
+    g = Robotiq2F85(Robotiq2F85Config(host=ur.host, actuation_latency=ur.gripper_latency))
+    g.connect()
+    try:
         g.activate()
-    g.open(blocking=True)
-    return g
+    except BaseException:
+        g.disconnect()
+        raise
+    return g, [g.disconnect]
+
+
+UR_GRIPPER_BUILDERS: dict[str, Callable[[URDriverConfig, object], tuple[Gripper, list[Callable[[], None]]]]] = {
+    "rg2": rg2_gripper, "robotiq": robotiq_gripper}
+"""``[driver.ur] gripper`` -> the factory of its UR driver, returning the gripper and what closes it; its keys
+are ``tossingbot.cell.ur_config.UR_GRIPPER_DRIVERS``. The planner's geometry of the gripper (TCP offset, open
+latency) is the cell file's ``[gripper] name`` in ``planning.tool.GRIPPER_GEOMETRIES``."""
+
+
+def build_gripper(ur: URDriverConfig, robot) -> tuple[Gripper, list[Callable[[], None]]]:
+    """The cell's gripper (``[driver.ur] gripper``), connected and open, and its closers (in opening order).
+
+    Raises ``ValueError`` naming the known gripper drivers for another name."""
+    try:
+        factory = UR_GRIPPER_BUILDERS[ur.gripper]
+    except KeyError:
+        raise ValueError(f"[driver.ur] gripper = {ur.gripper!r} has no UR driver; known: "
+                         f"{', '.join(UR_GRIPPER_BUILDERS)}") from None
+    g, closers = factory(ur, robot)
+    try:
+        g.open(blocking=True)
+    except BaseException:
+        for c in reversed(closers):
+            c()
+        raise
+    return g, closers
 
 
 class URCellIO:
@@ -229,7 +284,14 @@ class URCellIO:
         ur: the ``[driver.ur]`` settings (default: read from ``cell.path``).
     """
 
-    driver = "ur"
+    robot: CellRobot  # drivers.ur.URRobot
+    gripper: Gripper  # UR_GRIPPER_BUILDERS[ur.gripper]
+    side: RGBDCamera  # a PoseCamera: the calibrated pose as its extrinsics
+    overhead: RGBDCamera
+    side_pose: np.ndarray  # 4x4 camera-to-base (m): the side camera's calibrated pose
+
+    # the controller runs in real time: a servo target every control period, checked for stalls
+    realtime = True
     # a camera read blocks (a D415 frame every 33 ms; an emulator render ~0.1 s): never inside the servo loop
     frames_in_control_loop = False
 
@@ -238,16 +300,13 @@ class URCellIO:
         from drivers.ur.robot import URRobot, URRobotConfig
 
         self.cell, self.ur = cell, ur or load_ur_config(cell.path)
-        self.stall_periods = self.ur.stall_periods  # the servo stream's stall bound (control periods)
         self._closers: list[Callable[[], None]] = []
         self.robot = URRobot(URRobotConfig(host=self.ur.host)).connect()
         self._closers.append(self.robot.disconnect)
         try:
-            self.gripper = build_gripper(self.ur, self.robot)
-            disconnect = getattr(self.gripper, "disconnect", None)
-            if callable(disconnect):
-                self._closers.append(disconnect)
-            self.providers = PROVIDERS[self.ur.cameras](cell, self.ur, side_calibration, list(objects), n_objects)
+            self.gripper, gripper_closers = build_gripper(self.ur, self.robot)
+            self._closers.extend(gripper_closers)
+            self.providers = build_cameras(cell, self.ur, side_calibration, objects, n_objects)
             self._closers.extend(self.providers.closers)
             self.side, self.overhead = self.providers.side, self.providers.overhead
             self.side_pose = self.side.extrinsics  # the calibrated pose the heightmaps use
@@ -256,11 +315,17 @@ class URCellIO:
             self.close()
             raise
 
+    @property
+    def stall_periods(self) -> int:
+        """``[driver.ur] stall_periods``: control periods a servo stream may fall behind before the arm stops."""
+        return self.ur.stall_periods
+
     def now(self) -> float:
         """The controller's clock (s)."""
         return self.robot.getTimestamp()
 
     def wait(self, seconds: float) -> None:
+        """Sleep ``seconds`` (s) of wall time: the robot runs in real time, holding its target."""
         time.sleep(seconds)
 
     def reset_if_empty(self, force: bool = False) -> bool:
@@ -268,13 +333,19 @@ class URCellIO:
         return bool(self.providers.reset_if_empty(force=force))
 
     def note_grasp(self) -> None:
+        """The emulator notes the held object for its truth; a real cell has nothing to note."""
         self.providers.note_grasp()
 
     def settle(self) -> None:
         """Let a thrown object come to rest: ``[driver.ur] settle_time`` s (the arm holds)."""
         time.sleep(self.ur.settle_time)
 
-    def truth(self) -> Truth:
+    def stop_reason(self) -> str | None:
+        """None: the controller does not say through RTDE why it stopped (the teach pendant's log does)."""
+        return None
+
+    def truth(self) -> Truth | None:
+        """The emulator's simulator truth about the last throw; None on a real cell."""
         return self.providers.truth()
 
     def close(self) -> None:

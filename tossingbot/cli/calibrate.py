@@ -15,8 +15,10 @@ midpoint, give a rough camera pose (the cell file's ``[cameras.NAME]`` or ``--pr
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import hashlib
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,7 +27,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import tomllib
 
-from tossingbot.cell.config import Cell, ConfigError, load_cell
+from tossingbot.cell.config import DEFAULT_CELL, Cell, ConfigError, load_cell
+from tossingbot.cli.options import write_json
 
 if TYPE_CHECKING:  # the heavy imports (OpenCV, Pinocchio, PyBullet) wait until a calibration runs
     from calibration.procedure import CalibrationOutcome, CalibrationScene
@@ -236,10 +239,27 @@ def write_board_file(path: str | Path) -> Path:
     return write_board(CharucoBoardSpec(), path)
 
 
-def add_calibrate_options(p, func) -> None:
-    """The ``tossingbot calibrate`` options (kept here so the CLI module stays a list of commands)."""
-    from tossingbot.cell.config import DEFAULT_CELL
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from calibration.errors import CalibrationError
 
+    if args.print_board:
+        print(f"wrote {write_board_file(args.print_board)} (print at 100 % scale)")
+        return 0
+    try:
+        rep, _ = run_calibrate(args.driver, args.cell, args.camera, args.method, args.noise, args.poses, args.seed,
+                               args.out, args.host, args.serial, args.prior_position, args.prior_look_at)
+    except CalibrationError as e:
+        print(f"tossingbot calibrate: error: {e}", file=sys.stderr)
+        return 2
+    write_json(args.json, rep)
+    return 0
+
+
+def add_calibrate_command(sub) -> None:
+    p = sub.add_parser(
+        "calibrate", help="camera-to-robot calibration: ChArUco hand-eye and the paper's depth method",
+        description="Moves the board on the gripper through automatically chosen poses, solves the camera's pose "
+                    "with each method; in the simulator, prints the errors against the true camera pose.")
     p.add_argument("--driver", choices=("sim", "ur"), default="sim",
                    help="sim: the simulated cell (errors against its true camera pose); ur: a real UR5 + RealSense")
     p.add_argument("--camera", default="side", help="which camera: side (default) or overhead")
@@ -259,4 +279,4 @@ def add_calibrate_options(p, func) -> None:
     p.add_argument("--print-board", dest="print_board", metavar="FILE.pdf",
                    help="only write the board for printing (PDF at true scale, or PNG) and exit")
     p.add_argument("--json", metavar="PATH")
-    p.set_defaults(func=func)
+    p.set_defaults(func=cmd_calibrate)

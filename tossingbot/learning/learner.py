@@ -1,41 +1,36 @@
 """Training (Sec. VI): L = L_g + w L_t through the executed pixel only, SGD with momentum.
 
-``Learner`` owns the network and its optimiser; ``ModelOwner`` runs a Learner in its own thread so
-training continues while the robot moves: the robot loop talks to it only through messages (infer,
-store, stats, checkpoint), never through shared mutable state.
+``Learner`` owns the network and its optimiser (``tossingbot.learning.owner.ModelOwner`` runs one in its own
+thread beside the robot; ``tossingbot.learning.checkpoint_file`` writes and reads its state).
 
 Loss at the executed grasp (rotation r, pixel i, j):
 - L_g: binary cross-entropy of the grasp success probability against the grasp label y (throw success
   by default, Sec. VI option 2; or the fingertip-width check, option 1).
-- L_t: Huber loss (delta = 1) of the throwing head's output against the throw label, weighted by w.
-  The paper writes L = L_g + y_i L_t. ``throw_loss="grasp-label"`` (default) is that equation as
-  written, w = y_i: with grasps supervised by throws, only throws that hit their box train the throwing
-  head; misses (most of them objects that slipped or tumbled and landed far short, whose labels are
-  outliers of +0.6 m/s) teach grasping only. ``throw_loss="all"`` (the default before session 5) gives
-  every throw whose landing was observed w = 1, reading the paper's "regardless of where the object
-  lands" as a throw loss for misses too; a head trained so learns the mean of hits and outliers and throws
-  good grasps about 0.2 m/s too fast (docs/RESULTS.md). With ``grasp_label="gripper"`` the two agree.
+- L_t: Huber loss (delta ``huber_delta``, 1 m/s by default) of the throwing head's output against the throw
+  label (m/s), weighted by w. The paper writes L = L_g + y_i L_t. ``throw_loss="grasp-label"`` (default) is
+  that equation as written, w = y_i: with grasps supervised by throws, only throws that hit their box train
+  the throwing head; misses (most of them objects that slipped or tumbled and landed far short, whose labels
+  are outliers of +0.6 m/s) teach grasping only. ``throw_loss="all"`` (what runs made before 2026-12-13
+  trained with, and what a run.json without the setting resumes with) gives every throw whose landing was
+  observed w = 1, reading the paper's "regardless of where the object lands" as a throw loss for misses
+  too; a head trained so learns the mean of hits and outliers and throws good grasps about 0.2 m/s too fast
+  (docs/RESULTS.md). With ``grasp_label="gripper"`` the two agree. A sample without a throw label (the
+  landing was not seen, or the method trains no throw: Physics-only) carries L_g only.
 Optimiser: SGD, learning rate 1e-4, momentum 0.9, weight decay 2e-5 (the paper's 2^-5 read as 2e-5, as in
 the authors' earlier code).
 """
 
 from __future__ import annotations
 
-import os
-import queue
-import threading
-from concurrent.futures import Future
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tossingbot.learning.replay import ReplayBuffer, Sample
-
-CHECKPOINT_VERSION = 1
-
+from tossingbot.learning.checkpoint_file import CHECKPOINT_VERSION
+from tossingbot.learning.labels import check_grasp_labels
+from tossingbot.learning.replay import Sample
 
 PRECISIONS = ("auto", "fp32", "bf16")
 THROW_LOSSES = ("all", "grasp-label")
@@ -69,14 +64,13 @@ class TrainerConfig:
     momentum: float = 0.9
     weight_decay: float = 2e-5
     huber_delta: float = 1.0  # m/s: errors beyond it weigh linearly (a label that far off pulls no harder)
-    grasp_label: str = "throw"  # "throw" (Sec. VI option 2, default) or "gripper" (option 1)
+    grasp_label: str = "throw"  # "throw" (Sec. VI option 2, default) or "gripper" (option 1): labels.GRASP_LABELS
     throw_loss: str = "grasp-label"  # throws carrying L_t: "grasp-label" (w = y_i, the paper's equation) or "all"
     replay_alpha: float = 0.7
     precision: str = "auto"  # "fp32", "bf16" (autocast; fp32 weights and optimiser) or "auto" (see resolve_precision)
 
     def __post_init__(self) -> None:
-        if self.grasp_label not in ("throw", "gripper"):
-            raise ValueError(f"grasp_label must be 'throw' or 'gripper', got {self.grasp_label!r}")
+        check_grasp_labels(self.grasp_label)
         if self.throw_loss not in THROW_LOSSES:
             raise ValueError(f"throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         if self.precision not in PRECISIONS:
@@ -175,139 +169,3 @@ class Learner:
         if "optimizer" in state:  # shipped weights (tossingbot.learning.pretrained) carry none: a fresh optimiser
             self.opt.load_state_dict(state["optimizer"])
         self.steps = int(state["train_steps"])
-
-
-def save_checkpoint(path: str | Path, state: dict) -> None:
-    """Write atomically: a crash leaves either the old or the new checkpoint, never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    try:
-        return torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # torch raises several types for a corrupt file
-        raise ValueError(f"checkpoint {path} cannot be read: {e}") from None
-
-
-class ModelOwner:
-    """Runs a ``Learner`` and the replay buffer in one thread; the robot loop sends it messages.
-
-    While no request waits, the thread trains on prioritised replay samples (``train=True``), so learning
-    proceeds in parallel with robot motion. Every method returns a Future or blocks on one.
-    """
-
-    def __init__(self, learner: Learner, replay: ReplayBuffer, train: bool = True, max_train_steps: int | None = None,
-                 infer_threads: int | None = None, train_threads: int | None = None):
-        """``infer_threads`` / ``train_threads``: torch intra-op threads for inference (the robot waits for it, so
-        it may use every core) and for background training (which runs beside the simulator); None keeps
-        torch's setting. Only this thread runs torch, so switching them per request is safe."""
-        self.learner, self.replay, self.train = learner, replay, train
-        self.max_train_steps = max_train_steps
-        for name, n in (("infer_threads", infer_threads), ("train_threads", train_threads)):
-            if n is not None and n < 1:
-                raise ValueError(f"{name} must be >= 1, got {n}")
-        self.infer_threads, self.train_threads = infer_threads, train_threads
-        # OpenMP thread counts are per thread: torch.set_num_threads elsewhere does not reach this one
-        self._q: queue.Queue = queue.Queue()
-        self._last_losses: dict = {}
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="model-owner", daemon=True)
-        self._thread.start()
-
-    def _call(self, kind: str, *args) -> Future:
-        if self._error is not None:
-            raise RuntimeError("the model thread failed") from self._error
-        fut: Future = Future()
-        self._q.put((kind, args, fut))
-        return fut
-
-    def infer(self, color, height, condition) -> tuple[np.ndarray, np.ndarray]:
-        return self._call("infer", color, height, condition).result()
-
-    def store(self, sample: Sample) -> int:
-        return self._call("store", sample).result()
-
-    def stats(self) -> dict:
-        return self._call("stats").result()
-
-    def checkpoint(self, path, extra: dict) -> None:
-        self._call("checkpoint", path, extra).result()
-
-    def train_now(self, n: int) -> dict:
-        """Run ``n`` training steps before answering (deterministic tests and the paper's 1:1 schedule)."""
-        return self._call("train", n).result()
-
-    def close(self) -> None:
-        self._call("stop").result()
-        self._thread.join()
-
-    def _train_once(self) -> dict | None:
-        if not self.train or len(self.replay) == 0:
-            return None
-        if self.max_train_steps is not None and self.learner.steps >= self.max_train_steps:
-            return None
-        s = self.replay.sample()
-        out = self.learner.train_step(s)
-        self.replay.update_priority(s.id, out["loss"])
-        self._last_losses = out
-        return out
-
-    def _run(self) -> None:
-        self._threads(self.train_threads)
-        try:
-            while True:
-                try:
-                    kind, args, fut = self._q.get(timeout=0.0 if self._can_train() else 0.05)
-                except queue.Empty:
-                    self._train_once()
-                    continue
-                if kind == "stop":
-                    fut.set_result(None)
-                    return
-                try:
-                    fut.set_result(self._handle(kind, args))
-                except Exception as e:  # answer the caller, keep serving
-                    fut.set_exception(e)
-        except BaseException as e:
-            self._error = e
-            raise
-
-    def _can_train(self) -> bool:
-        return self.train and len(self.replay) > 0 and (
-            self.max_train_steps is None or self.learner.steps < self.max_train_steps)
-
-    def _threads(self, n: int | None) -> None:
-        if n is not None and torch.get_num_threads() != n:
-            torch.set_num_threads(n)
-
-    def _handle(self, kind: str, args):
-        if kind == "infer":
-            self._threads(self.infer_threads)
-            try:
-                return self.learner.infer(*args)
-            finally:
-                self._threads(self.train_threads)
-        if kind == "store":
-            return self.replay.add(args[0])
-        if kind == "stats":
-            return {"train_steps": self.learner.steps, "replay": self.replay.stats(),
-                    "torch_threads": torch.get_num_threads(), **self._last_losses}
-        if kind == "checkpoint":
-            path, extra = args
-            save_checkpoint(path, {**self.learner.state_dict(), **extra})
-            return None
-        if kind == "train":
-            out = {}
-            for _ in range(args[0]):
-                out = self._train_once() or out
-            return out
-        raise ValueError(f"unknown request {kind!r}")

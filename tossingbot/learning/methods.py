@@ -1,145 +1,190 @@
-"""The four methods of Sec. VII-B and the epsilon-greedy choice of grasps, throws and targets.
+"""The learning methods of Sec. VII-B as registered objects: what differs between them, and nothing else.
 
-Plain functions. Maps are (R, H, W) over R rotations of the heightmap; speeds are horizontal release
-speeds |v_xy| (m/s), the quantity the throwing module predicts.
+A ``Method`` says how the throwing module is used: which scalar conditions the network (``condition``), how
+the throwing head's output becomes a release speed, epsilon-greedily (``throw_speed``), how a throw is
+labelled (``throw_label``), whether its throws train the throwing head (``trains_throw``) and what it does to a
+fresh model before the first step (``pretrain``). Speeds are horizontal release speeds |v_xy| (m/s), the
+quantity the throwing module predicts; distances are the horizontal distance d (m) from the release position
+to the target.
 
 - ``residual`` (Residual-physics, ours): |v_xy| = v_hat + delta, delta from the throwing head, which is
   conditioned on v_hat.
 - ``physics`` (Physics-only): |v_xy| = v_hat, never explored; the grasping head is still learned (its
   throwing head is not trained).
-- ``regression``: |v_xy| = the throwing head's output, conditioned on the xy distance d instead of v_hat.
-- ``regression-pop``: Regression whose throwing head was first pre-trained to output v_hat (physics), by
-  ``tossingbot.learning.pretraining`` before a fresh run's first step; online it acts and learns as ``regression``.
+- ``regression`` (Regression): |v_xy| = the throwing head's output, conditioned on d instead of v_hat.
+- ``regression-pop`` (Regression-PoP): Regression whose throwing head was first pre-trained to output v_hat
+  (physics), by ``tossingbot.learning.pretraining`` before a fresh run's first step; online it acts and
+  learns as Regression.
+
+The registry ``METHODS`` maps a method's name (the run setting ``method``, ``--method``, and the value in the
+step log) to its object. A new method is one subclass of ``Method`` and one ``register_method`` call.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
-METHODS = ("residual", "physics", "regression", "regression-pop")
+MIN_SPEED = 1e-3  # m/s: the slowest release speed a method's greedy choice is clipped to
+EXPLORE_FLOOR = 0.2  # an explored speed is drawn uniformly from (EXPLORE_FLOOR v_max, v_max]
 
 
-def check_method(method: str) -> str:
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
+class Method(ABC):
+    """One learning method. Subclasses set ``name`` and ``title`` and implement ``greedy_speed`` and
+    ``throw_label``; the rest has defaults (conditioned on v_hat, throws explored, throws trained, no
+    pre-training)."""
+
+    name: str = ""  # the run setting and step-log value, e.g. "residual"
+    title: str = ""  # the paper's name, e.g. "Residual-physics"
+    conditions_on_distance: bool = False  # the network's scalar: d (m) if True, else v_hat (m/s)
+    explores_throws: bool = True  # epsilon-greedy throws; False: always the greedy speed, no random draw
+    trains_throw: bool = True  # its throw labels train the throwing head (False: ``throw_label`` is None)
+
+    def condition(self, v_hat: float, d: float) -> float:
+        """The scalar the network is conditioned on for a throw whose physics speed is ``v_hat`` (m/s) over the
+        horizontal distance ``d`` (m): d for methods conditioned on distance, else v_hat. Also gives a stored
+        sample's condition from its landing point (that landing's v_hat and d)."""
+        return float(d) if self.conditions_on_distance else float(v_hat)
+
+    @abstractmethod
+    def greedy_speed(self, v_hat: float, throw_out: float) -> float:
+        """The release speed |v_xy| (m/s, before clipping) the method throws unexplored, from the physics
+        speed ``v_hat`` (m/s) and the throwing head's output ``throw_out`` at the chosen grasp."""
+
+    def throw_speed(self, v_hat: float, throw_out: float, epsilon: float, rng: np.random.Generator,
+                    v_max: float) -> tuple[float, bool]:
+        """(|v_xy| in m/s, explored). With probability ``epsilon`` (one ``rng.random()`` draw, only if the
+        method explores throws) a random speed ``rng.uniform(0.2 v_max, v_max)``; otherwise ``greedy_speed``
+        clipped to [1e-3, ``v_max``] m/s (no further draw)."""
+        if self.explores_throws and rng.random() < epsilon:
+            return float(rng.uniform(EXPLORE_FLOOR * v_max, v_max)), True
+        return float(np.clip(self.greedy_speed(v_hat, throw_out), MIN_SPEED, v_max)), False
+
+    @abstractmethod
+    def throw_label(self, executed_speed: float, v_hat_at_landing: float) -> float | None:
+        """The throw label (m/s) of a throw with |v_xy| = ``executed_speed`` that landed where physics says
+        |v_xy| = ``v_hat_at_landing`` lands; None when the method trains no throw (``trains_throw`` False)."""
+
+    @property
+    def pretrains(self) -> bool:
+        """Whether the method pre-trains a fresh model (it overrides ``pretrain``)."""
+        return type(self).pretrain is not Method.pretrain
+
+    def pretrain(self, learner, scenes: Callable[[int], list[tuple[np.ndarray, np.ndarray]]], cell, settings,
+                 progress: Callable[[int, int, float], None] | None = None) -> dict | None:
+        """Pre-train a fresh model before a run's first step; returns a JSON-ready summary, or None when the
+        method has no pre-training (the default: nothing is done, ``scenes`` is not called).
+
+        ``learner``: the run's ``tossingbot.learning.learner.Learner``; ``scenes(n)``: n (color (H, W, 3) uint8,
+        height (H, W) m) heightmaps of fresh bin fills of the cell; ``cell``: the ``Cell``; ``settings``: the
+        run's ``RunSettings``; ``progress(k, n, loss)``: called after update k of n."""
+        return None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+class ResidualPhysics(Method):
+    """Residual-physics (ours): v_hat plus the throwing head's residual delta, conditioned on v_hat."""
+
+    name, title = "residual", "Residual-physics"
+
+    def greedy_speed(self, v_hat: float, throw_out: float) -> float:
+        return v_hat + throw_out
+
+    def throw_label(self, executed_speed: float, v_hat_at_landing: float) -> float:
+        """The residual delta_bar = executed speed - v_hat at the landing point (m/s)."""
+        return float(executed_speed - v_hat_at_landing)
+
+
+class PhysicsOnly(Method):
+    """Physics-only: always throws v_hat. Its throws are never explored (it has no throw to learn, so a random
+    throw would only waste a good grasp) and train nothing (its throwing head is unused, so its replay
+    priorities are its grasp losses alone); its grasps are learned as for the other methods."""
+
+    name, title = "physics", "Physics-only"
+    explores_throws = False
+    trains_throw = False
+
+    def greedy_speed(self, v_hat: float, throw_out: float) -> float:
+        return v_hat
+
+    def throw_label(self, executed_speed: float, v_hat_at_landing: float) -> None:
+        return None
+
+
+class Regression(Method):
+    """Regression: the throwing head's output is the speed, conditioned on the distance d."""
+
+    name, title = "regression", "Regression"
+    conditions_on_distance = True
+
+    def greedy_speed(self, v_hat: float, throw_out: float) -> float:
+        return throw_out
+
+    def throw_label(self, executed_speed: float, v_hat_at_landing: float) -> float:
+        """The executed speed itself (m/s); the sample is conditioned on the landing point's distance."""
+        return float(executed_speed)
+
+
+class RegressionPoP(Regression):
+    """Regression-PoP: Regression whose throwing head is first pre-trained on the physics v_hat(d)
+    (``tossingbot.learning.pretraining``); online it acts and learns as Regression."""
+
+    name, title = "regression-pop", "Regression-PoP"
+
+    def pretrain(self, learner, scenes, cell, settings, progress=None) -> dict:
+        """``pretrain_on_physics`` on ``settings.pop_scenes`` bin fills for ``settings.pop_updates`` updates,
+        drawing from a generator seeded with ``settings.seed``; returns its summary."""
+        from tossingbot.learning.pretraining import PhysicsPretraining, pretrain_on_physics
+
+        heightmaps = scenes(settings.pop_scenes)
+        cfg = PhysicsPretraining(updates=settings.pop_updates, seed=settings.seed)
+        return pretrain_on_physics(learner, heightmaps, cell, cfg, progress=progress)
+
+
+METHODS: dict[str, Method] = {}
+
+
+def register_method(method: Method) -> Method:
+    """Add ``method`` to ``METHODS`` under its name; returns it. Refuses a name already registered."""
+    if not isinstance(method, Method):
+        raise TypeError(f"register_method needs a Method instance, got {method!r}")
+    if not method.name:
+        raise ValueError(f"{type(method).__name__} has no name")
+    if method.name in METHODS:
+        raise ValueError(f"a method named {method.name!r} is already registered ({METHODS[method.name]!r})")
+    METHODS[method.name] = method
     return method
 
 
-def conditions_on_distance(method: str) -> bool:
-    """True for the regression methods (the network sees d, not v_hat)."""
-    return check_method(method).startswith("regression")
+def unregister_method(name: str) -> Method:
+    """Remove the method named ``name`` from ``METHODS`` (a test's method, or one to replace); returns it."""
+    get_method(name)
+    return METHODS.pop(name)
 
 
-@dataclass(frozen=True)
-class Exploration:
-    """epsilon-greedy schedule: ``start`` annealed linearly to ``end`` over ``anneal_steps`` steps."""
-
-    start: float = 0.5
-    end: float = 0.1
-    anneal_steps: int = 1000
-
-    def __post_init__(self) -> None:
-        if not (0 <= self.end <= self.start <= 1) or self.anneal_steps < 1:
-            raise ValueError(f"need 0 <= end <= start <= 1 and anneal_steps >= 1, got {self}")
-
-    def epsilon(self, step: int) -> float:
-        f = min(max(step, 0) / self.anneal_steps, 1.0)
-        return self.start + (self.end - self.start) * f
+@contextmanager
+def registered(method: Method) -> Iterator[Method]:
+    """``method`` registered for the duration of a ``with`` block, removed afterwards."""
+    register_method(method)
+    try:
+        yield method
+    finally:
+        unregister_method(method.name)
 
 
-NO_EXPLORATION = Exploration(0.0, 0.0, 1)
+def get_method(name: str) -> Method:
+    """The registered method named ``name``; ValueError naming it and the registered names otherwise."""
+    try:
+        return METHODS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}") from None
 
 
-def choose_grasp(grasp_prob: np.ndarray, epsilon: float, rng: np.random.Generator,
-                 feasible: np.ndarray | None = None, explore: np.ndarray | None = None) -> tuple[int, int, int, bool]:
-    """(rotation, row, col, explored): the best grasp over all rotations, or with probability ``epsilon`` a
-    uniformly random grasp.
-
-    ``feasible`` ((R, H, W) or (H, W) bool, optional) restricts both choices to grasps the primitive can
-    execute (e.g. fingers clear of the bin walls); ``explore`` (same shapes) restricts the random choice
-    further (e.g. to pixels where something is). An empty mask is ignored (the next wider one is used).
-    """
-    R, H, W = grasp_prob.shape
-
-    def as_mask(m):
-        m = None if m is None else np.broadcast_to(np.asarray(m, bool), (R, H, W))
-        return m if m is not None and m.any() else None
-
-    mask = as_mask(feasible)
-    if rng.random() < epsilon:
-        pool = as_mask(None if explore is None else (explore if mask is None else explore & mask))
-        pool = mask if pool is None else pool
-        if pool is not None:
-            idx = np.flatnonzero(pool)
-            r, i, j = np.unravel_index(int(idx[rng.integers(len(idx))]), (R, H, W))
-            return int(r), int(i), int(j), True
-        return int(rng.integers(R)), int(rng.integers(H)), int(rng.integers(W)), True
-    scores = grasp_prob if mask is None else np.where(mask, grasp_prob, -np.inf)
-    r, i, j = np.unravel_index(int(np.argmax(scores)), grasp_prob.shape)
-    return int(r), int(i), int(j), False
-
-
-def throw_speed(method: str, v_hat: float, throw_out: float, epsilon: float, rng: np.random.Generator,
-                v_max: float) -> tuple[float, bool]:
-    """(|v_xy| in m/s, explored). Exploration draws a random positive speed in (0.2 v_max, v_max].
-
-    Physics-only never explores its throws: it has no throw to learn (a random throw would only waste a
-    good grasp), so it always throws v_hat.
-    """
-    if check_method(method) == "physics":
-        return float(np.clip(v_hat, 1e-3, v_max)), False
-    if rng.random() < epsilon:
-        return float(rng.uniform(0.2 * v_max, v_max)), True
-    if method == "residual":
-        v = v_hat + throw_out
-    else:
-        v = throw_out
-    return float(np.clip(v, 1e-3, v_max)), False
-
-
-def throw_label(method: str, executed_speed: float, v_hat_at_landing: float) -> float | None:
-    """Ground-truth throw label for a throw with |v_xy| = ``executed_speed`` that landed where physics
-    says |v_xy| = ``v_hat_at_landing`` lands: the residual delta_bar (Residual-physics) or the speed itself
-    (regression methods, conditioned on the distance of the landing point). None for Physics-only, whose
-    throwing head is unused: it trains no throw loss, so its replay priorities are its grasp losses alone."""
-    method = check_method(method)
-    if method == "physics":
-        return None
-    if method == "residual":
-        return float(executed_speed - v_hat_at_landing)
-    return float(executed_speed)
-
-
-GRASP_LABELS = ("throw", "gripper")
-
-
-def check_grasp_labels(mode: str, explored_miss_mode: str = "throw") -> None:
-    """ValueError naming the bad value unless both label modes are one of ``GRASP_LABELS``."""
-    for name, v in (("grasp label", mode), ("explored-miss grasp label", explored_miss_mode)):
-        if v not in GRASP_LABELS:
-            raise ValueError(f"{name} must be one of {GRASP_LABELS}, got {v!r}")
-
-
-def label_grasp(mode: str, holding: bool, throw_success: bool, throw_explored: bool = False,
-                explored_miss_mode: str = "throw") -> int:
-    """The grasp label y (0/1) of one step (Sec. VI).
-
-    ``mode`` "throw": y = the throw landed in the target box (option 2, the paper's default); "gripper":
-    y = the fingers hold something after the grasp (option 1). ``explored_miss_mode`` decides a throw
-    that missed at an *explored* (random) speed under mode "throw": "throw" keeps the miss (y = 0, the
-    paper's words read literally); "gripper" judges that grasp by the fingertip check instead, since a
-    random speed's miss says nothing about the grasp (a variant, not the paper's stated method).
-    """
-    check_grasp_labels(mode, explored_miss_mode)
-    if mode == "gripper" or (throw_explored and not throw_success and explored_miss_mode == "gripper"):
-        return int(bool(holding))
-    return int(bool(throw_success))
-
-
-def choose_target(box_counts: list[int] | np.ndarray, rng: np.random.Generator) -> int:
-    """Stow evenly: a box with the fewest objects so far (ties broken at random)."""
-    c = np.asarray(box_counts)
-    least = np.flatnonzero(c == c.min())
-    return int(rng.choice(least))
+for _m in (ResidualPhysics(), PhysicsOnly(), Regression(), RegressionPoP()):
+    register_method(_m)
+del _m

@@ -15,15 +15,17 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-from tossingbot.learning.learner import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from tossingbot.learning.checkpoint_file import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from tossingbot.learning.methods import get_method
 from tossingbot.learning.model import ModelConfig
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 
 
 def default_weights(method: str) -> Path | None:
-    """The shipped weights for ``method`` trained on the seen objects, or None if none ship."""
-    path = CHECKPOINT_DIR / f"{method}-seen.pt"
+    """The shipped weights for the registered method named ``method`` trained on the seen objects, or None if
+    none ship; ValueError naming the registered methods for a name that is not one."""
+    path = CHECKPOINT_DIR / f"{get_method(method).name}-seen.pt"
     return path if path.is_file() else None
 
 

@@ -24,12 +24,20 @@ import numpy as np
 
 @dataclass
 class Sample:
-    """One step of experience. Arrays: color (H, W, 3) uint8, height (H, W) float32 m.
+    """One step of experience.
 
-    Scalars: the executed grasp (rotation index, pixel row/col), the target p (m), the release position r
-    (m), the executed horizontal release speed |v_xy| (m/s), the physics estimate v_hat_xy (m/s) for p,
-    the conditioning value the network saw, and the labels: grasp (0/1), throw success (0/1) and the
-    throw label (residual delta_bar or regression speed, m/s; None when the landing was not observed).
+    Fields:
+        color: (H, W, 3) uint8 colour heightmap.
+        height: (H, W) float32 heightmap, m above the bin floor.
+        rotation: index of the heightmap rotation the grasp was executed at (0 .. R-1).
+        row, col: the executed grasp's heightmap pixel.
+        condition: the scalar the network is trained conditioned on (``Method.condition``): v_hat (m/s) or
+            the distance d (m); for a labelled throw, that of its landing point, else that of the target.
+        grasp_label: the grasp label y, 0 or 1 (``tossingbot.learning.labels.label_grasp``).
+        throw_label: the throw label (m/s; ``Method.throw_label``: Residual-physics' delta_bar, the
+            regression methods' speed), or None (no throw, landing not observed, or Physics-only).
+        meta: JSON-ready facts for analysis (the loop stores step, target_box, throw_success, holding).
+        id: the replay buffer's id, -1 until stored.
     """
 
     color: np.ndarray

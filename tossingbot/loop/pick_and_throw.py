@@ -28,26 +28,19 @@ from planning.release import optimal_release
 from planning.throw import plan_throw
 from planning.tool import gripper_geometry
 from planning.trajectory import JointTrajectory
-from tossingbot.cell.arm import cell_arm
+from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell
-from tossingbot.learning.learner import ModelOwner
-from tossingbot.learning.methods import (
-    Exploration,
-    check_grasp_labels,
-    choose_grasp,
-    choose_target,
-    conditions_on_distance,
-    label_grasp,
-    throw_label,
-    throw_speed,
-)
+from tossingbot.cell.io import CellIO
+from tossingbot.learning.exploration import Exploration, choose_grasp, choose_target
+from tossingbot.learning.labels import check_grasp_labels, check_landing_estimate, label_grasp, label_point
+from tossingbot.learning.methods import get_method
+from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import Sample
 from tossingbot.learning.rotations import rotation_angle
 from tossingbot.perception.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_point
-from tossingbot.perception.landing import check_landing_estimate, during_times, label_point
+from tossingbot.perception.landing import during_times
 
 TABLE_CLEARANCE = 0.03  # m the TCP must keep above the table during a throw
-STALL_PERIODS = 5  # a real-time stream stops the arm after a gap of this many periods (unless the cell IO says)
 REACH_SPAN = 0.30  # m above the bin floor over which top-down grasps must be reachable (grasp .. pre-grasp)
 REACH_MARGIN = 0.005  # m kept inside the top-down reach
 
@@ -56,12 +49,12 @@ REACH_MARGIN = 0.005  # m kept inside the top-down reach
 class LoopConfig:
     """Settings of the loop. Lengths in m, times in s."""
 
-    method: str = "residual"
+    method: str = "residual"  # a registered method's name (tossingbot.learning.methods.METHODS)
     grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
     min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
-    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (policy.label_grasp)
+    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
     landing_estimate: str = "box"  # the throw label's landing point: "box" (the landed box's target) or "rest"
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True
@@ -74,6 +67,7 @@ class LoopConfig:
     scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
 
     def __post_init__(self) -> None:
+        get_method(self.method)
         check_grasp_labels(self.grasp_label, self.explored_miss_label)
         check_landing_estimate(self.landing_estimate)
 
@@ -102,9 +96,10 @@ class StepRecord:
 class PickAndThrow:
     """The loop, for any cell IO (simulated or real) and any method."""
 
-    def __init__(self, io, cell: Cell, owner: ModelOwner, tracker, cfg: LoopConfig, seed: int = 0,
+    def __init__(self, io: CellIO, cell: Cell, owner: ModelOwner, tracker, cfg: LoopConfig, seed: int = 0,
                  theta_of_rotation=None, n_rotations: int = 16):
         self.io, self.cell, self.owner, self.tracker, self.cfg = io, cell, owner, tracker, cfg
+        self.method = get_method(cfg.method)
         self.arm = cell_arm(cell)
         self.gripper = gripper_geometry(cell.gripper)
         self.rng = np.random.default_rng(seed)
@@ -140,8 +135,7 @@ class PickAndThrow:
                 events.setdefault(traj.events[name], []).append((name, fire))
         t0 = self.io.now()
         stream_trajectory(self.io.robot, traj.q, traj.dt, self.stream_limits, events,
-                          realtime=self.io.driver != "sim", after_tick=after_tick,
-                          stall_periods=getattr(self.io, "stall_periods", STALL_PERIODS))
+                          realtime=self.io.realtime, after_tick=after_tick, stall_periods=self.io.stall_periods)
         return self.io.now() - t0
 
     def _recover(self) -> None:
@@ -212,7 +206,7 @@ class PickAndThrow:
         p = self.cell.boxes.targets[box]
         rel = plan_release(p, self.cell.release.c_d, self.cell.release.c_h, self.cell.release.gravity)
         d = float(np.linalg.norm(p[:2] - rel.position[:2]))
-        condition = d if conditions_on_distance(cfg.method) else rel.horizontal_speed
+        condition = self.method.condition(rel.horizontal_speed, d)
         grasp_prob, throw_out = self.owner.infer(color, height, condition)
         # the robot waits for perception and inference: wall time on this machine (the simulated clock stands still)
         t_phase["perception_wall"] = time.perf_counter() - w_perc
@@ -224,7 +218,7 @@ class PickAndThrow:
                                 "theta": theta, "step": k}
         z = float(self.grasp_points(height)[i, j])
         x = np.asarray(pixel_to_point(self.spec, i, j, z), dtype=float)
-        rec = StepRecord(step=k, method=cfg.method, epsilon=eps, target_box=box, reset=reset,
+        rec = StepRecord(step=k, method=self.method.name, epsilon=eps, target_box=box, reset=reset,
                          grasp={"rotation": r, "row": i, "col": j, "theta": theta, "position": x.tolist(),
                                 "explored": g_explored, "probability": float(grasp_prob[r, i, j])},
                          grasp_success=False)
@@ -241,7 +235,7 @@ class PickAndThrow:
         except PlanningError as e:
             rec.error = f"grasp not planned: {e}"
         except ProtectiveStop as e:
-            why = getattr(io.robot, "protective_stop_reason", None)  # the simulator can say why; a UR cannot
+            why = io.stop_reason()  # the simulator can say why; a UR cannot (None)
             rec.error = f"protective stop during the grasp: {e}" + (f" ({why})" if why else "")
             self._recover()
         except DriverError as e:  # e.g. a stalled servo stream (the executor has stopped the arm)
@@ -275,17 +269,15 @@ class PickAndThrow:
     def _throw(self, rec: StepRecord, box: int, p, rel, out: float, eps: float, condition: float,
                t_phase: dict) -> tuple[float, float | None]:
         io, cfg = self.io, self.cfg
-        v_xy, t_explored = throw_speed(cfg.method, rel.horizontal_speed, float(out), eps, self.rng, self.v_xy_max)
+        v_xy, t_explored = self.method.throw_speed(rel.horizontal_speed, float(out), eps, self.rng, self.v_xy_max)
         rec.throw = {"speed_xy": v_xy, "physics_speed_xy": rel.horizontal_speed, "network_output": float(out),
                      "explored": t_explored}
         before = io.overhead.read()
         during: list = []
         try:
-            plan = plan_throw(self.arm, self.cell.limits, p, self.cell.release.c_d, self.cell.release.c_h,
-                              np.array(io.robot.getTargetQ()), dt=self.cell.dt,
-                              release_latency=io.gripper.actuation_latency, speed=v_xy * np.sqrt(2.0),
-                              g=self.cell.release.gravity, release_cfg=self.release_cfg,
+            inp = throw_input(self.cell, release_latency=io.gripper.actuation_latency, release_cfg=self.release_cfg,
                               min_tcp_height=self.cell.table_height + TABLE_CLEARANCE)
+            plan = plan_throw(self.arm, inp, p, np.array(io.robot.getTargetQ()), speed=v_xy * np.sqrt(2.0))
             t_rel: list[float] = []  # robot time of the release tick
             t_phase["throw"] = self._execute(plan.trajectory, {
                 "gripper_open_command": lambda: io.gripper.open(blocking=False),
@@ -324,7 +316,7 @@ class PickAndThrow:
         rec.landing = {"box": landing.box, "p_hat": None if landing.p_hat is None else landing.p_hat.tolist(),
                        "source": landing.source}
         truth = io.truth()
-        rec.truth = asdict(truth)
+        rec.truth = None if truth is None else asdict(truth)
         rec.throw_success = landing.box == box
         if rec.throw_success:
             self.box_counts[box] += 1
@@ -337,14 +329,14 @@ class PickAndThrow:
             v_hat_landing = horizontal_speed_for_landing(r_pos, p_label, self.cell.release.gravity)
         except PlanningError:
             return condition, None
-        label = throw_label(cfg.method, v_xy, v_hat_landing)
-        if label is None:  # Physics-only learns no throw
+        label = self.method.throw_label(v_xy, v_hat_landing)
+        if label is None:  # a method that learns no throw (Physics-only)
             return condition, None
         d_landing = float(np.linalg.norm(p_label[:2] - r_pos[:2]))
-        return (d_landing if conditions_on_distance(cfg.method) else v_hat_landing), label
+        return self.method.condition(v_hat_landing, d_landing), label
 
 
-def capture_heightmap(io, spec: HeightmapSpec) -> tuple[np.ndarray, np.ndarray]:
+def capture_heightmap(io: CellIO, spec: HeightmapSpec) -> tuple[np.ndarray, np.ndarray]:
     """(color (H, W, 3) uint8, height (H, W) m above the bin floor) from the cell's side camera."""
     frame = io.side.read()
     color, height, _ = heightmap_from_rgbd(frame.color, frame.depth, io.side.intrinsics, io.side_pose, spec)

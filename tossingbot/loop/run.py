@@ -14,20 +14,18 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from tossingbot.cell.config import load_cell
-from tossingbot.learning.learner import (
-    Learner,
-    ModelOwner,
-    TrainerConfig,
-    load_checkpoint,
-)
-from tossingbot.learning.methods import NO_EXPLORATION, Exploration
+from tossingbot.cell.drivers import build_cell_io, cell_io_driver
+from tossingbot.cell.io import CellIO
+from tossingbot.learning.checkpoint_file import load_checkpoint
+from tossingbot.learning.exploration import NO_EXPLORATION, Exploration
+from tossingbot.learning.learner import Learner, TrainerConfig
+from tossingbot.learning.methods import Method, get_method
 from tossingbot.learning.model import build_model, parameter_count
+from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.pretrained import model_config_of
-from tossingbot.learning.pretraining import PhysicsPretraining, pretrain_on_physics
 from tossingbot.learning.replay import ReplayBuffer
 from tossingbot.learning.rotations import rotation_angle
 from tossingbot.loop.log import read_log, truncate_log
@@ -56,40 +54,10 @@ def _progress(total: int, t0: float):
     return show
 
 
-def build_io(s: RunSettings, cell, seed: int):
-    if s.driver == "ur":
-        from calibration.calibration_file import CameraCalibration
-        from tossingbot.cell.ur_io import URCellIO
-
-        return URCellIO(cell, CameraCalibration.load(s.calibration), objects=s.objects, n_objects=s.n_objects)
-    from tossingbot.cell.sim_io import SimCellIO
-
-    return SimCellIO(cell, seed=seed, objects=s.objects, n_objects=s.n_objects, noise=s.noise,
-                     drag_coefficient=s.drag, side_pose=sim_side_pose(s.calibration, cell))
-
-
-def sim_side_pose(path: str | None, cell) -> np.ndarray | None:
-    """The side camera's camera-to-base pose from a calibration file (None: the simulator's truth).
-
-    Only the pose is applied in the simulator: its rendered depth is metric and its intrinsics are the cell
-    file's, so the file's intrinsics must match them (checked) and its depth scale is reported, not applied.
-    """
-    if not path:
-        return None
-    from calibration.calibration_file import CalibrationFileError, CameraCalibration
-
-    cal = CameraCalibration.load(path)
-    cam = cell.cameras.get("side")
-    K = cal.intrinsics
-    if cal.camera != "side":
-        raise CalibrationFileError(f"calibration file {path!r}: field 'camera' = {cal.camera!r}: the heightmaps "
-                                   f"need the 'side' camera's calibration")
-    if cam is not None and (K.width, K.height) != (cam.width, cam.height):
-        raise CalibrationFileError(f"calibration file {path!r}: field 'intrinsics' = {K.width} x {K.height} px: "
-                                   f"the cell's side camera streams {cam.width} x {cam.height}")
-    return cal.camera_to_base
-
-
+def build_io(s: RunSettings, cell, seed: int) -> CellIO:
+    """The cell IO ``s.driver`` names (``tossingbot.cell.drivers.CELL_IO_DRIVERS``), connected."""
+    return build_cell_io(s.driver, cell, seed=seed, objects=s.objects, n_objects=s.n_objects, noise=s.noise,
+                         drag_coefficient=s.drag, calibration=s.calibration)
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
@@ -101,7 +69,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         checkpoint = str(out_dir / "checkpoint.pt") if (out_dir / "checkpoint.pt").exists() else None
     else:
         save_settings(settings, out_dir)
-    if video and settings.driver != "sim":
+    if video and not cell_io_driver(settings.driver).simulated:
         raise ValueError(f"--video {video}: videos are rendered by the simulator (driver 'sim'), "
                          f"not with driver {settings.driver!r}")
     cell = load_cell(settings.cell)
@@ -137,9 +105,10 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         truncate_log(out_dir / "steps.jsonl", start)
     io = build_io(settings, cell, seed=settings.seed + start)
     pretraining = None
+    method = get_method(settings.method)
     try:
-        if settings.method == "regression-pop" and ck is None:  # a fresh Regression-PoP model
-            pretraining = pretrain_pop(learner, io, cell, settings, quiet)
+        if method.pretrains and ck is None:  # a fresh model of a method that pre-trains (Regression-PoP)
+            pretraining = pretrain(method, learner, io, cell, settings, quiet)
             (out_dir / "pretraining.json").write_text(json.dumps(pretraining, indent=1))
     except BaseException:
         io.close()
@@ -150,8 +119,9 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     recorder = None
     if video:
         from tossingbot.analysis.video import VideoRecorder
+        from tossingbot.cell.sim_io import sim_cell_of
 
-        recorder = VideoRecorder(io.sim, video)
+        recorder = VideoRecorder(sim_cell_of(io, f"--video {video}"), video)
     tracker = LandingTracker.from_cell(cell, io.overhead)
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
     cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
@@ -181,27 +151,30 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     return records
 
 
-def pretrain_pop(learner: Learner, io, cell, settings: RunSettings, quiet: bool = False) -> dict:
-    """Regression-PoP's pre-training (tossingbot.learning.pretraining) on ``settings.pop_scenes`` bin fills of
-    the cell's side camera; the bin is refilled between them, so the run starts on a fresh fill."""
+def pretrain(method: Method, learner: Learner, io, cell, settings: RunSettings, quiet: bool = False) -> dict | None:
+    """``method.pretrain`` of a fresh model (Regression-PoP's: tossingbot.learning.pretraining) on bin fills of
+    the cell's side camera, with ``settings.infer_threads`` torch threads; the bin is refilled between the
+    fills, so the run starts on a fresh one. Returns the method's summary (None: it has no pre-training)."""
     spec = HeightmapSpec.from_workspace(cell.workspace)
-    heightmaps = []
-    for k in range(settings.pop_scenes):
-        if k:
-            io.reset_if_empty(force=True)
-        heightmaps.append(capture_heightmap(io, spec))
+
+    def scenes(n: int) -> list:
+        heightmaps = []
+        for k in range(n):
+            if k:
+                io.reset_if_empty(force=True)
+            heightmaps.append(capture_heightmap(io, spec))
+        return heightmaps
 
     def show(k: int, n: int, loss: float) -> None:
         if not quiet and (k % 10 == 0 or k == n):
-            print(f"\rRegression-PoP pre-training on v_hat: {k}/{n} loss {loss:.4f}", end="", file=sys.stderr)
+            print(f"\r{method.title} pre-training: {k}/{n} loss {loss:.4f}", end="", file=sys.stderr)
             if k == n:
                 print(file=sys.stderr)
 
-    cfg = PhysicsPretraining(updates=settings.pop_updates, seed=settings.seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(settings.infer_threads)  # the robot waits: every core trains
     try:
-        return pretrain_on_physics(learner, heightmaps, cell, cfg, progress=show)
+        return method.pretrain(learner, scenes, cell, settings, progress=show)
     finally:
         torch.set_num_threads(threads)
 

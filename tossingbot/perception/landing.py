@@ -3,7 +3,8 @@
 "After each throw, we approximate the object's actual landing location p-hat using a calibrated overhead
 RGB-D camera to detect which bin it landed in (i.e. detect visual changes in the landing zone before and
 after the throw)." ``LandingTracker.observe(before, after, during)`` does that from images only; no
-simulator truth is used (``landing_accuracy`` compares it with the simulator's truth).
+simulator truth is used (``tossingbot.bench.landing``, ``tossingbot bench landing``, compares it with the
+simulator's truth).
 
 Method (frames: robot base frame, metres; camera frame OpenCV):
 
@@ -46,18 +47,18 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
    such a landing is "not seen" (box None).
 6. p_hat, the estimated landing point for the residual label. In a box: (rest x, rest y, box-top z).
    Elsewhere: (rest x, rest y, table height), or the visible top if the object rests high (on a rim).
-   Against the object's true rest position it is 0.5 cm median, 1.4-2.8 cm p90 (``landing_accuracy``, 200 throws);
-   as an estimate of where the object crossed the target height it is off by how far the object bounced
+   Against the object's true rest position it is 0.5 cm median, 1.4-2.8 cm p90 (``tossingbot bench landing``,
+   200 throws); as an estimate of where the object crossed the target height it is off by how far the object bounced
    and rolled (about 10 cm median in a box, biased outward along the throw by ~4 cm on average, also
    measured there), so the paper's box-resolution estimate, the landed box's target
-   ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median). ``label_point`` chooses which
-   of the two a throw's residual label uses (the box's target by default, since session 6).
+   ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median).
+   ``tossingbot.learning.labels.label_point`` chooses which of the two a throw's label uses (the box's target
+   by default; a run.json without the setting, from before 2026-12-13, uses the rest point).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -167,31 +168,6 @@ class Landing:
                 "object_pixels": self.object_pixels, "moved_regions": self.moved_regions, "source": self.source}
 
 
-LANDING_ESTIMATES = ("box", "rest")
-
-
-def check_landing_estimate(estimate: str) -> None:
-    if estimate not in LANDING_ESTIMATES:
-        raise ValueError(f"landing_estimate must be one of {LANDING_ESTIMATES}, got {estimate!r}")
-
-
-def label_point(landing: Landing, targets: np.ndarray, estimate: str = "box") -> np.ndarray | None:
-    """The landing point p-hat a throw's residual label is computed at (base frame, m), or None if not seen.
-
-    ``estimate`` "box": a landing in box k is placed at that box's target ``targets[k]``, the paper's estimate
-    ("detect which bin it landed in", Sec. VI), and ``landing.p_hat`` elsewhere. "rest": ``landing.p_hat``
-    everywhere, the object's rest point. In a box the rest point lies past where the object came down by how far
-    it bounced and slid (biased outward along the throw, ``landing_accuracy``), so rest-point labels of hits ask
-    for slower throws than the hits had: a residual trained on them drifts short (docs/RESULTS.md, session 6).
-    """
-    check_landing_estimate(estimate)
-    if landing.p_hat is None:
-        return None
-    if estimate == "box" and landing.box is not None:
-        return np.asarray(targets, dtype=float)[landing.box].copy()
-    return np.asarray(landing.p_hat, dtype=float).copy()
-
-
 @dataclass(frozen=True)
 class _Region:
     """A connected change region: its pixel count, flat pixel indices, base-frame points (n x 3, m), median
@@ -264,8 +240,8 @@ class LandingTracker:
 
     @classmethod
     def from_cell(cls, cell, camera, thresholds: LandingThresholds | None = None) -> LandingTracker:
-        """A tracker for a ``tossingbot.cell.config.Cell`` and its overhead ``RGBDCamera`` (calibrated: extrinsics known).
-        The picking workspace is ignored."""
+        """A tracker for a ``tossingbot.cell.config.Cell`` and its overhead ``RGBDCamera`` (calibrated: extrinsics
+        known). The picking workspace is ignored."""
         pose = camera.extrinsics
         if pose is None:
             raise ValueError("the overhead camera has no extrinsics (camera-to-base pose); calibrate it first")
@@ -481,274 +457,3 @@ def during_times(release_position, release_velocity, target_height: float, g: fl
     """Times after the release (s) at which to capture ``during`` frames for ``LandingTracker.observe``."""
     t0 = lead * flight_time(release_position, release_velocity, target_height, g)
     return t0 + np.arange(0.0, window + 1e-9, period)
-
-
-# ----------------------------------------------------------------------------------------------------
-# Evaluation against the simulator's truth (imports the simulator lazily; the tracker itself does not)
-# ----------------------------------------------------------------------------------------------------
-
-REST_SPEED = 5e-3  # m/s: every object slower than this = at rest
-REST_TIMEOUT = 4.0  # s of simulated time after the release to wait for rest
-
-
-def _at_rest(sim) -> bool:
-    return all(np.linalg.norm(sim.object_velocity(b)) < REST_SPEED for b in sim.objects)
-
-
-def scripted_throw(sim, cell, arm, name: str, aim, rng, capture_during: bool = True) -> dict | None:
-    """One scripted grasp-and-throw of a fresh ``name`` object at ``aim`` (m) in ``sim`` (a ``SimCell``),
-    capturing the overhead frames for tracking (``tossingbot.bench.single_throw``'s steps, plus the cameras).
-
-    Returns None if the grasp or the throw could not be executed (the cell is then unusable if the arm
-    stopped), else a dict: ``body``, ``before``/``after`` frames, ``during`` frames, ``crossing`` (the true
-    crossing of the aim height, or None), ``rest`` (true rest position) and ``truth_box``.
-    """
-    from planning.grasp import plan_grasp
-    from planning.throw import plan_throw
-    from tossingbot.bench.single_throw import GRASP_REGION, execute, grasp_angle
-
-    cam = sim.cameras["overhead"]
-    ws = cell.workspace
-    centre = np.array([(ws.x[0] + ws.x[1]) / 2, (ws.y[0] + ws.y[1]) / 2])
-    body = sim.place_object(name, centre + rng.uniform(-GRASP_REGION, GRASP_REGION, 2),
-                            yaw=float(rng.uniform(-np.pi, np.pi)))
-    com, _ = sim.object_pose(body)
-    grasp = plan_grasp(arm, cell.limits, np.array(sim.robot.getActualQ()), com, grasp_angle(sim, body),
-                       dt=cell.dt, close_time=arm.gripper.close_time, ik_seed=getattr(cell, "grasp_seed", None))
-    execute(sim, cell, grasp.trajectory, {"gripper_close_command": lambda: sim.gripper.close(blocking=False)})
-    sim.robot.wait(0.1)
-    if not (sim.gripper.is_holding() and sim.in_contact_with_gripper(body)):
-        sim.remove_object(body)
-        sim.gripper.open()
-        sim.robot.moveJ(cell.home)
-        return None
-    before = cam.read()
-    plan = plan_throw(arm, cell.limits, aim, cell.release.c_d, cell.release.c_h, np.array(sim.robot.getActualQ()),
-                      dt=cell.dt, release_latency=arm.gripper.open_latency, g=cell.release.gravity)
-    k_rel = plan.trajectory.events["release"]
-    times = during_times(plan.release.position, plan.release.velocity, float(aim[2]), cell.release.gravity)
-    state = {"prev": sim.object_pose(body)[0], "cross": None, "t_rel": None, "next": 0}
-    during = []
-
-    def after_tick(k: int) -> None:
-        pos = sim.object_pose(body)[0]
-        if k >= k_rel:
-            if state["t_rel"] is None:
-                state["t_rel"] = sim.robot.time
-            prev = state["prev"]
-            if state["cross"] is None and prev[2] > aim[2] >= pos[2]:
-                a = (prev[2] - aim[2]) / (prev[2] - pos[2])
-                state["cross"] = prev + a * (pos - prev)
-            if capture_during and state["next"] < len(times) \
-                    and sim.robot.time - state["t_rel"] >= times[state["next"]] - 1e-9:
-                during.append(cam.read())
-                state["next"] += 1
-        state["prev"] = pos
-
-    execute(sim, cell, plan.trajectory, {"gripper_open_command": lambda: sim.gripper.open(blocking=False)},
-            after_tick=after_tick)
-    t_end = sim.robot.time + REST_TIMEOUT
-    while sim.robot.time < t_end:
-        sim.robot.step_period()
-        after_tick(k_rel)
-        done_capturing = not capture_during or state["next"] >= len(times)
-        if done_capturing and state["cross"] is not None and round(sim.robot.time / cell.dt) % 25 == 0 \
-                and _at_rest(sim):
-            break
-    sim.robot.moveJ(cell.home, speed=3.0, acceleration=6.0)  # the arm out of the overhead camera's view
-    t_end = sim.robot.time + 1.0
-    while sim.robot.time < t_end and not _at_rest(sim):
-        sim.robot.wait(0.05)
-    after = cam.read()
-    rest = sim.object_pose(body)[0]
-    inside = sim.box_of(rest)
-    truth = inside if (inside is not None and rest[2] < cell.boxes.targets[inside, 2]) else None
-    return {"body": body, "before": before, "after": after, "during": during, "crossing": state["cross"],
-            "rest": rest, "truth_box": truth}
-
-
-def _during_hits(tracker: LandingTracker, shot: dict) -> list[int]:
-    """Indices of the during frames in which the object is seen inside a box (a diagnostic of the frame rate)."""
-    hits = []
-    for i, frame in enumerate(shot["during"]):
-        d = tracker._detect(shot["before"], frame, in_box_only=True)
-        if d.new and tracker._landing(d.new[0], 0, 0, "during").box is not None:
-            hits.append(i)
-    return hits
-
-
-def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, objects=("seen",),
-                     aim_spread: float = 0.10, throws_per_cell: int = 12, thresholds: LandingThresholds | None = None,
-                     capture_during: bool = True, first_cell: int = 0, progress=None, inspect=None) -> dict:
-    """Real scripted throws in the simulator, tracked from the overhead camera, scored against the truth.
-
-    Each throw (``scripted_throw``): one object drawn from ``objects`` is placed in the bin, grasped top-down
-    at its centre of mass and thrown physics-only at a random box's target moved by a uniform offset of up to
-    ``aim_spread`` m in x and y (so that some throws miss: rims, the table, other boxes). The overhead frame
-    "before" is read after the grasp (the arm over the bin); "during" frames every ``DURING_PERIOD`` s for
-    ``DURING_WINDOW`` s from ``DURING_LEAD`` x the flight time after the release; "after" once the objects are
-    at rest and the arm is back home. Thrown objects stay where they land, so later throws land among earlier
-    ones; every ``throws_per_cell`` throws a fresh cell starts. Truth: the simulator's box of the object's rest
-    position (below the box top), as ``single_throw`` scores a throw. Cell c (0, 1, ...) draws from its own
-    generator (seed, c), so ``first_cell`` replays the tail of a longer run. ``progress(k, n, row)`` and
-    ``inspect(row, shot)`` (the frames; see ``scripted_throw``) are called after every throw.
-
-    Returns a dict: ``box_accuracy`` (fraction of throws whose tracked box == truth; with the during frames),
-    ``box_accuracy_after_only`` (the final image only), counts, the errors of p_hat against the true rest point
-    and against the true crossing of the target height, and every throw.
-    """
-    from drivers.pybullet.cell import SimCell
-    from drivers.pybullet.objects import resolve_objects
-    from tossingbot.cell.arm import cell_arm
-    from tossingbot.cell.sim_spec import sim_spec
-
-    if n_throws < 1:
-        raise ValueError(f"n_throws must be >= 1, got {n_throws}")
-    arm = cell_arm(cell)
-    pool = resolve_objects(list(objects))
-    rows: list[dict] = []
-    sim, tracker, rng, n_cells, in_cell, skipped = None, None, None, first_cell, 0, 0
-    t0 = time.perf_counter()
-    try:
-        while len(rows) < n_throws:
-            if sim is None or in_cell >= throws_per_cell:
-                if sim is not None:
-                    sim.close()
-                sim = SimCell(sim_spec(cell, seed * 1000 + n_cells), noise=noise)
-                rng = np.random.default_rng([seed, n_cells])
-                tracker = LandingTracker.from_cell(cell, sim.cameras["overhead"], thresholds)
-                n_cells, in_cell = n_cells + 1, 0
-            name = pool[int(rng.integers(len(pool)))]
-            box = int(rng.integers(len(cell.boxes.targets)))
-            aim = cell.boxes.targets[box] + np.array([*rng.uniform(-aim_spread, aim_spread, 2), 0.0])
-            try:
-                shot = scripted_throw(sim, cell, arm, name, aim, rng, capture_during)
-            except Exception:  # a protective stop or an unplannable aim: not a landing to score
-                shot = None
-                sim.close()
-                sim = None
-            if shot is None:
-                skipped += 1
-                continue
-            in_cell += 1
-            t1 = time.perf_counter()
-            land = tracker.observe(shot["before"], shot["after"], shot["during"])
-            dt_obs = time.perf_counter() - t1
-            land_after = tracker.observe(shot["before"], shot["after"]) if land.source == "during" else land
-            rest, crossing, truth = shot["rest"], shot["crossing"], shot["truth_box"]
-            row = {"cell": n_cells - 1, "object": name, "aimed_box": box, "truth_box": truth,
-                   "tracked_box": land.box, "correct": land.box == truth,
-                   "tracked_box_after_only": land_after.box, "correct_after_only": land_after.box == truth,
-                   "rest_point": rest.tolist(), "crossing_point": None if crossing is None else crossing.tolist(),
-                   "n_during": len(shot["during"]), "observe_s": dt_obs,
-                   "during_hits": _during_hits(tracker, shot) if land.source == "during" else None,
-                   **{("tracked_" + k if k == "rest_point" else k): v for k, v in land.to_dict().items() if k != "box"}}
-            if land.p_hat is not None:
-                row["p_hat_rest_error"] = float(np.linalg.norm(land.p_hat[:2] - rest[:2]))
-                if crossing is not None:
-                    row["p_hat_crossing_error"] = float(np.linalg.norm(land.p_hat[:2] - crossing[:2]))
-                    if land.box is not None:
-                        row["target_crossing_error"] = float(np.linalg.norm(cell.boxes.targets[land.box, :2]
-                                                                            - crossing[:2]))
-            rows.append(row)
-            if progress is not None:
-                progress(len(rows), n_throws, row)
-            if inspect is not None:
-                inspect(row, shot)
-    finally:
-        if sim is not None:
-            sim.close()
-
-    def stats(key: str, where) -> dict | None:
-        v = np.array([r[key] for r in rows if key in r and where(r)])
-        if len(v) == 0:
-            return None
-        return {"n": len(v), "median_m": float(np.median(v)), "p90_m": float(np.percentile(v, 90)),
-                "max_m": float(v.max())}
-
-    def in_box(r) -> bool:
-        return r["correct"] and r["truth_box"] is not None
-
-    def elsewhere(r) -> bool:
-        return r["correct"] and r["truth_box"] is None and r["p_hat"] is not None
-
-    boxed = [r for r in rows if r["truth_box"] is not None]
-    return {
-        "bench": "landing", "n_throws": len(rows), "skipped": skipped, "seed": seed, "noise": noise,
-        "objects": list(objects), "aim_spread_m": aim_spread, "throws_per_cell": throws_per_cell,
-        "capture_during": capture_during,
-        "box_accuracy": float(np.mean([r["correct"] for r in rows])),
-        "box_accuracy_after_only": float(np.mean([r["correct_after_only"] for r in rows])),
-        "correct": int(sum(r["correct"] for r in rows)),
-        "truth_in_a_box": len(boxed), "truth_in_a_box_correct": int(sum(r["correct"] for r in boxed)),
-        "truth_elsewhere": len(rows) - len(boxed),
-        "from_during_frames": int(sum(r["source"] == "during" for r in rows)),
-        "not_seen": int(sum(r["p_hat"] is None for r in rows)),
-        "p_hat_vs_rest_in_box": stats("p_hat_rest_error", in_box),
-        "p_hat_vs_rest_elsewhere": stats("p_hat_rest_error", elsewhere),
-        "p_hat_vs_crossing_in_box": stats("p_hat_crossing_error", in_box),
-        "box_target_vs_crossing": stats("target_crossing_error", in_box),
-        "observe_s_median": float(np.median([r["observe_s"] for r in rows])),
-        "wall_s": time.perf_counter() - t0,
-        "throws": rows,
-    }
-
-
-def print_report(rep: dict) -> None:
-    """Human-readable summary of a ``landing_accuracy`` report."""
-    def cm(s: dict | None) -> str:
-        return "-" if s is None else f"median {s['median_m'] * 100:.1f} cm, p90 {s['p90_m'] * 100:.1f} cm (n {s['n']})"
-
-    print(f"landing tracking vs simulator truth: {rep['n_throws']} scripted throws of {rep['objects']} (seed "
-          f"{rep['seed']}, camera noise {'on' if rep['noise'] else 'off'}, aim spread {rep['aim_spread_m']} m)")
-    print(f"  box == truth: {rep['correct']}/{rep['n_throws']} = {rep['box_accuracy']:.1%} "
-          f"(final image only: {rep['box_accuracy_after_only']:.1%}); truth in a box {rep['truth_in_a_box']} "
-          f"({rep['truth_in_a_box_correct']} right), elsewhere {rep['truth_elsewhere']}; "
-          f"found in the during frames {rep['from_during_frames']}, not seen {rep['not_seen']}")
-    print(f"  p_hat vs true rest point: in a box {cm(rep['p_hat_vs_rest_in_box'])}; "
-          f"elsewhere {cm(rep['p_hat_vs_rest_elsewhere'])}")
-    print(f"  vs the true crossing of the target height (in a box): p_hat {cm(rep['p_hat_vs_crossing_in_box'])}; "
-          f"box target {cm(rep['box_target_vs_crossing'])}")
-    print(f"  observe() median {rep['observe_s_median'] * 1e3:.0f} ms; wall {rep['wall_s']:.0f} s")
-    for r in rep["throws"]:
-        if not r["correct"]:
-            print(f"    wrong: {r['object']} aimed at box {r['aimed_box']}: truth {r['truth_box']}, tracked "
-                  f"{r['tracked_box']} ({r['source']}), rest {np.round(r['rest_point'], 3).tolist()}")
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import json
-    from pathlib import Path
-
-    from tossingbot.cell.config import DEFAULT_CELL, load_cell
-
-    ap = argparse.ArgumentParser(prog="python -m tossingbot.perception.landing",
-                                 description="landing tracking accuracy against the simulator's truth")
-    ap.add_argument("--cell", default=str(DEFAULT_CELL))
-    ap.add_argument("--throws", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--noise", action="store_true", help="camera noise model on")
-    ap.add_argument("--objects", nargs="+", default=["seen"])
-    ap.add_argument("--aim-spread", type=float, default=0.10, help="m, uniform aim offset in x and y")
-    ap.add_argument("--no-during", action="store_true", help="do not capture frames during the fall")
-    ap.add_argument("--json", default=None, help="write the report here")
-    args = ap.parse_args(argv)
-
-    def progress(k: int, n: int, row: dict) -> None:
-        print(f"\r{k}/{n} throws", end="", flush=True)
-
-    rep = landing_accuracy(load_cell(args.cell), args.throws, args.seed, args.noise, tuple(args.objects),
-                           args.aim_spread, capture_during=not args.no_during, progress=progress)
-    print()
-    print_report(rep)
-    if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(rep, indent=1))
-        print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

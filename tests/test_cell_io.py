@@ -1,0 +1,172 @@
+"""The cell IO contract (``tossingbot.cell.io.CellIO``), its two implementations, and the keyed factories of
+``tossingbot.cell``: drivers by name, UR grippers and cameras by type, gripper geometries by the cell file's name.
+
+Nothing here connects to a robot: ``URCellIO`` is checked as a class.
+"""
+
+from __future__ import annotations
+
+import inspect
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from drivers.pybullet.spec import RELEASE_OPENING, GripperSpec
+from planning.tool import GRIPPER_GEOMETRIES, GripperGeometry, gripper_geometry
+from tossingbot.cell.config import DEFAULT_CELL, ConfigError, load_cell
+from tossingbot.cell.drivers import CELL_IO_DRIVERS, build_cell_io, cell_io_driver
+from tossingbot.cell.io import CellIO, Truth
+from tossingbot.cell.sim_io import SimCellIO, sim_cell_of
+from tossingbot.cell.ur_config import CAMERA_SOURCES, UR_GRIPPER_DRIVERS
+from tossingbot.cell.ur_io import CAMERA_PROVIDERS, UR_GRIPPER_BUILDERS, URCellIO, build_cameras, build_gripper
+
+
+def protocol_members(proto) -> tuple[set[str], set[str], set[str]]:
+    """(data attributes, properties, methods) a Protocol class declares itself."""
+    own = {n: v for n, v in vars(proto).items() if not n.startswith("_")}
+    props = {n for n, v in own.items() if isinstance(v, property)}
+    methods = {n for n, v in own.items() if inspect.isfunction(v)}
+    return set(proto.__annotations__), props, methods
+
+
+def class_annotations(cls) -> set[str]:
+    return {n for c in cls.__mro__ for n in getattr(c, "__annotations__", {})}
+
+
+def contract_gaps(cls, proto=CellIO) -> list[str]:
+    """What ``cls`` (a class, not an instance) lacks of ``proto``: each missing member, or a method whose
+    parameters differ."""
+    data, props, methods = protocol_members(proto)
+    gaps = [f"attribute {n}" for n in sorted(data) if n not in class_annotations(cls) and not hasattr(cls, n)]
+    for n in sorted(props):
+        if not hasattr(cls, n):
+            gaps.append(f"property {n}")
+            continue
+        want = inspect.signature(getattr(proto, n).fget).return_annotation
+        v = inspect.getattr_static(cls, n)
+        if not isinstance(v, property) and type(v).__name__ != want:
+            gaps.append(f"property {n}: a class attribute {v!r}, not a {want}")
+    for n in sorted(methods):
+        impl = getattr(cls, n, None)
+        if not callable(impl):
+            gaps.append(f"method {n}")
+            continue
+        have, want = (list(inspect.signature(f).parameters) for f in (impl, getattr(proto, n)))
+        if have != want:
+            gaps.append(f"method {n}: parameters {have}, not {want}")
+    return gaps
+
+
+def test_the_contract_states_what_the_loop_uses():
+    data, props, methods = protocol_members(CellIO)
+    assert data == {"robot", "gripper", "side", "overhead", "side_pose"}
+    assert props == {"realtime", "frames_in_control_loop", "stall_periods"}
+    assert methods == {"now", "wait", "reset_if_empty", "note_grasp", "settle", "stop_reason", "truth", "close"}
+
+
+@pytest.mark.parametrize("cls", [SimCellIO, URCellIO])
+def test_both_cell_ios_implement_every_member(cls):
+    assert contract_gaps(cls) == []
+
+
+def test_the_structural_check_finds_a_missing_member():
+    class NoSettle(SimCellIO):
+        settle = None  # not callable
+
+    class BadWait(SimCellIO):
+        def wait(self, s, blocking=True) -> None: ...
+
+    class StringRealtime(SimCellIO):
+        realtime = "no"
+
+    assert contract_gaps(NoSettle) == ["method settle"]
+    assert contract_gaps(BadWait) == ["method wait: parameters ['self', 's', 'blocking'], not ['self', 'seconds']"]
+    assert contract_gaps(StringRealtime) == ["property realtime: a class attribute 'no', not a bool"]
+
+
+def test_the_flags_say_how_each_cell_streams():
+    assert (SimCellIO.realtime, SimCellIO.frames_in_control_loop) == (False, True)
+    assert (URCellIO.realtime, URCellIO.frames_in_control_loop) == (True, False)
+    assert isinstance(inspect.getattr_static(URCellIO, "stall_periods"), property)  # [driver.ur] stall_periods
+
+
+def test_a_simulated_cell_is_a_cell_io_with_the_planners_gripper_latency():
+    cell = load_cell()
+    io = SimCellIO(cell, seed=0, objects=["ball"], n_objects=1)
+    try:
+        assert isinstance(io, CellIO)
+        assert sim_cell_of(io, "a test") is io.sim_cell
+        # the loop throws with the simulated gripper's latency; it is the planners' (plan-throw, the benches)
+        assert io.gripper.actuation_latency == gripper_geometry(cell.gripper).open_latency == 0.065
+        assert io.stop_reason() is None and isinstance(io.truth(), Truth)
+        np.testing.assert_array_equal(io.side_pose, io.side.extrinsics)  # no calibration: the simulator's truth
+    finally:
+        io.close()
+
+
+def test_only_the_simulated_cell_has_a_simulator():
+    with pytest.raises(TypeError, match=r"--video x.mp4 needs the simulator \(driver 'sim'\); this cell is a "
+                                        r"SimpleNamespace"):
+        sim_cell_of(SimpleNamespace(), "--video x.mp4")
+
+
+def test_the_simulated_gripper_opens_with_the_geometrys_latency():
+    g = GripperGeometry(name="slow", open_latency=0.2)
+    spec = GripperSpec.from_geometry(g, finger_speed=0.1)
+    assert spec.open_latency == pytest.approx(0.2, abs=1e-15)
+    assert spec.command_delay == pytest.approx(0.2 - RELEASE_OPENING / 2 / 0.1)
+    assert (spec.tcp_offset, spec.max_opening) == (g.tcp_offset, g.max_opening)
+    with pytest.raises(ValueError, match=r"GripperGeometry 'fast': open_latency = 0.005 s is below the 0.01 s"):
+        GripperSpec.from_geometry(GripperGeometry(name="fast", open_latency=0.005))
+
+
+# ------------------------------------------------------------------------------------------ keyed factories
+def test_an_unknown_gripper_in_the_cell_file_names_the_known_ones(tmp_path):
+    text = DEFAULT_CELL.read_text()
+    assert text.count('name = "rg2"') == 1
+    path = tmp_path / "cell.toml"
+    path.write_text(text.replace('name = "rg2"', 'name = "2f85"'))
+    known = ", ".join(sorted(GRIPPER_GEOMETRIES))
+    with pytest.raises(ConfigError, match=rf"cell.toml: 'gripper.name': unknown gripper '2f85'; known: {known}$"):
+        load_cell(path)
+
+
+def test_gripper_geometry_names_the_known_ones():
+    assert gripper_geometry("rg2") is GRIPPER_GEOMETRIES["rg2"]
+    with pytest.raises(ValueError, match=r"^unknown gripper 'robotiq'; known: rg2$"):
+        gripper_geometry("robotiq")
+
+
+def test_an_unknown_driver_names_the_known_ones():
+    from tossingbot.loop.settings import RunSettings
+
+    assert set(CELL_IO_DRIVERS) == {"sim", "ur"} and CELL_IO_DRIVERS["sim"].simulated
+    with pytest.raises(ValueError, match=r"^driver 'kuka' must be one of sim, ur$"):
+        cell_io_driver("kuka")
+    with pytest.raises(ValueError, match=r"^driver 'kuka' must be one of sim, ur$"):
+        build_cell_io("kuka", load_cell(), seed=0, objects=["ball"], n_objects=1)
+    with pytest.raises(ValueError, match=r"^driver 'kuka' must be one of sim, ur$"):
+        RunSettings(driver="kuka")
+
+
+def test_the_ur_driver_checks_its_settings_before_connecting(tmp_path):
+    check = cell_io_driver("ur").check
+    with pytest.raises(ValueError, match="driver 'ur' needs the side camera's calibration file"):
+        check(DEFAULT_CELL, None)
+    with pytest.raises(ValueError, match=r"calibration file '.*nope.json' \(RunSettings.calibration\) does not exist"):
+        check(DEFAULT_CELL, str(tmp_path / "nope.json"))
+    cell_io_driver("sim").check(DEFAULT_CELL, None)  # the simulator needs nothing more
+
+
+def test_the_ur_factories_are_keyed_by_the_names_the_config_accepts():
+    assert tuple(UR_GRIPPER_BUILDERS) == UR_GRIPPER_DRIVERS
+    assert tuple(CAMERA_PROVIDERS) == CAMERA_SOURCES
+
+
+def test_an_unknown_ur_gripper_or_camera_type_names_the_known_ones():
+    with pytest.raises(ValueError, match=r"^\[driver.ur\] gripper = '2f85' has no UR driver; known: rg2, robotiq$"):
+        build_gripper(SimpleNamespace(gripper="2f85"), robot=None)
+    with pytest.raises(ValueError, match=r"^\[driver.ur\] cameras = 'kinect' is not a camera source; known: "
+                                         r"realsense, ursim$"):
+        build_cameras(load_cell(), SimpleNamespace(cameras="kinect"), None, ["ball"], 1)

@@ -1,0 +1,108 @@
+"""The cell as the pick-and-throw loop sees it: the ``CellIO`` contract, and the simulator ``Truth`` it may log.
+
+``tossingbot.loop.pick_and_throw.PickAndThrow`` uses a cell through these members only; it never asks which
+cell it has. Two implement it: ``tossingbot.cell.sim_io.SimCellIO`` (the PyBullet cell) and
+``tossingbot.cell.ur_io.URCellIO`` (a UR over ur_rtde, or its emulator ``drivers.ursim``);
+``tossingbot.cell.drivers.CELL_IO_BUILDERS`` builds either by its driver name.
+
+Units: metres, radians, seconds. Frame: the robot base frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from drivers.interface import Gripper, RGBDCamera, RobotControl, RobotReceive
+
+
+@dataclass
+class Truth:
+    """Simulator truth about a throw, logged beside the tracker's estimate for evaluation only.
+
+    Attributes:
+        box: the box the object came to rest in (index into the cell's boxes), or None (outside every box).
+        rest_point: where the object came to rest, [x, y, z] (m, base frame), or None (no object held).
+        object: the held object's name (``drivers.pybullet.objects``), or None.
+        grasp_in_object: the TCP (fingertip midpoint) at the grasp, in the object's own frame (m; the frame its
+            shape's parts are given in, ``drivers/pybullet/objects.py``): the Fig. 9-10 histograms.
+    """
+
+    box: int | None
+    rest_point: list[float] | None
+    object: str | None
+    grasp_in_object: list[float] | None = None
+
+
+class CellRobot(RobotControl, RobotReceive, Protocol):
+    """The arm as the loop drives it: ur_rtde's control and receive interfaces, plus a recovery."""
+
+    def recover(self) -> None:
+        """After a protective stop: wait out the controller (5 s after the stop), unlock, carry on."""
+
+
+@runtime_checkable
+class CellIO(Protocol):
+    """What the pick-and-throw loop needs of a cell.
+
+    Attributes:
+        robot: the arm (``CellRobot``): joint targets in rad, TCP poses in m and rad (base frame).
+        gripper: the parallel-jaw gripper (``drivers.interface.Gripper``); its ``actuation_latency`` (s) is the
+            release latency the loop's throws are planned with.
+        side: the side RGB-D camera (``drivers.interface.RGBDCamera``) the heightmaps are made from.
+        overhead: the overhead RGB-D camera the landing tracker watches the boxes with (its ``extrinsics``: its
+            camera-to-base pose, 4x4, m).
+        side_pose: the side camera's camera-to-base pose (4x4 homogeneous, m) the heightmaps use: a
+            calibration's estimate, or on a simulator without one, the simulator's truth.
+    """
+
+    robot: CellRobot
+    gripper: Gripper
+    side: RGBDCamera
+    overhead: RGBDCamera
+    side_pose: np.ndarray
+
+    @property
+    def realtime(self) -> bool:
+        """Whether trajectories stream in real time (one servo target per control period, paced by the wall
+        clock and checked for stalls): False in the simulator (each target steps the physics), True on a UR."""
+
+    @property
+    def frames_in_control_loop(self) -> bool:
+        """Whether a camera may be read between two servo targets of a streamed trajectory (the fall of a throw
+        filmed while the arm returns): True where a read costs no robot time (the simulator's clock stands still
+        while it renders), False where a read blocks (a D415 frame every 33 ms)."""
+
+    @property
+    def stall_periods(self) -> int:
+        """Control periods a real-time stream may fall behind by before the arm is stopped (``DriverError``);
+        unused where ``realtime`` is False."""
+
+    def now(self) -> float:
+        """The robot's clock (s): simulated time, or the controller's timestamp."""
+
+    def wait(self, seconds: float) -> None:
+        """Let ``seconds`` (s) of robot time pass, the arm holding its target."""
+
+    def reset_if_empty(self, force: bool = False) -> bool:
+        """Refill the bin when no object is left in it (or, with ``force``, after a run of failed grasps reset
+        it anyway); True if the bin was reset."""
+
+    def note_grasp(self) -> None:
+        """Called once the fingers hold something: remember what, for ``truth()`` (a no-op without truth)."""
+
+    def settle(self) -> None:
+        """Let a thrown object come to rest before the overhead camera's after-image (robot time passes; the
+        arm holds)."""
+
+    def stop_reason(self) -> str | None:
+        """Why the arm's last protective stop happened, where the cell can tell (the simulator names the contact
+        that stopped it), else None (a UR's controller does not say through RTDE)."""
+
+    def truth(self) -> Truth | None:
+        """The simulator's truth about the last throw, or None where there is no simulator (a real cell)."""
+
+    def close(self) -> None:
+        """Release the cell (simulator, connections, cameras); safe to call twice."""

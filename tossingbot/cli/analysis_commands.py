@@ -1,0 +1,111 @@
+"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels`` and ``grasp-histograms``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tossingbot.cell.config import ConfigError, load_cell
+from tossingbot.cli.options import write_json
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.plots import plot_compare
+    from tossingbot.loop.log import read_log
+
+    labels = args.labels or [Path(d).name for d in args.runs]
+    if len(labels) != len(args.runs):
+        raise ConfigError(f"--labels gives {len(labels)} names for {len(args.runs)} runs")
+    runs = {label: read_log(Path(d)) for label, d in zip(labels, args.runs, strict=True)}
+    plot_compare(runs, args.out, j=args.window, key=args.key, title=args.title)
+    print(f"wrote {args.out}: " + ", ".join(f"{k} ({len(v)} steps)" for k, v in runs.items()))
+    return 0
+
+
+def cmd_progress(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.progress import format_progress, progress
+    from tossingbot.loop.log import read_log
+
+    reps = {}
+    for d in args.runs:
+        try:
+            reps[d] = progress(read_log(Path(d)), args.window, args.j)
+        except (FileNotFoundError, ValueError) as e:
+            raise ConfigError(f"{d}: {e}") from e
+        print(format_progress(d, reps[d]))
+    write_json(args.json, reps)
+    return 0
+
+
+def cmd_throw_labels(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.throw_labels import format_throw_labels, throw_label_report
+    from tossingbot.loop.log import read_log
+
+    reps = {}
+    for d in args.runs:
+        try:
+            saved_settings = json.loads((Path(d) / "run.json").read_text())
+            reps[d] = throw_label_report(read_log(Path(d)), load_cell(saved_settings.get("cell")), args.window,
+                                         args.grasps_from)
+        except (FileNotFoundError, KeyError, ValueError) as e:
+            raise ConfigError(f"{d}: {e}") from e
+        print(format_throw_labels(d, reps[d]))
+    write_json(args.json, reps)
+    return 0
+
+
+def cmd_grasp_histograms(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.grasp_histograms import plot_grasp_histograms
+    from tossingbot.loop.log import read_log
+
+    counts = plot_grasp_histograms(read_log(Path(args.run)), args.out, title=args.title)
+    print(f"wrote {args.out}: " + "; ".join(f"{k}: " + ", ".join(f"{n} {c}" for c, n in v.items())
+                                              for k, v in counts.items()))
+    write_json(args.json, counts)
+    return 0
+
+
+def add_analysis_commands(sub) -> None:
+    p = sub.add_parser("plot", help="Fig. 8-style success curves of several runs on one plot",
+                       description="Throw (or grasp) success over training steps, measured as the paper's Fig. 8: "
+                                   "successes over the last --window attempts / --window.")
+    p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
+    p.add_argument("--labels", nargs="+", help="legend names (default: the directory names)")
+    p.add_argument("--key", choices=("throw_success", "grasp_success"), default="throw_success")
+    p.add_argument("--window", type=int, default=1000, help="attempts in the measure (default 1000, the paper's j)")
+    p.add_argument("--title", default="")
+    p.add_argument("--out", required=True, help="PNG file")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("progress", help="a run's greedy grasp and throw success per window of training steps",
+                       description="From each run's steps.jsonl: per window of steps, the success of the grasps and "
+                                   "throws the network chose (exploration left out), and over all steps; and the "
+                                   "paper's Fig. 8 measure at the last step.")
+    p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
+    p.add_argument("--window", type=int, default=200, help="steps per window (default 200)")
+    p.add_argument("--j", type=int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
+    p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    p.set_defaults(func=cmd_progress)
+
+    p = sub.add_parser("throw-labels", help="what a run's throwing head was taught: residual labels, hits and misses",
+                       description="From each run's steps.jsonl and cell: per window of steps, the residual labels "
+                                   "delta_bar = v - v_hat(landing) (m/s) of the throws whose landing was observed, "
+                                   "hits and misses apart, and the mean offset the method added to physics; then "
+                                   "the same by where the fingers held the object (simulated runs).")
+    p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl and run.json)")
+    p.add_argument("--window", type=int, default=500, help="steps per window (default 500)")
+    p.add_argument("--grasps-from", dest="grasps_from", type=int, default=0, metavar="STEP",
+                   help="the table by grasp (distance from the object's centre of mass) counts steps from STEP on "
+                        "(default 0)")
+    p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    p.set_defaults(func=cmd_throw_labels)
+
+    p = sub.add_parser("grasp-histograms", help="Fig. 9-10: where on each object the grasps of a run closed",
+                       description="2-D histograms of the grasps of a simulated run in each object's frame: all "
+                                   "successful grasps, those that led to successful throws, and to failed ones.")
+    p.add_argument("run", help="run directory (with steps.jsonl)")
+    p.add_argument("--out", required=True, help="PNG file")
+    p.add_argument("--title", default="")
+    p.add_argument("--json", metavar="PATH", help="write the counts per object here")
+    p.set_defaults(func=cmd_grasp_histograms)

@@ -1,0 +1,131 @@
+"""``tossingbot run`` and ``tossingbot eval`` (and the options ``bench mpph`` shares with eval).
+
+Their options are the ``RunSettings`` fields (``tossingbot.loop.settings``: each field's flag, help and choices
+are declared there, beside its default and validation), plus the options of the command itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import Field
+from pathlib import Path
+
+from tossingbot.cell.config import ConfigError
+from tossingbot.cli.options import add_dataclass_options, add_json_option, dataclass_from_args, write_json
+
+
+def _not_training(f: Field) -> bool:
+    return not f.metadata.get("training", False)
+
+
+def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> None:
+    """The options of a loop run: ``--steps``, where its network starts, and the ``RunSettings`` fields (those
+    marked ``training`` only where the run trains)."""
+    from tossingbot.loop.settings import RunSettings
+
+    p.add_argument("--steps", type=int, default=steps)
+    p.add_argument("--checkpoint", help="start from this checkpoint (default: the shipped weights for --method)")
+    p.add_argument("--from-scratch", dest="from_scratch", action="store_true",
+                   help="start from a freshly initialised network, not the shipped weights")
+    add_dataclass_options(p, RunSettings, where=None if training else _not_training)
+
+
+def add_eval_options(p: argparse.ArgumentParser, steps: int) -> None:
+    """The options of a test-mode run (``eval``, ``bench mpph``): no training options, and a log kept aside."""
+    add_run_options(p, steps=steps, training=False)
+    p.add_argument("--out", help="where to keep the test log (default: a temporary directory)")
+
+
+def settings_from_args(args: argparse.Namespace):
+    """The ``RunSettings`` of the options given; the others take their defaults."""
+    from tossingbot.loop.settings import RunSettings
+
+    return dataclass_from_args(RunSettings, args)
+
+
+def checkpoint_to_load(args: argparse.Namespace, method: str) -> str | None:
+    """--checkpoint, else the shipped weights for ``method`` (tossingbot.learning.pretrained) unless --from-scratch
+    (or --resume: the run's own checkpoint)."""
+    if args.checkpoint:
+        if args.from_scratch:
+            raise ConfigError("--checkpoint and --from-scratch exclude each other")
+        return args.checkpoint
+    if args.from_scratch or getattr(args, "resume", None):
+        return None
+    from tossingbot.learning.pretrained import default_weights
+
+    path = default_weights(method)
+    return str(path) if path else None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from tossingbot.analysis.summary import summarize
+    from tossingbot.loop.run import run
+
+    settings = settings_from_args(args)
+    out = Path(args.resume or args.out)
+    records = run(settings, args.steps, out, checkpoint=checkpoint_to_load(args, settings.method),
+                  resume=bool(args.resume), video=args.video)
+    summary = summarize([asdict(r) for r in records])
+    print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
+          f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
+          f"plots {out / 'plots'}")
+    write_json(args.json, summary)
+    return 0
+
+
+def eval_records(args: argparse.Namespace):
+    """Run the loop in test mode with the options of ``add_eval_options``: (the step records as dicts, the
+    directory of the log, the settings)."""
+    import tempfile
+    from dataclasses import asdict
+
+    from tossingbot.loop.run import run
+    from tossingbot.loop.settings import eval_settings
+
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
+    settings = settings_from_args(args)
+    records = run(eval_settings(settings), args.steps, out, checkpoint=checkpoint_to_load(args, settings.method))
+    return [asdict(r) for r in records], out, settings
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.summary import summarize
+
+    records, out, settings = eval_records(args)
+    s = summarize(records)
+    print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, {s['steps']} test steps, "
+          f"no exploration, no training)")
+    print(f"  {'object':14s} {'throws':>7s} {'throwing %':>11s}")
+    for name, r in s["per_object"].items():
+        print(f"  {name:14s} {r['throws']:7d} {100 * r['throw_success']:10.1f}")
+    print(f"  {'all':14s} grasping {100 * s['grasp_success']:.1f} %, throwing {100 * s['throw_success']:.1f} % "
+          f"(of steps); throwing given a grasp {100 * (s['throw_success_given_grasp'] or 0):.1f} %")
+    print(f"  log {out / 'steps.jsonl'}")
+    write_json(args.json, s)
+    return 0
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    add_run_options(p, steps=1000, training=True)
+    add_json_option(p)
+    p.add_argument("--out", default="runs/latest", help="run directory (default runs/latest)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    p.add_argument("--video", metavar="FILE.mp4", help="record the simulated cell to this MP4 (slows the run)")
+
+
+def _eval_options(p: argparse.ArgumentParser) -> None:
+    add_eval_options(p, steps=300)
+    add_json_option(p)
+
+
+def add_run_commands(sub) -> None:
+    sub.add_parser("run", help="the main job: learn to grasp and throw by trial and error (simulator)",
+                   description="Algorithm 1: capture, infer, grasp, throw, track the landing, store, train "
+                               "(in parallel). Writes steps.jsonl, checkpoint.pt, replay/ and plots/ to --out.",
+                   options=_run_options).set_defaults(func=cmd_run)
+    sub.add_parser("eval", help="test mode (no exploration, no training): grasp and throw success per object",
+                   description="Runs the loop in test mode and prints the paper's table for the run.",
+                   options=_eval_options).set_defaults(func=cmd_eval)
