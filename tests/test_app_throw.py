@@ -36,18 +36,18 @@ class SteeredOwner(ModelOwner):
 
 def cell_with_one_ball(cell, xy=(0.05, -0.5)) -> SimCellIO:
     """The simulated cell with a single ball lying at ``xy`` (m) in the bin."""
-    io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
-    io.sim_cell.clear_objects()
-    io.sim_cell.place_object("ball", xy)
-    return io
+    cell_io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
+    cell_io.sim_cell.clear_objects()
+    cell_io.sim_cell.place_object("ball", xy)
+    return cell_io
 
 
-def make_loop(cell, io, method="residual", **cfg):
+def make_loop(cell, cell_io, method="residual", **cfg):
     model = build_model("cpu", width=0.0625, seed=0)
     learner = Learner(model, lambda c, h: np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32),
                       TrainerConfig())
     owner = SteeredOwner(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
-    loop = PickAndThrow(io, cell, owner, LandingTracker.from_cell(cell, io.overhead),
+    loop = PickAndThrow(cell_io, cell, owner, LandingTracker.from_cell(cell, cell_io.overhead),
                         LoopConfig(method=method, exploration=NO_EXPLORATION, **cfg), seed=0,
                         theta_of_rotation=lambda r: rotation_angle(r, 16))
     return loop, owner
@@ -57,14 +57,19 @@ def make_loop(cell, io, method="residual", **cfg):
 def step_result():
     torch.set_num_threads(1)
     cell = load_cell()
-    io = cell_with_one_ball(cell)
-    loop, owner = make_loop(cell, io)
+    cell_io = cell_with_one_ball(cell)
+    loop, owner = make_loop(cell, cell_io)
     try:
-        rec, sample = loop.step(0)
-        q_after = np.array(io.robot.getActualQ())
+        q_before, t_before = np.array(cell_io.robot.getActualQ()), cell_io.now()
+        decision = loop.decide(0)
+        # deciding moves nothing and takes no robot time: Algorithm 1's choices are made before any motion
+        assert np.array_equal(np.array(cell_io.robot.getActualQ()), q_before) and cell_io.now() == t_before
+        assert decision.heightmap.height.shape == cell.workspace.shape
+        rec, sample = loop.execute(decision)
+        q_after = np.array(cell_io.robot.getActualQ())
     finally:
         owner.close()
-        io.close()
+        cell_io.close()
     return cell, rec, sample, q_after
 
 
@@ -93,20 +98,20 @@ def test_the_stored_sample_carries_both_labels(step_result):
 def test_the_bin_is_reset_after_a_run_of_failed_grasps():
     """An object where no grasp can reach it (a far corner) would stall the loop: it resets the bin."""
     cell = load_cell()
-    io = cell_with_one_ball(cell, (0.44, -0.84))
-    loop, owner = make_loop(cell, io, reset_after_failures=2)
+    cell_io = cell_with_one_ball(cell, (0.44, -0.84))
+    loop, owner = make_loop(cell, cell_io, reset_after_failures=2)
     try:
         assert not loop.feasible_grasps(loop.capture()[1])[:, 0:12, -12:].any()  # nothing graspable in the corner
         loop.failures_in_a_row = 1
         first, _ = loop.step(0)
         assert not first.reset and not first.grasp_success and loop.failures_in_a_row == 2
         second, _ = loop.step(1)
-        assert second.reset and len(io.sim_cell.objects) == 1
-        (body,) = io.sim_cell.objects
-        assert np.linalg.norm(io.sim_cell.object_pose(body)[0][:2] - [0.44, -0.84]) > 0.05  # a fresh drop
+        assert second.reset and len(cell_io.sim_cell.objects) == 1
+        (body,) = cell_io.sim_cell.objects
+        assert np.linalg.norm(cell_io.sim_cell.object_pose(body)[0][:2] - [0.44, -0.84]) > 0.05  # a fresh drop
     finally:
         owner.close()
-        io.close()
+        cell_io.close()
 
 
 class StallingRobot:
@@ -129,9 +134,9 @@ class StallingRobot:
 
 def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
     cell = load_cell()
-    io = cell_with_one_ball(cell)
-    io.robot = StallingRobot(io.robot)
-    loop, owner = make_loop(cell, io)
+    cell_io = cell_with_one_ball(cell)
+    cell_io.robot = StallingRobot(cell_io.robot)
+    loop, owner = make_loop(cell, cell_io)
     try:
         rec, sample = loop.step(0)
         assert "grasp failed: stream stalled (injected)" in rec.error and not rec.grasp_success
@@ -140,17 +145,17 @@ def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
         assert rec.error is None and rec.grasp_success and sample is not None
     finally:
         owner.close()
-        io.close()
+        cell_io.close()
 
 
 def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
     from tossingbot.loop.pick_and_throw import LoopConfig, scene_changed
 
     cell = load_cell()
-    io = cell_with_one_ball(cell)
-    loop, owner = make_loop(cell, io)
+    cell_io = cell_with_one_ball(cell)
+    loop, owner = make_loop(cell, cell_io)
     try:
-        _, height = loop.capture()
+        height = loop.capture().height
         assert loop.untried_grasps(height).all()
         loop.failed_here, loop._failed_height = [(3, 70, 90)], height.copy()
         m = loop.untried_grasps(height)
@@ -161,7 +166,7 @@ def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
         assert loop.failed_here == []
     finally:
         owner.close()
-        io.close()
+        cell_io.close()
 
 
 def test_the_coupled_fingers_centre_an_off_centre_ball():
@@ -170,23 +175,23 @@ def test_the_coupled_fingers_centre_an_off_centre_ball():
     from planning.grasp import plan_grasp
 
     cell = load_cell()
-    io = cell_with_one_ball(cell, xy=(0.0, -0.5))
-    loop, owner = make_loop(cell, io)
+    cell_io = cell_with_one_ball(cell, xy=(0.0, -0.5))
+    loop, owner = make_loop(cell, cell_io)
     try:
-        ball = io.sim_cell.objects_in_workspace()[0]
-        start, _ = io.sim_cell.object_pose(ball)
+        ball = cell_io.sim_cell.objects_in_workspace()[0]
+        start, _ = cell_io.sim_cell.object_pose(ball)
         x = start + np.array([0.02, 0.0, 0.0])  # the fingers close along x (theta 0)
-        gp = plan_grasp(loop.arm, cell.limits, np.array(io.robot.getTargetQ()), x, 0.0, dt=cell.dt,
+        gp = plan_grasp(loop.arm, cell.limits, np.array(cell_io.robot.getTargetQ()), x, 0.0, dt=cell.dt,
                         ik_seed=cell.grasp_seed)
-        loop._execute(gp.trajectory, {"gripper_close_command": lambda: io.gripper.close(blocking=False)})
-        io.wait(0.1)
-        assert io.gripper.is_holding()
-        left, right = io.sim_cell.finger_openings()
+        loop._execute(gp.trajectory, {"gripper_close_command": lambda: cell_io.gripper.close(blocking=False)})
+        cell_io.wait(0.1)
+        assert cell_io.gripper.is_holding()
+        left, right = cell_io.sim_cell.finger_openings()
         assert left == pytest.approx(right, abs=1e-3) and left + right == pytest.approx(0.04, abs=2e-3)
-        held, _ = io.sim_cell.object_pose(ball)
-        tcp = np.array(io.robot.getActualTCPPose()[:3])
+        held, _ = cell_io.sim_cell.object_pose(ball)
+        tcp = np.array(cell_io.robot.getActualTCPPose()[:3])
         assert np.linalg.norm(held - tcp) < 3e-3  # centred on the TCP, lifted with it
         assert held[0] - start[0] == pytest.approx(0.02, abs=3e-3)  # pushed 2 cm to the middle
     finally:
         owner.close()
-        io.close()
+        cell_io.close()

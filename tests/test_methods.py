@@ -159,15 +159,15 @@ def test_registered_adds_a_method_for_a_with_block_only():
 def test_a_method_registered_through_the_registry_runs_the_loop_and_is_logged_by_name(tmp_path):
     torch.set_num_threads(1)
     cell = load_cell()
-    io = cell_with_one_ball(cell)
+    cell_io = cell_with_one_ball(cell)
     with registered(FixedSpeed()):
-        loop, owner = make_loop(cell, io, method="fixed-speed")
+        loop, owner = make_loop(cell, cell_io, method="fixed-speed")
         try:
             assert SPEED < loop.v_xy_max
             run_loop(loop, 2, 0, tmp_path, checkpoint_every=2)
         finally:
             owner.close()
-            io.close()
+            cell_io.close()
     assert "fixed-speed" not in METHODS
     records = read_log(tmp_path)
     assert [r["method"] for r in records] == ["fixed-speed", "fixed-speed"]

@@ -72,11 +72,12 @@ def target_radii(cell: Cell, margin: float) -> tuple[float, float]:
     return lo, float(rho.max()) + margin
 
 
-def pretrain_on_physics(learner, heightmaps: list[tuple[np.ndarray, np.ndarray]], cell: Cell,
+def pretrain_on_physics(learner, heightmaps: list, cell: Cell,
                         cfg: PhysicsPretraining = PhysicsPretraining(), progress=None) -> dict:
     """Pre-train ``learner``'s throwing head on v_hat(d) (see the module docstring); returns a summary.
 
-    ``heightmaps``: (color, height) heightmaps of the cell (at least one). The learner's optimiser runs at
+    ``heightmaps``: ``Heightmap``s (or (color, height) pairs) of the cell (at least one). The learner's optimiser
+    runs at
     ``cfg.lr`` during the pre-training and is restored to its own rate afterwards; its step counter
     (``learner.steps``, the online updates) is not advanced.
     """
@@ -92,7 +93,7 @@ def pretrain_on_physics(learner, heightmaps: list[tuple[np.ndarray, np.ndarray]]
     t0, losses = time.perf_counter(), []
     try:
         for k in range(cfg.updates):
-            color, height = heightmaps[int(rng.integers(len(heightmaps)))]
+            color, height = heightmaps[int(rng.integers(len(heightmaps)))][:2]
             d, v_hat = physics_labels(cell, rng.uniform(lo, hi, cfg.distances_per_update))
             rows = rng.integers(0, h, cfg.pixels_per_update)
             cols = rng.integers(0, w, cfg.pixels_per_update)
@@ -117,7 +118,7 @@ def check_against_physics(learner, heightmap: tuple[np.ndarray, np.ndarray], cel
     d, v_hat = physics_labels(cell, np.linspace(rho.min(), rho.max(), n))
     out = []
     for dk, vk in zip(d, v_hat, strict=True):
-        t = learner.infer(*heightmap, float(dk))[1]
+        t = learner.infer(heightmap[0], heightmap[1], float(dk))[1]
         out.append({"d": float(dk), "v_hat": float(vk), "output_median": float(np.median(t)),
                     "output_p5": float(np.percentile(t, 5)), "output_p95": float(np.percentile(t, 95))})
     return out

@@ -21,7 +21,7 @@ import numpy as np
 
 from drivers.interface import DriverError, ProtectiveStop
 from drivers.streaming import StreamLimits, stream_trajectory
-from planning.ballistics import horizontal_speed_for_landing, plan_release
+from planning.ballistics import BallisticRelease, horizontal_speed_for_landing, plan_release
 from planning.errors import PlanningError
 from planning.grasp import fingers_inside_walls, plan_grasp, plan_transfer, top_down_reach
 from planning.release import optimal_release
@@ -37,7 +37,7 @@ from tossingbot.learning.methods import get_method
 from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import Sample
 from tossingbot.learning.rotations import rotation_angle
-from tossingbot.perception.heightmap import HeightmapSpec, heightmap_from_rgbd, pixel_to_point
+from tossingbot.perception.heightmap import Heightmap, HeightmapSpec, heightmap_from_rgbd, pixel_to_point
 from tossingbot.perception.landing import during_times
 
 TABLE_CLEARANCE = 0.03  # m the TCP must keep above the table during a throw
@@ -93,12 +93,50 @@ class StepRecord:
     error: str | None = None
 
 
+@dataclass
+class Decision:
+    """What the loop chose for one step before anything moved (``PickAndThrow.decide``).
+
+    Attributes:
+        step, epsilon, reset: the step index, its exploration rate, whether the bin was refilled first.
+        heightmap: the side camera's ``Heightmap`` the choice was made on.
+        target_box, target, release: the box chosen (index), its target point (m, base frame) and the physics
+            release for it (``planning.ballistics.BallisticRelease``).
+        condition: the scalar the network was conditioned on (the method's: v_hat m/s or d m).
+        grasp_prob, throw_out: the inferred (R, H, W) maps.
+        rotation, row, col, theta, position, explored: the chosen grasp (rotation index, pixel, angle rad,
+            point m in the base frame) and whether it was a random (exploration) choice.
+        robot_t0, wall_t0, perception_wall: robot clock (s) and wall clock (s) at the step's start, and the
+            wall time (s) the robot waited for capture and inference.
+    """
+
+    step: int
+    epsilon: float
+    reset: bool
+    heightmap: Heightmap
+    target_box: int
+    target: np.ndarray
+    release: BallisticRelease
+    condition: float
+    grasp_prob: np.ndarray
+    throw_out: np.ndarray
+    rotation: int
+    row: int
+    col: int
+    theta: float
+    position: np.ndarray
+    explored: bool
+    robot_t0: float
+    wall_t0: float
+    perception_wall: float
+
+
 class PickAndThrow:
     """The loop, for any cell IO (simulated or real) and any method."""
 
-    def __init__(self, io: CellIO, cell: Cell, owner: ModelOwner, tracker, cfg: LoopConfig, seed: int = 0,
+    def __init__(self, cell_io: CellIO, cell: Cell, owner: ModelOwner, tracker, cfg: LoopConfig, seed: int = 0,
                  theta_of_rotation=None, n_rotations: int = 16):
-        self.io, self.cell, self.owner, self.tracker, self.cfg = io, cell, owner, tracker, cfg
+        self.cell_io, self.cell, self.owner, self.tracker, self.cfg = cell_io, cell, owner, tracker, cfg
         self.method = get_method(cfg.method)
         self.arm = cell_arm(cell)
         self.gripper = gripper_geometry(cell.gripper)
@@ -133,14 +171,15 @@ class PickAndThrow:
         for name, fire in actions.items():
             if name in traj.events:
                 events.setdefault(traj.events[name], []).append((name, fire))
-        t0 = self.io.now()
-        stream_trajectory(self.io.robot, traj.q, traj.dt, self.stream_limits, events,
-                          realtime=self.io.realtime, after_tick=after_tick, stall_periods=self.io.stall_periods)
-        return self.io.now() - t0
+        cell_io = self.cell_io
+        t0 = cell_io.now()
+        stream_trajectory(cell_io.robot, traj.q, traj.dt, self.stream_limits, events,
+                          realtime=cell_io.realtime, after_tick=after_tick, stall_periods=cell_io.stall_periods)
+        return cell_io.now() - t0
 
     def _recover(self) -> None:
         """After a protective stop: wait out the controller, unlock, back off 5 cm upwards."""
-        robot = self.io.robot
+        robot = self.cell_io.robot
         if robot.isProtectiveStopped():
             robot.recover()
             pose = np.array(robot.getActualTCPPose())
@@ -152,16 +191,18 @@ class PickAndThrow:
 
     def _go_home(self, t_phase: dict) -> None:
         try:
-            t0 = self.io.now()
-            home = plan_transfer(np.array(self.io.robot.getTargetQ()), self.cell.home, self.cell.limits, self.cell.dt)
+            t0 = self.cell_io.now()
+            q0 = np.array(self.cell_io.robot.getTargetQ())
+            home = plan_transfer(q0, self.cell.home, self.cell.limits, self.cell.dt)
             self._execute(home, {})
-            t_phase["return"] = self.io.now() - t0
+            t_phase["return"] = self.cell_io.now() - t0
         except (PlanningError, DriverError):
             self._recover()
 
     # ---------------------------------------------------------------- one step
-    def capture(self) -> tuple[np.ndarray, np.ndarray]:
-        return capture_heightmap(self.io, self.spec)
+    def capture(self) -> Heightmap:
+        """The side camera's heightmap of the bin, now."""
+        return capture_heightmap(self.cell_io, self.spec)
 
     def grasp_points(self, height: np.ndarray) -> np.ndarray:
         """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
@@ -189,53 +230,66 @@ class PickAndThrow:
             mask[r, max(i - d, 0):i + d + 1, max(j - d, 0):j + d + 1] = False
         return mask
 
-    def step(self, k: int) -> tuple[StepRecord, Sample | None]:
+    def decide(self, k: int) -> Decision:
+        """Algorithm 1's choices for step ``k``, before anything moves: refill the bin if it is empty, capture the
+        heightmap, choose the target box and its physics condition, infer the maps and choose a grasp."""
         w0 = time.perf_counter()
-        cfg, io = self.cfg, self.io
+        cfg, cell_io = self.cfg, self.cell_io
         eps = cfg.exploration.epsilon(k)
         # the paper resets the bin when it is empty; like the authors' code (VPG), also after a run of failures,
         # when what is left lies where the primitive cannot grasp it (a far corner, against a wall)
-        reset = io.reset_if_empty(force=self.failures_in_a_row >= cfg.reset_after_failures)
+        reset = cell_io.reset_if_empty(force=self.failures_in_a_row >= cfg.reset_after_failures)
         if reset:
             self.failures_in_a_row = 0
-        t_start = io.now()
-        t_phase = {}
+        t_start = cell_io.now()
         w_perc = time.perf_counter()
-        color, height = self.capture()
+        hm = self.capture()
         box = choose_target(self.box_counts, self.rng)
         p = self.cell.boxes.targets[box]
         rel = plan_release(p, self.cell.release.c_d, self.cell.release.c_h, self.cell.release.gravity)
         d = float(np.linalg.norm(p[:2] - rel.position[:2]))
         condition = self.method.condition(rel.horizontal_speed, d)
-        grasp_prob, throw_out = self.owner.infer(color, height, condition)
+        grasp_prob, throw_out = self.owner.infer(hm.color, hm.height, condition)
         # the robot waits for perception and inference: wall time on this machine (the simulated clock stands still)
-        t_phase["perception_wall"] = time.perf_counter() - w_perc
+        perception_wall = time.perf_counter() - w_perc
         r, i, j, g_explored = choose_grasp(grasp_prob, eps, self.rng,
-                                           self.feasible_grasps(height) & self.untried_grasps(height),
-                                           height > cfg.explore_min_height)
-        theta = float(self.thetas[r])
-        self.last_grasp_view = {"color": color, "grasp_prob": grasp_prob, "rotation": r, "row": i, "col": j,
-                                "theta": theta, "step": k}
-        z = float(self.grasp_points(height)[i, j])
+                                           self.feasible_grasps(hm.height) & self.untried_grasps(hm.height),
+                                           hm.height > cfg.explore_min_height)
+        z = float(self.grasp_points(hm.height)[i, j])
         x = np.asarray(pixel_to_point(self.spec, i, j, z), dtype=float)
-        rec = StepRecord(step=k, method=self.method.name, epsilon=eps, target_box=box, reset=reset,
+        return Decision(step=k, epsilon=eps, reset=reset, heightmap=hm, target_box=box, target=p, release=rel,
+                        condition=condition, grasp_prob=grasp_prob, throw_out=throw_out, rotation=r, row=i, col=j,
+                        theta=float(self.thetas[r]), position=x, explored=g_explored, robot_t0=t_start, wall_t0=w0,
+                        perception_wall=perception_wall)
+
+    def execute(self, dec: Decision) -> tuple[StepRecord, Sample | None]:
+        """Carry out a decided step: the grasp, then (if the fingers hold something) the throw and the landing's
+        tracking; returns the step's log record and its labelled sample (None when a driver fault, not the
+        choice, ended the attempt)."""
+        cfg, cell_io = self.cfg, self.cell_io
+        k, r, i, j, theta, x, hm, box = (dec.step, dec.rotation, dec.row, dec.col, dec.theta, dec.position,
+                                         dec.heightmap, dec.target_box)
+        t_phase = {"perception_wall": dec.perception_wall}
+        self.last_grasp_view = {"color": hm.color, "grasp_prob": dec.grasp_prob, "rotation": r, "row": i, "col": j,
+                                "theta": theta, "step": k}
+        rec = StepRecord(step=k, method=self.method.name, epsilon=dec.epsilon, target_box=box, reset=dec.reset,
                          grasp={"rotation": r, "row": i, "col": j, "theta": theta, "position": x.tolist(),
-                                "explored": g_explored, "probability": float(grasp_prob[r, i, j])},
+                                "explored": dec.explored, "probability": float(dec.grasp_prob[r, i, j])},
                          grasp_success=False)
         holding = False
         not_the_grasps_fault = False  # a driver fault, not the chosen grasp, ended the attempt: no label
         try:
-            q0 = np.array(io.robot.getTargetQ())
+            q0 = np.array(cell_io.robot.getTargetQ())
             gp = plan_grasp(self.arm, self.cell.limits, q0, x, theta, dt=self.cell.dt,
                             ik_seed=self.cell.grasp_seed)
             t_phase["grasp"] = self._execute(gp.trajectory, {
-                "gripper_close_command": lambda: io.gripper.close(blocking=False)})
-            io.wait(0.05)
-            holding = bool(io.gripper.is_holding())
+                "gripper_close_command": lambda: cell_io.gripper.close(blocking=False)})
+            cell_io.wait(0.05)
+            holding = bool(cell_io.gripper.is_holding())
         except PlanningError as e:
             rec.error = f"grasp not planned: {e}"
         except ProtectiveStop as e:
-            why = io.stop_reason()  # the simulator can say why; a UR cannot (None)
+            why = cell_io.stop_reason()  # the simulator can say why; a UR cannot (None)
             rec.error = f"protective stop during the grasp: {e}" + (f" ({why})" if why else "")
             self._recover()
         except DriverError as e:  # e.g. a stalled servo stream (the executor has stopped the arm)
@@ -246,76 +300,81 @@ class PickAndThrow:
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
         if not holding and not not_the_grasps_fault:
             self.failed_here.append((r, i, j))
-            self._failed_height = height if self._failed_height is None else self._failed_height
-        sample_condition, t_label = condition, None
+            self._failed_height = hm.height if self._failed_height is None else self._failed_height
+        sample_condition, t_label = dec.condition, None
         if holding:
-            io.note_grasp()
-            sample_condition, t_label = self._throw(rec, box, p, rel, throw_out[r, i, j], eps, condition, t_phase)
+            cell_io.note_grasp()
+            sample_condition, t_label = self._throw(rec, box, dec.target, dec.release, dec.throw_out[r, i, j],
+                                                    dec.epsilon, dec.condition, t_phase)
         else:
-            io.gripper.open(blocking=False)
+            cell_io.gripper.open(blocking=False)
             self._go_home(t_phase)  # out of the side camera's heightmap before the next capture
         y = label_grasp(cfg.grasp_label, holding, rec.throw_success, bool(rec.throw and rec.throw.get("explored")),
                         cfg.explored_miss_label)
         not_the_grasps_fault |= bool(rec.throw and rec.throw.get("driver_fault"))
         sample = None if not_the_grasps_fault else Sample(
-            color=color, height=height, rotation=r, row=i, col=j, condition=float(sample_condition), grasp_label=y,
-            throw_label=t_label, meta={"step": k, "target_box": box, "throw_success": rec.throw_success,
-                                       "holding": holding})
-        t_phase["total"] = io.now() - t_start  # every second the robot spent on this step, recoveries included
+            color=hm.color, height=hm.height, rotation=r, row=i, col=j, condition=float(sample_condition),
+            grasp_label=y, throw_label=t_label, meta={"step": k, "target_box": box,
+                                                       "throw_success": rec.throw_success, "holding": holding})
+        t_phase["total"] = cell_io.now() - dec.robot_t0  # every second the robot spent on this step, recoveries too
         rec.robot_time = t_phase
-        rec.wall_time = time.perf_counter() - w0
+        rec.wall_time = time.perf_counter() - dec.wall_t0
         return rec, sample
+
+    def step(self, k: int) -> tuple[StepRecord, Sample | None]:
+        """One step of Algorithm 1: ``execute(decide(k))``."""
+        return self.execute(self.decide(k))
 
     def _throw(self, rec: StepRecord, box: int, p, rel, out: float, eps: float, condition: float,
                t_phase: dict) -> tuple[float, float | None]:
-        io, cfg = self.io, self.cfg
+        cell_io, cfg = self.cell_io, self.cfg
         v_xy, t_explored = self.method.throw_speed(rel.horizontal_speed, float(out), eps, self.rng, self.v_xy_max)
         rec.throw = {"speed_xy": v_xy, "physics_speed_xy": rel.horizontal_speed, "network_output": float(out),
                      "explored": t_explored}
-        before = io.overhead.read()
+        before = cell_io.overhead.read()
         during: list = []
         try:
-            inp = throw_input(self.cell, release_latency=io.gripper.actuation_latency, release_cfg=self.release_cfg,
-                              min_tcp_height=self.cell.table_height + TABLE_CLEARANCE)
-            plan = plan_throw(self.arm, inp, p, np.array(io.robot.getTargetQ()), speed=v_xy * np.sqrt(2.0))
+            inp = throw_input(self.cell, release_latency=cell_io.gripper.actuation_latency,
+                              release_cfg=self.release_cfg, min_tcp_height=self.cell.table_height + TABLE_CLEARANCE)
+            plan = plan_throw(self.arm, inp, p, np.array(cell_io.robot.getTargetQ()), speed=v_xy * np.sqrt(2.0))
             t_rel: list[float] = []  # robot time of the release tick
             t_phase["throw"] = self._execute(plan.trajectory, {
-                "gripper_open_command": lambda: io.gripper.open(blocking=False),
-                "release": lambda: t_rel.append(io.now())})
+                "gripper_open_command": lambda: cell_io.gripper.open(blocking=False),
+                "release": lambda: t_rel.append(cell_io.now())})
             # frames of the fall for the tracker, taken while the arm already returns home
             times = t_rel[0] + during_times(plan.release.position, plan.release.velocity, float(p[2]),
                                             self.cell.release.gravity)
-            t1 = io.now()
+            t1 = cell_io.now()
 
             def capture(_k: int | None = None) -> None:
-                while len(during) < len(times) and io.now() >= times[len(during)] - 1e-9:
-                    during.append(io.overhead.read())
+                while len(during) < len(times) and cell_io.now() >= times[len(during)] - 1e-9:
+                    during.append(cell_io.overhead.read())
 
             def wait_for_frames() -> None:
                 while len(during) < len(times):
-                    io.wait(max(times[len(during)] - io.now(), 0.0))
+                    cell_io.wait(max(times[len(during)] - cell_io.now(), 0.0))
                     capture()
 
-            back = plan_transfer(np.array(io.robot.getTargetQ()), self.cell.home, self.cell.limits, self.cell.dt)
-            if io.frames_in_control_loop:  # the fall is filmed while the arm returns
+            back = plan_transfer(np.array(cell_io.robot.getTargetQ()), self.cell.home, self.cell.limits, self.cell.dt)
+            if cell_io.frames_in_control_loop:  # the fall is filmed while the arm returns
                 self._execute(back, {}, after_tick=capture)
                 wait_for_frames()
             else:  # the arm holds after the brake while the fall is filmed, then returns
                 wait_for_frames()
                 self._execute(back, {})
-            io.settle()
-            t_phase["return"] = io.now() - t1
+            cell_io.settle()
+            t_phase["return"] = cell_io.now() - t1
         except (PlanningError, DriverError) as e:
             rec.error = f"throw failed: {e}"
             # a planning failure is the chosen speed's outcome; a driver fault (a stall, a stop) is nobody's label
             rec.throw["driver_fault"] = isinstance(e, DriverError) and not isinstance(e, ProtectiveStop)
             self._recover()
-            io.gripper.open(blocking=False)
+            cell_io.gripper.open(blocking=False)
             return condition, None
-        landing = self.tracker.observe(before, io.overhead.read(), during)
+        landing = self.tracker.observe(before, cell_io.overhead.read(), during)
         rec.landing = {"box": landing.box, "p_hat": None if landing.p_hat is None else landing.p_hat.tolist(),
                        "source": landing.source}
-        truth = io.truth()
+        truth = cell_io.truth()
         rec.truth = None if truth is None else asdict(truth)
         rec.throw_success = landing.box == box
         if rec.throw_success:
@@ -336,11 +395,11 @@ class PickAndThrow:
         return self.method.condition(v_hat_landing, d_landing), label
 
 
-def capture_heightmap(io: CellIO, spec: HeightmapSpec) -> tuple[np.ndarray, np.ndarray]:
-    """(color (H, W, 3) uint8, height (H, W) m above the bin floor) from the cell's side camera."""
-    frame = io.side.read()
-    color, height, _ = heightmap_from_rgbd(frame.color, frame.depth, io.side.intrinsics, io.side_pose, spec)
-    return color, height
+def capture_heightmap(cell_io: CellIO, spec: HeightmapSpec) -> Heightmap:
+    """The ``Heightmap`` (colour (H, W, 3) uint8, height (H, W) m above the bin floor, valid) from the cell's
+    side camera, built with the pose the cell IO says (``side_pose``: a calibration's, or the simulator's)."""
+    frame = cell_io.side.read()
+    return heightmap_from_rgbd(frame.color, frame.depth, cell_io.side.intrinsics, cell_io.side_pose, spec)
 
 
 def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> bool:

@@ -103,15 +103,15 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         start = state["step"] if state else 0
     if resume:
         truncate_log(out_dir / "steps.jsonl", start)
-    io = build_io(settings, cell, seed=settings.seed + start)
+    cell_io = build_io(settings, cell, seed=settings.seed + start)
     pretraining = None
     method = get_method(settings.method)
     try:
         if method.pretrains and ck is None:  # a fresh model of a method that pre-trains (Regression-PoP)
-            pretraining = pretrain(method, learner, io, cell, settings, quiet)
+            pretraining = pretrain(method, learner, cell_io, cell, settings, quiet)
             (out_dir / "pretraining.json").write_text(json.dumps(pretraining, indent=1))
     except BaseException:
-        io.close()
+        cell_io.close()
         raise
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
     owner = ModelOwner(learner, replay, train=settings.train, infer_threads=settings.infer_threads,
@@ -121,14 +121,14 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         from tossingbot.analysis.video import VideoRecorder
         from tossingbot.cell.sim_io import sim_cell_of
 
-        recorder = VideoRecorder(sim_cell_of(io, f"--video {video}"), video)
-    tracker = LandingTracker.from_cell(cell, io.overhead)
+        recorder = VideoRecorder(sim_cell_of(cell_io, f"--video {video}"), video)
+    tracker = LandingTracker.from_cell(cell, cell_io.overhead)
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
     cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
                      explored_miss_label=settings.explored_miss_label, exploration=expl,
                      landing_estimate=settings.landing_estimate,
                      train=settings.train, updates_per_step=settings.updates_per_step)
-    loop = PickAndThrow(io, cell, owner, tracker, cfg, seed=settings.seed + start,
+    loop = PickAndThrow(cell_io, cell, owner, tracker, cfg, seed=settings.seed + start,
                         theta_of_rotation=lambda r: rotation_angle(r, model.config.num_rotations))
     if state:
         loop.box_counts = list(state["box_counts"])
@@ -146,12 +146,13 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         owner.close()
         if recorder is not None:
             recorder.close()
-        io.close()
+        cell_io.close()
     write_plots(out_dir)
     return records
 
 
-def pretrain(method: Method, learner: Learner, io, cell, settings: RunSettings, quiet: bool = False) -> dict | None:
+def pretrain(method: Method, learner: Learner, cell_io: CellIO, cell, settings: RunSettings,
+             quiet: bool = False) -> dict | None:
     """``method.pretrain`` of a fresh model (Regression-PoP's: tossingbot.learning.pretraining) on bin fills of
     the cell's side camera, with ``settings.infer_threads`` torch threads; the bin is refilled between the
     fills, so the run starts on a fresh one. Returns the method's summary (None: it has no pre-training)."""
@@ -161,8 +162,8 @@ def pretrain(method: Method, learner: Learner, io, cell, settings: RunSettings, 
         heightmaps = []
         for k in range(n):
             if k:
-                io.reset_if_empty(force=True)
-            heightmaps.append(capture_heightmap(io, spec))
+                cell_io.reset_if_empty(force=True)
+            heightmaps.append(capture_heightmap(cell_io, spec))
         return heightmaps
 
     def show(k: int, n: int, loss: float) -> None:
