@@ -6,6 +6,10 @@ after the throw)." ``LandingTracker.observe(before, after, during)`` does that f
 simulator truth is used (``tossingbot.bench.landing``, ``tossingbot bench landing``, compares it with the
 simulator's truth).
 
+Why this module is longer than the others (~460 lines): it is one algorithm, its thresholds and the account of
+why each threshold has its value; about a third of it is this documentation. Splitting the steps below into
+modules would separate each rule from the reason it is written so.
+
 Method (frames: robot base frame, metres; camera frame OpenCV):
 
 1. Change. The per-pixel depth difference and colour difference (sum of |dR|, |dG|, |dB|) between the two
