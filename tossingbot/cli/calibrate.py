@@ -21,6 +21,8 @@ import hashlib
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,7 +33,7 @@ from tossingbot.cell.config import DEFAULT_CELL, Cell, ConfigError, load_cell
 from tossingbot.cli.options import write_json
 
 if TYPE_CHECKING:  # the heavy imports (OpenCV, Pinocchio, PyBullet) wait until a calibration runs
-    from calibration.procedure import CalibrationOutcome, CalibrationScene
+    from calibration.procedure import CalibrationOutcome, CalibrationScene, Motion
     from calibration.targets import BoardMount, CharucoBoardSpec
     from drivers.pybullet.spec import PlateSpec
 
@@ -118,6 +120,43 @@ def _ur_devices(cell_path: Path, camera: str, host: str | None, serial: str | No
     return URRobot(URRobotConfig(host=host)), RealSenseCamera(RealSenseConfig(serial=serial))
 
 
+@dataclass
+class CalibrationDevices:
+    """What a calibration drives: the robot, the camera, the camera's true pose (simulator; None on a real
+    cell), how to close them, and how the arm moves between poses."""
+
+    robot: object
+    camera: object
+    truth: np.ndarray | None
+    close: Callable[[], None]
+    motion: Motion
+
+
+def _open_sim(cell, cell_path, camera, seed, noise, spec, mount, host, serial) -> CalibrationDevices:
+    from calibration.procedure import Motion
+
+    sim = _sim_cell(cell, seed, noise, spec, mount)
+    if camera not in sim.cameras:
+        sim.close()
+        raise ConfigError(f"{cell_path}: the simulated cell has no {camera!r} camera (has {sorted(sim.cameras)})")
+    cam = sim.cameras[camera]
+    return CalibrationDevices(sim.robot, cam, cam.extrinsics, sim.close, Motion())
+
+
+def _open_ur(cell, cell_path, camera, seed, noise, spec, mount, host, serial) -> CalibrationDevices:
+    from calibration.procedure import Motion
+
+    robot, cam = _ur_devices(cell_path, camera, host, serial)
+    robot.connect()
+    cam.connect()
+    # a real arm moves at half the simulator's speed and settles longer (cables, mount flex, camera exposure)
+    return CalibrationDevices(robot, cam, None, lambda: (cam.disconnect(), robot.disconnect()),
+                              Motion(speed=0.5, acceleration=0.8, settle=1.0))
+
+
+CALIBRATION_DEVICES: dict[str, Callable[..., CalibrationDevices]] = {"sim": _open_sim, "ur": _open_ur}
+
+
 def _row(label: str, outcome: CalibrationOutcome, methods, fmt) -> str:
     cells = []
     for m in methods:
@@ -167,7 +206,7 @@ def run_calibrate(driver: str = "sim", cell_path: str | Path | None = None, came
                   prior_position=None, prior_look_at=None, quiet: bool = False) -> tuple[dict, CalibrationOutcome]:
     """Calibrate one camera; returns (the JSON report, the outcome). Writes the calibration file to ``out``:
     the ChArUco estimate when it was run and succeeded, else the depth method's."""
-    from calibration.procedure import Motion, PoseSelection, calibrate
+    from calibration.procedure import PoseSelection, calibrate
     from calibration.targets import BoardMount, CharucoBoardSpec
     from planning.kinematics import load_ur5
     from planning.tool import gripper_geometry
@@ -181,22 +220,12 @@ def run_calibrate(driver: str = "sim", cell_path: str | Path | None = None, came
     arm = load_ur5(gripper_geometry(cell.gripper))
     selection = PoseSelection(n_poses=poses, seed=seed, depth_range=DEPTH_RANGES.get(camera, (0.55, 1.2)))
     t0 = time.perf_counter()
-    closer = None
-    if driver == "sim":
-        sim = _sim_cell(cell, seed, noise, spec, mount)
-        closer = sim.close
-        if camera not in sim.cameras:
-            raise ConfigError(f"{cell_path}: the simulated cell has no {camera!r} camera (has {sorted(sim.cameras)})")
-        robot, cam = sim.robot, sim.cameras[camera]
-        truth = cam.extrinsics
-    elif driver == "ur":
-        robot, cam = _ur_devices(cell_path, camera, host, serial)
-        robot.connect()
-        cam.connect()
-        closer = lambda: (cam.disconnect(), robot.disconnect())  # noqa: E731
-        truth = None
-    else:
-        raise ValueError(f"driver must be 'sim' or 'ur', got {driver!r}")
+    try:
+        open_devices = CALIBRATION_DEVICES[driver]
+    except KeyError:
+        raise ValueError(f"driver must be one of {', '.join(CALIBRATION_DEVICES)}, got {driver!r}") from None
+    devices = open_devices(cell, cell_path, camera, seed, noise, spec, mount, host, serial)
+    robot, cam, truth, closer, motion = devices.robot, devices.camera, devices.truth, devices.close, devices.motion
 
     def progress(i, n, view):
         if not quiet:
@@ -204,15 +233,12 @@ def run_calibrate(driver: str = "sim", cell_path: str | Path | None = None, came
             print(f"\r  pose {i + 1}/{n}: {ok}          ", end="", flush=True)
 
     try:
-        # a real arm moves at half the simulator's speed and settles longer (cables, mount flex, camera exposure)
-        motion = Motion() if driver == "sim" else Motion(speed=0.5, acceleration=0.8, settle=1.0)
         outcome = calibrate(robot, cam, arm, spec, mount, calibration_scene(cell), prior, selection, motion,
                             methods, truth, camera, progress=progress)
     finally:
         if not quiet:
             print()
-        if closer:
-            closer()
+        closer()
     wall = time.perf_counter() - t0
     meta = {"command": "calibrate", "driver": driver, "camera": camera, "cell": str(cell_path), "noise": noise,
             "seed": seed, "poses": poses, "board": spec.label(), "wall_time_s": wall,
@@ -260,7 +286,7 @@ def add_calibrate_command(sub) -> None:
         "calibrate", help="camera-to-robot calibration: ChArUco hand-eye and the paper's depth method",
         description="Moves the board on the gripper through automatically chosen poses, solves the camera's pose "
                     "with each method; in the simulator, prints the errors against the true camera pose.")
-    p.add_argument("--driver", choices=("sim", "ur"), default="sim",
+    p.add_argument("--driver", choices=tuple(CALIBRATION_DEVICES), default="sim",
                    help="sim: the simulated cell (errors against its true camera pose); ur: a real UR5 + RealSense")
     p.add_argument("--camera", default="side", help="which camera: side (default) or overhead")
     p.add_argument("--method", choices=("charuco", "depth", "both"), default="both")
