@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from tossingbot.cli import main
 from tossingbot.learning.replay import ReplayBuffer
 
@@ -35,10 +37,11 @@ def test_run_logs_steps_checkpoints_and_plots(tmp_path):
     assert json.loads(summary.read_text())["steps"] == 2
 
 
-def test_resume_after_kill_minus_9_keeps_the_replay(tmp_path):
+@pytest.mark.parametrize("learner", ["process", "thread"])
+def test_resume_after_kill_minus_9_keeps_the_replay(tmp_path, learner):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--steps", "20", "--out", str(out), "--checkpoint-every",
-           "1", *FAST]
+           "1", "--learner", learner, *FAST]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         t_end = time.monotonic() + 240
@@ -50,6 +53,8 @@ def test_resume_after_kill_minus_9_keeps_the_replay(tmp_path):
         proc.wait()
     stored = len(ReplayBuffer(out / "replay"))
     assert stored >= 2
+    # a step without a driver fault stores its sample, acknowledged (so on disk) before its log line is written
+    assert stored >= sum(r["error"] is None for r in log_lines(out))
     assert main(["run", "--resume", str(out), "--steps", "1"]) == 0
     lines = log_lines(out)
     steps = [r["step"] for r in lines]

@@ -17,7 +17,6 @@ from tossingbot.learning.learner import Learner, TrainerConfig
 from tossingbot.learning.model import build_model
 from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import ReplayBuffer
-from tossingbot.learning.rotations import rotation_angle
 from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow
 from tossingbot.perception.landing import LandingTracker
 
@@ -49,7 +48,7 @@ def make_loop(cell, cell_io, method="residual", **cfg):
     owner = SteeredOwner(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
     loop = PickAndThrow(cell_io, cell, owner, LandingTracker.from_cell(cell, cell_io.overhead),
                         LoopConfig(method=method, exploration=NO_EXPLORATION, **cfg), seed=0,
-                        theta_of_rotation=lambda r: rotation_angle(r, 16))
+                        theta_of_rotation=model.config.angle, n_rotations=model.config.num_rotations)
     return loop, owner
 
 

@@ -83,7 +83,7 @@ def test_every_bench_of_the_registry_is_a_subcommand_with_its_shared_options():
     from tossingbot.bench.registry import BENCHES
     from tossingbot.cell.config import DEFAULT_CELL
 
-    assert list(BENCHES) == ["planners", "grasps", "mpph", "inference", "throws", "landing", "control"]
+    assert list(BENCHES) == ["planners", "grasps", "mpph", "inference", "throws", "landing", "control", "loop"]
     for name, bench in BENCHES.items():
         module = importlib.import_module(bench.module)
         for fn in ("add_arguments", "run_from_args", "print_report"):
@@ -166,7 +166,8 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     assert settings_from_args(ap.parse_args(["run"])) == RunSettings()
     assert settings_from_args(ap.parse_args(["eval"])) == RunSettings()
     training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
-    assert training == ["--anneal-steps", "--checkpoint-every", "--updates-per-step", "--pop-updates", "--pop-scenes"]
+    assert training == ["--anneal-steps", "--checkpoint-every", "--updates-per-step", "--publish-every",
+                        "--learner-nice", "--pop-updates", "--pop-scenes"]
     s = settings_from_args(ap.parse_args(["run", "--grasp-label", "gripper", "--anneal-steps", "5", "--noise"]))
     assert (s.grasp_label, s.anneal_steps, s.noise) == ("gripper", 5, True)
     for command in (["eval"], ["bench", "mpph"]):

@@ -92,3 +92,24 @@ def test_missing_key(tmp_path):
     text = DEFAULT_CELL.read_text().replace("\nc_h = 0.04", "\n", 1)
     with pytest.raises(ConfigError, match=r"missing key 'release\.c_h'"):
         load_cell(write(tmp_path, text))
+
+
+def _with_boxes(text: str, targets: list, yaw: list) -> str:
+    import re
+
+    text = re.sub(r"^targets = \[.*?^\]", "targets = " + repr(targets), text, count=1, flags=re.M | re.S)
+    return re.sub(r"^yaw = \[[^\]]*\]", "yaw = " + repr(yaw), text, count=1, flags=re.M)
+
+
+@pytest.mark.parametrize("n", [1, 4, 13])
+def test_any_number_of_boxes_from_one_up_loads(tmp_path, n):
+    targets = [[float(np.cos(a)), float(np.sin(a)), 0.0] for a in np.linspace(-0.3, 2.8, n)]
+    cell = load_cell(write(tmp_path, _with_boxes(DEFAULT_CELL.read_text(), targets, [0.0] * n)))
+    assert cell.boxes.targets.shape == (n, 3) and cell.boxes.yaw.shape == (n,)
+
+
+def test_no_boxes_or_mismatched_yaws_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match=r"'boxes.targets' = \[\] must list at least one box"):
+        load_cell(write(tmp_path, _with_boxes(DEFAULT_CELL.read_text(), [], [])))
+    with pytest.raises(ConfigError, match=r"'boxes.targets' \(1\) and 'boxes.yaw' \(2\)"):
+        load_cell(write(tmp_path, _with_boxes(DEFAULT_CELL.read_text(), [[1.0, 0.0, 0.0]], [0.0, 0.1])))

@@ -34,9 +34,13 @@ TINY = 0.125  # width multiplier for tests that run the network: 8..64 hidden ch
 SMALL_HW = (36, 44)  # a small heightmap (rows, cols) for fast tests; canvas 56 x 56
 
 
+PAPER_ROTATIONS = {"num_rotations": 16, "rotation_span": 2 * math.pi}  # the shipped weights' rotations
+
+
 @pytest.fixture
 def tiny_model() -> TossingNet:
-    return build_model(width=TINY, seed=0)
+    """A tiny model with the paper's 16 rotations over 360 deg (the shipped weights' layout)."""
+    return build_model(width=TINY, seed=0, **PAPER_ROTATIONS)
 
 
 def _heightmap(h: int, w: int, seed: int = 0, batch: int | None = None) -> torch.Tensor:
@@ -172,7 +176,7 @@ def test_feature_and_output_sizes_at_full_width():
     out = m.features(x, torch.empty(1, device="meta"))
     assert tuple(out.grasp_logits.shape) == (1, 2, 140, 180) and tuple(out.throw.shape) == (1, 140, 180)
     g, t = m(torch.empty(4, 140, 180, device="meta"), 2.5)
-    assert tuple(g.shape) == (16, 140, 180) and tuple(t.shape) == (16, 140, 180)
+    assert tuple(g.shape) == (8, 140, 180) and tuple(t.shape) == (8, 140, 180)  # new models: 8 over 180 deg
 
 
 def test_width_multiplier_and_defaults():
@@ -364,3 +368,99 @@ def test_bench_inference_smoke(capsys):
     assert report["torch"] == torch.__version__ and report["paper_s"] == 0.220
     print_report(report)
     assert "batched" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- symmetry, padding, two conditionings
+
+
+def test_new_models_hold_each_grasp_once_and_the_paper_layout_twice():
+    """8 rotations over 180 deg are the 16 over 360 deg modulo 180 deg: the same grasps, each once."""
+    new, paper = ModelConfig(), ModelConfig(**PAPER_ROTATIONS)
+    assert (new.num_rotations, new.rotation_span) == (8, math.pi)
+    half = [new.angle(r) for r in range(8)]
+    full = [paper.angle(r) for r in range(16)]
+    assert half == pytest.approx(full[:8], abs=0) and half == pytest.approx([math.radians(22.5 * r) for r in range(8)])
+    for r in range(16):  # the two halves of the paper's set are the same finger axes
+        assert full[r] - half[r % 8] == pytest.approx(math.pi * (r // 8), abs=1e-12)
+    assert [paper.partner(r) for r in range(16)] == [(r + 8) % 16 for r in range(16)]
+    assert all(new.partner(r) is None for r in range(8))
+    assert rotation_angle(3, 8, math.pi) == pytest.approx(3 * math.pi / 8) and rotation_angle(3) == 3 * math.pi / 8
+    for bad in ({"rotation_span": 0.0}, {"rotation_span": 7.0}, {"num_rotations": 0}, {"pad_values": (0.0, 1.0)}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ModelConfig(**bad)
+
+
+def test_checkpoints_saved_without_the_new_fields_rebuild_as_they_were_trained():
+    from dataclasses import asdict
+
+    from tossingbot.learning.pretrained import model_config_of
+
+    old = {k: v for k, v in asdict(ModelConfig(width=TINY, **PAPER_ROTATIONS)).items()
+           if k not in ("rotation_span", "pad_values")}
+    cfg = model_config_of({"model_config": old})
+    assert (cfg.num_rotations, cfg.rotation_span, cfg.pad_values) == (16, 2 * math.pi, None)
+    cfg = model_config_of({"width": 0.25})  # only a width recorded: the paper's rotations too
+    assert (cfg.num_rotations, cfg.rotation_span, cfg.pad_values) == (16, 2 * math.pi, None)
+    new = asdict(ModelConfig(width=TINY, pad_values=(1.0, 2.0, 3.0, 4.0)))
+    assert model_config_of({"model_config": new}) == ModelConfig(width=TINY, pad_values=(1.0, 2.0, 3.0, 4.0))
+
+
+def test_an_eight_rotation_model_runs_the_angles_of_its_config():
+    model = build_model(width=TINY, seed=0).eval()
+    assert model.angles() == pytest.approx([r * math.pi / 8 for r in range(8)])
+    x = _heightmap(*SMALL_HW, seed=6)
+    with torch.inference_mode():
+        g, t = model(x, 2.0)
+        assert g.shape == t.shape == (8, *SMALL_HW)
+        # rotation r of 8 over 180 deg is rotation r of the paper's 16 over 360 deg: same canvas, same output
+        paper = build_model(width=TINY, seed=0, **PAPER_ROTATIONS).eval()
+        g16, t16 = paper(x, 2.0, rotations=8)
+    torch.testing.assert_close(g, g16, rtol=0, atol=0)
+    torch.testing.assert_close(t, t16, rtol=0, atol=0)
+    with pytest.raises(ValueError):
+        model(x, 1.0, rotations=[8])
+
+
+def test_the_canvas_outside_the_heightmap_reads_the_pad_values():
+    h, w = SMALL_HW
+    x = torch.zeros(1, 4, h, w)
+    grid = RotationGrid.build(h, w, [0.0, math.pi / 8])
+    zero = rotate_to_canvas(x, grid)
+    pad = torch.tensor([-1.0, -2.0, -3.0, -4.0])
+    floor = rotate_to_canvas(x, grid, pad)
+    outside = grid.to_canvas == h * w  # (R, N*N): canvas pixels off the heightmap
+    assert outside.any() and (zero == 0).all()
+    flat = floor.reshape(1, 2, 4, -1)
+    for c in range(4):
+        assert (flat[0, :, c][outside] == pad[c]).all() and (flat[0, :, c][~outside] == 0).all()
+    # a model pads with its config's values (normalised empty floor); None keeps the zero padding
+    stats = type("Stats", (), {"color_mean": (0.5, 0.4, 0.3), "color_std": (0.25, 0.2, 0.1), "height_mean": 0.02,
+                               "height_std": 0.01})()
+    from tossingbot.learning.model import floor_pad_values
+
+    values = floor_pad_values(stats)
+    assert values == pytest.approx((-2.0, -2.0, -3.0, -2.0))
+    padded = build_model(width=TINY, seed=0, pad_values=values).eval()
+    plain = build_model(width=TINY, seed=0).eval()
+    assert "pad" not in padded.state_dict()  # from the config: old state dicts load into either
+    plain.load_state_dict(padded.state_dict(), strict=True)
+    xs = _heightmap(*SMALL_HW, seed=7)
+    with torch.inference_mode():
+        assert not torch.allclose(padded(xs, 2.0)[0], plain(xs, 2.0)[0])
+
+
+def test_each_head_takes_its_own_condition_in_one_pass():
+    """throw_condition conditions the throwing head only: the grasp maps are those at ``condition``, the throw maps
+    those at ``throw_condition``, from one perception pass."""
+    model = build_model(width=TINY, seed=0, throw_output_init="xavier")
+    _settle_batch_norm(model)
+    x = _heightmap(*SMALL_HW, seed=8)
+    with torch.inference_mode():
+        both = model.forward_maps(x, 1.5, [2], throw_condition=3.0)
+        at_g = model.forward_maps(x, 1.5, [2])
+        at_t = model.forward_maps(x, 3.0, [2])
+        one = model.forward_rotation(x, 1.5, 2, throw_condition=3.0)
+    torch.testing.assert_close(both.grasp_logits, at_g.grasp_logits, rtol=0, atol=1e-6)
+    torch.testing.assert_close(both.throw, at_t.throw, rtol=0, atol=1e-6)
+    assert (both.throw - at_g.throw).abs().max() > 1e-4
+    torch.testing.assert_close(one.throw, both.throw[0], rtol=0, atol=1e-6)

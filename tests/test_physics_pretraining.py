@@ -37,7 +37,8 @@ def test_pretraining_makes_the_throw_output_follow_d(cell):
     torch.manual_seed(0)
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    learner = Learner(build_model("cpu", width=0.125, seed=0), prepare, TrainerConfig(precision="fp32"))
+    model = build_model("cpu", width=0.125, seed=0, num_rotations=16, rotation_span=2 * np.pi)  # its draws as tuned
+    learner = Learner(model, prepare, TrainerConfig(precision="fp32"))
     rho = np.hypot(cell.boxes.targets[:, 0], cell.boxes.targets[:, 1])
     d_test, v_test = physics_labels(cell, np.linspace(rho.min(), rho.max(), 5))  # the boxes' distances
     test_scene = scenes(1, np.random.default_rng(99))[0]  # not one of the training heightmaps

@@ -56,6 +56,11 @@ def test_greedy_grasp_skips_infeasible_grasps_and_ignores_an_empty_mask():
     ("throw", "gripper", False, False, True, 0),
     ("throw", "gripper", True, False, False, 0),  # the variant changes explored throws only
     ("throw", "gripper", True, True, True, 1),
+    ("throw", "none", True, False, True, None),  # the variant: a random speed's miss carries no grasp loss
+    ("throw", "none", True, False, False, 0),  # ... the network's own misses still do
+    ("throw", "none", True, True, True, 1),
+    ("throw", "none", False, False, False, 0),
+    ("gripper", "none", True, False, True, 1),  # option 1 is the fingertip check whatever the throw
     ("gripper", "throw", True, False, False, 1),  # option 1: holding is success
     ("gripper", "throw", False, False, False, 0),
 ])
@@ -66,8 +71,8 @@ def test_grasp_labels(mode, miss_mode, holding, hit, explored, y):
 def test_grasp_label_modes_are_checked():
     with pytest.raises(ValueError, match="'width'"):
         label_grasp("width", True, True)
-    with pytest.raises(ValueError, match=r"explored-miss grasp label .* got 'none'"):
-        label_grasp("throw", True, True, explored_miss_mode="none")
+    with pytest.raises(ValueError, match=r"explored-miss grasp label .* got 'never'"):
+        label_grasp("throw", True, True, explored_miss_mode="never")
 
 
 def test_the_trainer_the_loop_and_the_run_settings_check_the_grasp_label_by_one_rule():
@@ -108,8 +113,9 @@ def test_the_throw_loss_setting_reaches_the_run_settings_and_is_checked():
     from tossingbot.cli.run_commands import settings_from_args
     from tossingbot.loop.settings import RunSettings
 
-    assert settings_from_args(build_parser().parse_args(["run", "--throw-loss", "all"])).throw_loss == "all"
-    assert settings_from_args(build_parser().parse_args(["run"])).throw_loss == "grasp-label"  # the paper's equation
+    args = build_parser().parse_args(["run", "--throw-loss", "grasp-label"])
+    assert settings_from_args(args).throw_loss == "grasp-label"
+    assert settings_from_args(build_parser().parse_args(["run"])).throw_loss == "all"  # every labelled throw
     with pytest.raises(ValueError, match=r"throw_loss .* got 'misses'"):
         RunSettings(throw_loss="misses")
 
@@ -153,8 +159,8 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     assert load_settings(tmp_path).throw_loss == "all" and load_settings(tmp_path).method == "regression-pop"
     assert load_settings(tmp_path).huber_delta == 1.0  # the delta every run before the setting trained with
     assert load_settings(tmp_path).landing_estimate == "rest"  # and the landing point
-    (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings())))
-    assert load_settings(tmp_path).throw_loss == "grasp-label"
+    (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings(throw_loss="grasp-label"))))
+    assert load_settings(tmp_path).throw_loss == "grasp-label"  # a recorded setting resumes as recorded
 
 
 def test_run_json_records_its_format_version_and_refuses_a_newer_one(tmp_path):

@@ -84,16 +84,20 @@ def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
 
 def test_the_shipped_weights_load_and_match_the_code():
     """tossingbot/learning/checkpoints/residual-seen.pt: what `run` and `eval` start from by default."""
+    import math
     from dataclasses import asdict
 
-    from tossingbot.learning.model import ModelConfig, TossingNet
+    from tossingbot.learning.model import MODEL_CONFIG_ADDED, ModelConfig, TossingNet
 
     path = pretrained.default_weights("residual")
     assert path is not None, f"no shipped weights in {pretrained.CHECKPOINT_DIR}"
     state = load_checkpoint(path)
     assert "optimizer" not in state and state["settings"]["method"] == "residual"
-    assert set(state["model_config"]) == set(asdict(ModelConfig()))  # every field of the code's config, no other
-    model = TossingNet(pretrained.model_config_of(state, str(path)))
+    # every field of the code's config but those added since it was saved, which it was trained without
+    assert set(state["model_config"]) | set(MODEL_CONFIG_ADDED) == set(asdict(ModelConfig()))
+    cfg = pretrained.model_config_of(state, str(path))
+    assert (cfg.num_rotations, cfg.rotation_span, cfg.pad_values) == (16, 2 * math.pi, None)  # as it was trained
+    model = TossingNet(cfg)
     model.load_state_dict(state["model"], strict=True)
     assert path.stat().st_size < 5_000_000  # small enough to commit
 
@@ -103,7 +107,8 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     pretrained.export_weights(run_dir / "checkpoint.pt", slim)
     ev, mp = tmp_path / "eval.json", tmp_path / "mpph.json"
     assert main(["eval", "--checkpoint", str(slim), "--steps", "2", "--json", str(ev)]) == 0
-    assert "eval (residual, objects seen, 2 test steps" in capsys.readouterr().out  # the settings' defaults
+    out = capsys.readouterr().out
+    assert "eval (residual, objects seen, cell " in out and ", 2 test steps" in out  # the settings' defaults
     s = json.loads(ev.read_text())
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
     assert main(["bench", "mpph", "--checkpoint", str(slim), "--steps", "2", "--json", str(mp)]) == 0

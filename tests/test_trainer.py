@@ -26,7 +26,7 @@ def test_owner_infers_with_its_inference_threads_and_trains_with_its_training_th
                        train_threads=1)
     try:
         g, t = owner.infer(color, height, 1.5)
-        assert g.shape == t.shape == (16, 36, 44) and np.all((g >= 0) & (g <= 1))
+        assert g.shape == t.shape == (8, 36, 44) and np.all((g >= 0) & (g <= 1))  # a new model: 8 rotations
         assert owner.stats()["torch_threads"] == 1  # the owner thread is back to its training setting
         owner.store(Sample(color, height, 3, 10, 20, 1.5, 1, 0.1))
         owner.train_now(2)  # with the background training: two updates in all, then it stops
@@ -80,3 +80,92 @@ def test_the_huber_delta_bounds_the_pull_of_a_far_off_throw_label():
     for bad in (0.0, -1.0, float("nan"), True):
         with pytest.raises(ValueError, match="huber_delta must be a finite speed > 0 m/s"):
             TrainerConfig(huber_delta=bad)
+
+
+def _scene(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 255, (36, 44, 3), dtype=np.uint8), rng.random((36, 44)).astype(np.float32) * 0.05
+
+
+def _pixel_losses(model, x, rotation, row, col, condition, y, label, delta=1.0):
+    """L_g and L_t at one pixel of one rotation, straight from the model (the reference for Learner.losses)."""
+    import torch.nn.functional as F
+
+    m = model.forward_rotation(x, condition, rotation)
+    lg = F.cross_entropy(m.grasp_logits[:, row, col][None], torch.tensor([y]))
+    return float(lg), float(F.huber_loss(m.throw[row, col], torch.tensor(label), delta=delta))
+
+
+def test_the_grasp_loss_is_conditioned_on_the_target_and_the_throw_loss_on_the_landing():
+    color, height = _scene(3)
+    model = build_model("cpu", width=0.0625, seed=0, throw_output_init="xavier").eval()
+    learner = Learner(model, prepare, TrainerConfig(precision="fp32"))
+    s = Sample(color, height, 3, 10, 20, 1.5, 0, 0.6, throw_condition=2.4)
+    x = learner._input(color, height)
+    with torch.no_grad():
+        _, lg, lt = learner.losses(s)
+        lg_target, _ = _pixel_losses(model, x, 3, 10, 20, 1.5, 0, 0.6)
+        _, lt_landing = _pixel_losses(model, x, 3, 10, 20, 2.4, 0, 0.6)
+        _, lt_target = _pixel_losses(model, x, 3, 10, 20, 1.5, 0, 0.6)
+    assert lg == pytest.approx(lg_target, rel=1e-5) and lt == pytest.approx(lt_landing, rel=1e-5)
+    assert abs(lt_landing - lt_target) > 1e-4  # the two conditionings differ: the test can tell them apart
+    # a sample stored before throw_condition existed trains both heads at its one condition
+    with torch.no_grad():
+        _, lg_old, lt_old = learner.losses(Sample(color, height, 3, 10, 20, 2.4, 0, 0.6))
+    assert lt_old == pytest.approx(lt_landing, rel=1e-5) and lg_old != pytest.approx(lg_target, rel=1e-3)
+
+
+def test_a_sample_without_a_grasp_label_trains_the_throw_only():
+    """The explored-miss mode "none": a held object whose random-speed throw missed carries no L_g."""
+    color, height = _scene(4)
+    learner = Learner(build_model("cpu", width=0.0625, seed=0), prepare, TrainerConfig(precision="fp32"))
+    total, lg, lt = learner.losses(Sample(color, height, 2, 8, 9, 1.5, None, 0.6, throw_condition=2.0))
+    assert lg == 0.0 and lt > 0 and float(total.detach()) == pytest.approx(lt)
+    out = learner.train_step(Sample(color, height, 2, 8, 9, 1.5, None, 0.6, throw_condition=2.0))
+    assert out["loss_grasp"] == 0.0 and learner.steps == 1
+    with pytest.raises(ValueError, match="carries no loss"):
+        learner.losses(Sample(color, height, 2, 8, 9, 1.5, None, None))
+    grasp_label_only = Learner(learner.model, prepare, TrainerConfig(precision="fp32", throw_loss="grasp-label"))
+    with pytest.raises(ValueError, match="carries no loss"):
+        grasp_label_only.losses(Sample(color, height, 2, 8, 9, 1.5, None, 0.6))
+
+
+def test_paired_rotations_train_both_halves_of_a_grasp_and_infer_their_mean():
+    color, height = _scene(5)
+    model = build_model("cpu", width=0.0625, seed=0, throw_output_init="xavier", num_rotations=16,
+                        rotation_span=2 * np.pi).eval()
+    paired = Learner(model, prepare, TrainerConfig(precision="fp32", pair_rotations=True))
+    single = Learner(model, prepare, TrainerConfig(precision="fp32"))
+    s = Sample(color, height, 3, 10, 20, 1.5, 1, 0.6)
+    x = paired._input(color, height)
+    with torch.no_grad():
+        _, lg, lt = paired.losses(s)
+        ref = [_pixel_losses(model, x, r, 10, 20, 1.5, 1, 0.6) for r in (3, 11)]
+        assert single.losses(s)[1] == pytest.approx(ref[0][0], rel=1e-5)
+    assert lg == pytest.approx(ref[0][0] + ref[1][0], rel=1e-5) and lt == pytest.approx(ref[0][1] + ref[1][1], rel=1e-5)
+    assert paired.rotations_of(3) == [3, 11] and paired.rotations_of(12) == [12, 4] and single.rotations_of(3) == [3]
+    g, t = paired.infer(color, height, 1.5)
+    g1, t1 = single.infer(color, height, 1.5)
+    np.testing.assert_allclose(g[:8], g[8:], rtol=0, atol=0)
+    np.testing.assert_allclose(g[3], (g1[3] + g1[11]) / 2, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(t[3], (t1[3] + t1[11]) / 2, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match=r"pair_rotations needs .* got 8 rotations"):
+        Learner(build_model("cpu", width=0.0625, seed=0), prepare, TrainerConfig(pair_rotations=True))
+
+
+def test_train_mode_batch_norm_at_inference_uses_the_batch_and_leaves_the_running_statistics():
+    color, height = _scene(6)
+    model = build_model("cpu", width=0.0625, seed=0)
+    learner = Learner(model, prepare, TrainerConfig(precision="fp32"))
+    learner.train_step(Sample(color, height, 2, 8, 9, 1.5, 1, 0.3))  # running statistics off their initial values
+    buffers = {k: v.clone() for k, v in model.state_dict().items() if "running" in k or "num_batches" in k}
+    g_eval, _ = learner.infer(color, height, 1.5)
+    batch_stats = Learner(model, prepare, TrainerConfig(precision="fp32", bn_inference="train"))
+    g_train, _ = batch_stats.infer(color, height, 1.5)
+    assert np.abs(g_eval - g_train).max() > 1e-4
+    for k, v in model.state_dict().items():
+        if k in buffers:
+            assert torch.equal(v, buffers[k]), k
+    assert not model.training
+    with pytest.raises(ValueError, match="bn_inference"):
+        TrainerConfig(bn_inference="batch")

@@ -14,12 +14,14 @@ would have given at the snapshot's time (``tests/drivers/test_sim_speed.py`` che
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
 
+from drivers import profile
 from drivers.interface import CameraIntrinsics, RGBDFrame
 from drivers.pybullet.spec import CameraSpec
 
@@ -169,9 +171,16 @@ class SimCamera:
 
     def read(self) -> RGBDFrame:
         s = self.spec
+        prof = profile.ACTIVE
+        if prof is not None:
+            c0, w0 = time.thread_time(), time.perf_counter()
         _, _, rgba, zbuf, _ = p.getCameraImage(s.width, s.height, self._view, self._proj,
                                                renderer=p.ER_TINY_RENDERER, physicsClientId=self._c)
-        return self._frame(rgba, zbuf, float(self._clock()))
+        frame = self._frame(rgba, zbuf, float(self._clock()))
+        if prof is not None:
+            c1 = time.thread_time()
+            prof.add("render", time.perf_counter() - w0, c1 - c0)
+        return frame
 
     def snapshot(self) -> LazyFrame:
         """A frame of the scene as it is now, rendered on first access of its ``color`` or ``depth``.
@@ -185,7 +194,12 @@ class SimCamera:
         t = float(self._clock())
         if self._mirror is None or self._capture is None:
             return LazyFrame(self, None, t, self.read())
-        return LazyFrame(self, self._capture(), t)
+        prof = profile.ACTIVE
+        w0 = time.perf_counter() if prof is not None else 0.0
+        frame = LazyFrame(self, self._capture(), t)
+        if prof is not None:
+            prof.add("snapshot", time.perf_counter() - w0)
+        return frame
 
     def _render_state(self, state: SceneState) -> tuple:
         s = self.spec
@@ -225,9 +239,15 @@ class LazyFrame:
 
     def frame(self) -> RGBDFrame:
         if self._frame is None:
+            prof = profile.ACTIVE
+            if prof is not None:
+                c0, w0 = time.thread_time(), time.perf_counter()
             rgba, zbuf = self._camera._render_state(self._state)
             self._frame = self._camera._frame(rgba, zbuf, self.timestamp)
             self._state = None
+            if prof is not None:
+                c1 = time.thread_time()
+                prof.add("render", time.perf_counter() - w0, c1 - c0)
         return self._frame
 
     @property

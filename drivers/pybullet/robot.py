@@ -16,11 +16,13 @@ Faults, like the real controller:
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
 import pybullet as p
 
+from drivers import profile
 from drivers.interface import (
     PROTECTIVE_STOP_UNLOCK_DELAY,
     ROBOT_MODE_RUNNING,
@@ -124,6 +126,10 @@ class SimRobot:
         for fn in self._pre_period:
             fn(self.time)
         n = self._spec.substeps
+        prof = profile.ACTIVE
+        if prof is not None:  # CPU clock, then wall clock (drivers.profile)
+            c0 = time.thread_time()
+            w0 = time.perf_counter()
         for i in range(1, n + 1):
             self._apply_targets(prev_q + (q - prev_q) * (i / n), qd)
             for fn in self._pre_substep:
@@ -131,7 +137,16 @@ class SimRobot:
             p.stepSimulation(physicsClientId=self._c)
         self._target_q, self._target_qd = q, qd
         self.time += self.dt
-        self._check_collisions()
+        if prof is not None:
+            c1 = time.thread_time()
+            w1 = time.perf_counter()
+            self._check_collisions()
+            c2 = time.thread_time()
+            w2 = time.perf_counter()
+            prof.add("physics", w1 - w0, c1 - c0, n)
+            prof.add("contacts", w2 - w1, c2 - c1)
+        else:
+            self._check_collisions()
         for fn in self._post_period:
             fn(self.time)
 

@@ -11,6 +11,7 @@ import pybullet as p
 from drivers.pybullet.spec import BoxSpec, SimCellSpec
 
 TABLE_SIZE = (3.0, 3.0, 0.05)  # m
+TABLE_CENTER_XY = (0.3, 0.0)  # m, the table top's middle in the base frame (its top is at spec.table_height)
 RISER_RADIUS = 0.085  # m
 BIN_WALL_THICKNESS = 0.01  # m
 
@@ -38,7 +39,7 @@ def _walls(client: int, cx: float, cy: float, yaw: float, inner_l: float, inner_
 def build_scene(client: int, spec: SimCellSpec) -> dict[str, list[int]]:
     """Create the static bodies; returns their ids by kind (table, riser, bin, boxes)."""
     z = spec.table_height
-    table = _static_box(client, [s / 2 for s in TABLE_SIZE], [0.3, 0.0, z - TABLE_SIZE[2] / 2],
+    table = _static_box(client, [s / 2 for s in TABLE_SIZE], [*TABLE_CENTER_XY, z - TABLE_SIZE[2] / 2],
                         rgba=(0.55, 0.45, 0.35, 1.0))
     riser_col = p.createCollisionShape(p.GEOM_CYLINDER, radius=RISER_RADIUS, height=-z, physicsClientId=client)
     riser_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=RISER_RADIUS, length=-z, rgbaColor=(0.3, 0.3, 0.3, 1),

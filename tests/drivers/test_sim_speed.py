@@ -3,6 +3,7 @@ one-query protective-stop check is the per-body check; lazy frames render bit-id
 keys of a cell file reach the simulator."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pybullet as p
@@ -28,7 +29,8 @@ def _asleep(sim: SimCell, body: int) -> bool:
 # ---------------------------------------------------------------- object sleeping
 def test_sleeping_is_off_by_default_and_resting_objects_stay_awake():
     assert SimCellSpec().object_sleeping is False and SimCellSpec().substeps == 2
-    sim = _cell()
+    assert sim_spec(load_cell()).object_sleeping is True  # configs/sim.toml's [sim] turns it on
+    sim = _cell(object_sleeping=False)
     try:
         cube = sim.place_object("cube", (0.0, -0.5), settle=3.0)
         assert not _asleep(sim, cube)
@@ -267,13 +269,17 @@ def test_noise_is_drawn_when_a_snapshot_is_rendered():
 def test_the_cell_files_sim_section_reaches_the_simulator(tmp_path):
     from tossingbot.cell.config import DEFAULT_CELL
 
-    text = DEFAULT_CELL.read_text()
+    text = re.sub(r"^\[sim\]\n(?:(?!\[).*\n)*", "", DEFAULT_CELL.read_text(), flags=re.MULTILINE)  # its own [sim]
+    assert "[sim]" not in text
     good = tmp_path / "fast.toml"
     good.write_text(text + "\n[sim]\nsubsteps = 1\nobject_sleeping = true\nsleep_threshold = 0.002\n")
     spec = sim_spec(load_cell(good))
     assert (spec.substeps, spec.object_sleeping, spec.sleep_threshold) == (1, True, 0.002)
-    default = sim_spec(load_cell())
-    assert (default.substeps, default.object_sleeping) == (2, False)
+    default = sim_spec(load_cell(DEFAULT_CELL))
+    assert (default.substeps, default.object_sleeping) == (2, True)
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text)
+    assert (sim_spec(load_cell(plain)).substeps, sim_spec(load_cell(plain)).object_sleeping) == (2, False)
     for body, match in (("substeps = 0", "sim.substeps"), ("object_sleeping = 1", "sim.object_sleeping"),
                         ("sleep_threshold = -1.0", "sim.sleep_threshold"), ("sleeping = true", "unknown key")):
         bad = tmp_path / "bad.toml"

@@ -1,19 +1,95 @@
-"""The paper's test-mode table from a run's step records: grasp and throw success, overall and per object."""
+"""The paper's test-mode table from a run's step records: grasp and throw success, overall and per object, with
+the throw judged two ways in the simulator: by the landing tracker (what the loop learns from, and all a real cell
+has) and by the simulator's truth, and how often the two agree."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+AGREEMENT_WARNING = 0.97  # a run whose tracker agrees with the truth in fewer throws than this is flagged
+
+
+def standard_error(p: float | None, n: int) -> float | None:
+    """sqrt(p (1 - p) / n): the binomial standard error of a rate ``p`` measured over ``n`` trials."""
+    return None if p is None or n == 0 else math.sqrt(p * (1.0 - p) / n)
+
+
+def _truth_box(r: dict) -> int | None:
+    return (r.get("truth") or {}).get("box")
+
+
+def _judged(r: dict) -> bool:
+    """A throw both judges saw: the tracker observed its landing and the simulator logged its truth."""
+    return r.get("landing") is not None and r.get("truth") is not None
+
+
+def _truth_success(r: dict) -> bool:
+    return _judged(r) and _truth_box(r) is not None and _truth_box(r) == r["target_box"]
 
 
 def summarize(records: list[dict]) -> dict:
-    """Grasp and throw success overall and per object (simulator truth names the grasped object)."""
-    out = {"steps": len(records), "grasp_success": float(np.mean([r["grasp_success"] for r in records])),
+    """Grasp and throw success overall and per object (simulator truth names the grasped object).
+
+    Keys: ``steps``, ``grasp_success``, ``throw_success`` (the tracker's judgement, of steps; the loop's
+    ``throw_success``), ``throw_success_given_grasp``, ``per_object``; and in the simulator (records with
+    ``truth``): ``throw_success_truth`` (truth box == target box, of steps) and ``throw_success_truth_given_grasp``,
+    ``throw_success_tracker`` (= ``throw_success``), ``judged_throws`` (throws with a landing and a truth),
+    ``tracker_agreement`` (fraction of those whose tracked box, None = no box, is the truth's),
+    ``success_agreement`` (fraction whose hit/miss judgements agree), ``tracker_disagreements`` (their steps),
+    ``tracker_warning`` (True when ``tracker_agreement`` < ``AGREEMENT_WARNING``), and ``*_se`` standard errors
+    (``standard_error``) beside the rates. Without truth (a real cell) those are None.
+    """
+    n = len(records)
+    grasped = [r for r in records if r["grasp_success"]]
+    out = {"steps": n, "grasp_success": float(np.mean([r["grasp_success"] for r in records])),
            "throw_success": float(np.mean([r["throw_success"] for r in records])),
-           "throw_success_given_grasp": float(np.mean([r["throw_success"] for r in records if r["grasp_success"]]))
-           if any(r["grasp_success"] for r in records) else None, "per_object": {}}
-    names = {(r.get("truth") or {}).get("object") for r in records if r["grasp_success"]} - {None}
-    for n in sorted(names):
-        rs = [r for r in records if r["grasp_success"] and (r.get("truth") or {}).get("object") == n]
-        out["per_object"][n] = {"throws": len(rs), "throw_success": float(np.mean([r["throw_success"] for r in rs]))}
+           "throw_success_given_grasp": float(np.mean([r["throw_success"] for r in grasped])) if grasped else None,
+           "per_object": {}}
+    judged = [r for r in records if _judged(r)]
+    has_truth = bool(judged)
+    out["throw_success_tracker"] = out["throw_success"]
+    out["throw_success_truth"] = float(np.mean([_truth_success(r) for r in records])) if has_truth else None
+    out["throw_success_truth_given_grasp"] = (float(np.mean([_truth_success(r) for r in grasped]))
+                                              if has_truth and grasped else None)
+    out["judged_throws"] = len(judged)
+    agree = [r["landing"]["box"] == _truth_box(r) for r in judged]
+    out["tracker_agreement"] = float(np.mean(agree)) if judged else None
+    out["success_agreement"] = (float(np.mean([(r["landing"]["box"] == r["target_box"]) == _truth_success(r)
+                                               for r in judged])) if judged else None)
+    out["tracker_disagreements"] = [{"step": r["step"], "target_box": r["target_box"],
+                                     "tracked_box": r["landing"]["box"], "truth_box": _truth_box(r)}
+                                    for r, a in zip(judged, agree, strict=True) if not a]
+    out["tracker_warning"] = bool(judged) and out["tracker_agreement"] < AGREEMENT_WARNING
+    for key, m in (("grasp_success", n), ("throw_success", n), ("throw_success_truth", n),
+                   ("throw_success_given_grasp", len(grasped)), ("throw_success_truth_given_grasp", len(grasped)),
+                   ("tracker_agreement", len(judged)), ("success_agreement", len(judged))):
+        out[key + "_se"] = standard_error(out[key], m)
+    names = {(r.get("truth") or {}).get("object") for r in grasped} - {None}
+    for name in sorted(names):
+        rs = [r for r in grasped if (r.get("truth") or {}).get("object") == name]
+        out["per_object"][name] = {"throws": len(rs), "throw_success": float(np.mean([r["throw_success"] for r in rs])),
+                                   "throw_success_truth": float(np.mean([_truth_success(r) for r in rs]))}
     return out
 
+
+def success_lines(s: dict) -> list[str]:
+    """The summary's throw figures for people: tracker and truth side by side, their agreement, and a WARNING
+    line when the tracker disagrees with the truth in more than ``1 - AGREEMENT_WARNING`` of the throws."""
+
+    def rate(key: str) -> str:
+        v, se = s.get(key), s.get(key + "_se")
+        return "-" if v is None else f"{100 * v:.1f} % (+- {100 * se:.1f})" if se is not None else f"{100 * v:.1f} %"
+
+    lines = [f"throw success (of steps): tracker {rate('throw_success')}, simulator truth "
+             f"{rate('throw_success_truth')}"]
+    if s.get("tracker_agreement") is not None:
+        lines.append(f"tracker vs truth: same box in {rate('tracker_agreement')} of {s['judged_throws']} throws, "
+                     f"same hit/miss in {rate('success_agreement')}")
+    if s.get("tracker_warning"):
+        lines.append(f"WARNING: the landing tracker disagrees with the simulator's truth in "
+                     f"{100 * (1 - s['tracker_agreement']):.1f} % of throws (more than "
+                     f"{100 * (1 - AGREEMENT_WARNING):.0f} %): the tracker-judged figures and the throw labels are "
+                     f"unreliable in this cell (`tossingbot check-cell`, `tossingbot bench landing --cell`)")
+    return lines

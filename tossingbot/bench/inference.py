@@ -13,7 +13,8 @@ selection depends on the batch; one rotation otherwise); a measurement stops ear
 CPU thread counts and in bfloat16 autocast (channels-last; AMX where the CPU has it). Reported:
 median and p90 (s), the repeats actually run, parameter counts, FLOPs of one 16-rotation pass
 (counted on the meta device), torch version and threads, CPU model and the load average before and
-after (the machine may be shared: compare figures only from the same run). The paper reports 220 ms
+after (the machine may be shared: compare figures only from the same run). ``--rotations 8`` times the pass
+of a new model (8 rotations over 180 deg, ``tossingbot.learning.model``, "Symmetry"). The paper reports 220 ms
 for inference (Sec. VII, "Pick-and-Place Efficiency"; trained and run on an NVIDIA Titan X, Sec. VI).
 """
 
@@ -47,7 +48,7 @@ def _cpu_model() -> str:
 
 def forward_flops(width: float, height: int = 140, width_px: int = 180, rotations: int = 16) -> int:
     """FLOPs (multiply and add counted separately) of one forward pass over ``rotations``, on the meta device."""
-    model = build_model(device="meta", width=width).eval()
+    model = build_model(device="meta", width=width, num_rotations=rotations).eval()  # the angles cost nothing
     x = torch.empty(model.config.in_channels, height, width_px, device="meta")
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         model(x, 3.0, rotations)
@@ -133,7 +134,7 @@ def bench_inference(widths: Sequence[float] = (CPU_DEFAULT_WIDTH, PAPER_WIDTH),
             for w in widths:
                 gflop = forward_flops(w, rotations=rotations) / 1e9
                 for precision in precisions:
-                    model = build_model(device=device, width=w, seed=seed).eval()
+                    model = build_model(device=device, width=w, seed=seed, num_rotations=rotations).eval()
                     if precision == "bf16":
                         model = model.to(memory_format=torch.channels_last)
                     for nt in thread_counts if device.type == "cpu" else (initial_threads,):
@@ -202,11 +203,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", help="comma-separated torch thread counts to compare, e.g. 1,2")
     p.add_argument("--bf16", action="store_true", help="also measure bf16 autocast (channels-last)")
+    p.add_argument("--rotations", type=int, default=16,
+                   help="rotations per pass (default 16, the paper's and the shipped weights'; new models run 8)")
 
 
 def run_from_args(args: argparse.Namespace) -> dict:
     widths = tuple(args.widths) if args.widths else (CPU_DEFAULT_WIDTH, PAPER_WIDTH)
     threads = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
     return bench_inference(widths=widths, devices=tuple(args.devices) if args.devices else None,
-                           repeats=args.repeats, threads=threads,
+                           repeats=args.repeats, threads=threads, rotations=args.rotations,
                            precisions=("fp32", "bf16") if args.bf16 else ("fp32",))

@@ -1,5 +1,7 @@
 """``tossingbot bench landing``: the overhead camera's landing tracking (``tossingbot.perception.landing``)
-against the simulator's truth, over real scripted throws in the simulator (some aimed to miss)."""
+against the simulator's truth, over real scripted throws in the simulator (some aimed to miss), in the cell of
+``--cell`` or, with ``--cells K``, in K generated cells (``tossingbot.cell.generate``), each scored on its own.
+Every cell is checked (``tossingbot.cell.validation.check_cell``) before its simulator is built."""
 
 from __future__ import annotations
 
@@ -66,7 +68,7 @@ def scripted_throw(sim, cell, arm, name: str, aim, rng, capture_during: bool = T
                 state["cross"] = prev + a * (pos - prev)
             if capture_during and state["next"] < len(times) \
                     and sim.robot.time - state["t_rel"] >= times[state["next"]] - 1e-9:
-                during.append(cam.read())
+                during.append(cam.snapshot())  # rendered only if the tracker looks at it (the same image)
                 state["next"] += 1
         state["prev"] = pos
 
@@ -219,7 +221,7 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
     }
 
 
-def print_report(rep: dict) -> None:
+def print_cell_report(rep: dict) -> None:
     """Human-readable summary of a ``landing_accuracy`` report."""
     def cm(s: dict | None) -> str:
         return "-" if s is None else f"median {s['median_m'] * 100:.1f} cm, p90 {s['p90_m'] * 100:.1f} cm (n {s['n']})"
@@ -241,6 +243,60 @@ def print_report(rep: dict) -> None:
                   f"{r['tracked_box']} ({r['source']}), rest {np.round(r['rest_point'], 3).tolist()}")
 
 
+def cells_accuracy(n_cells: int, n_throws: int, seed: int = 0, n_boxes: int | None = None, cell_dir=None,
+                   progress=None, **options) -> dict:
+    """``landing_accuracy`` in ``n_cells`` generated cells: cell i is ``make_cell(seed + i, n_boxes)`` (written to
+    ``cell_dir``, default a temporary directory) and gets ``n_throws`` throws drawn from seed ``seed + i``.
+    ``options`` go to ``landing_accuracy``. Returns ``cells`` (each cell's report, with its ``cell_seed``,
+    ``cell_file``, ``n_boxes`` and ``camera``), the pooled counts and the worst cell's accuracy."""
+    import tempfile
+    from pathlib import Path
+
+    from tossingbot.cell.generate import make_cell
+
+    if n_cells < 1:
+        raise ValueError(f"--cells must be >= 1, got {n_cells}")
+    cell_dir = Path(cell_dir) if cell_dir else Path(tempfile.mkdtemp(prefix="tossingbot-cells-"))
+    reports = []
+    for i in range(n_cells):
+        cell_seed = seed + i
+        path = cell_dir / f"cell-s{cell_seed}.toml"
+        cell, _, _ = make_cell(cell_seed, n_boxes, path)
+        cam = cell.cameras["overhead"]
+
+        def step(k: int, n: int, row: dict, i=i) -> None:
+            if progress is not None:
+                progress(i * n_throws + k, n_cells * n_throws, row)
+
+        rep = landing_accuracy(cell, n_throws, seed=cell_seed, progress=step, **options)
+        rep.update(cell_seed=cell_seed, cell_file=str(path), n_boxes=len(cell.boxes.targets),
+                   camera={"position": cam.position.tolist(), "look_at": cam.look_at.tolist(), "up": cam.up.tolist()},
+                   box_distances_m=np.hypot(cell.boxes.targets[:, 0], cell.boxes.targets[:, 1]).tolist())
+        reports.append(rep)
+    total = sum(r["n_throws"] for r in reports)
+    correct = sum(r["correct"] for r in reports)
+    return {"bench": "landing", "cells": reports, "n_cells": n_cells, "seed": seed, "n_boxes": n_boxes,
+            "noise": options.get("noise", False), "n_throws": total, "correct": correct,
+            "box_accuracy": correct / total, "min_cell_box_accuracy": min(r["box_accuracy"] for r in reports),
+            "wall_s": sum(r["wall_s"] for r in reports)}
+
+
+def print_report(rep: dict) -> None:
+    """Human-readable summary of a ``landing_accuracy`` report, or of ``cells_accuracy``'s: one block per cell."""
+    if "cells" not in rep:
+        print_cell_report(rep)
+        return
+    print(f"landing tracking vs simulator truth in {rep['n_cells']} generated cells (seeds {rep['seed']}.."
+          f"{rep['seed'] + rep['n_cells'] - 1}, camera noise {'on' if rep['noise'] else 'off'}): "
+          f"{rep['correct']}/{rep['n_throws']} = {rep['box_accuracy']:.1%} box == truth; worst cell "
+          f"{rep['min_cell_box_accuracy']:.1%}; wall {rep['wall_s']:.0f} s")
+    for r in rep["cells"]:
+        d = r["box_distances_m"]
+        print(f"cell seed {r['cell_seed']} ({r['n_boxes']} boxes, {min(d):.2f}..{max(d):.2f} m; overhead camera at "
+              f"{np.round(r['camera']['position'], 2).tolist()} m; {r['cell_file']}):")
+        print_cell_report(r)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--throws", type=int, default=200, help="number of throws (default 200)")
     p.add_argument("--noise", action="store_true", help="camera noise model on")
@@ -249,13 +305,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="m, uniform aim offset in x and y so that some throws miss (default 0.10)")
     p.add_argument("--no-during", dest="no_during", action="store_true",
                    help="track from the final image only (no frames during the fall)")
+    p.add_argument("--cells", type=int, default=None, metavar="K",
+                   help="run in K generated cells (`make-cell --seed S+i`, i < K, S = --seed) instead of --cell, "
+                        "--throws in each, and report each cell")
+    p.add_argument("--boxes", type=int, default=None, metavar="N",
+                   help="with --cells: N boxes per generated cell (default: drawn from 1..12 per seed)")
+    p.add_argument("--cells-dir", dest="cells_dir", default=None, metavar="DIR",
+                   help="with --cells: where to write the generated cell files (default: a temporary directory)")
 
 
 def run_from_args(args: argparse.Namespace) -> dict:
+    from tossingbot.cell.validation import check_cell
+
     def progress(k: int, n: int, row: dict) -> None:
         print(f"\r{k}/{n} throws", end="", file=sys.stderr, flush=True)
 
-    report = landing_accuracy(load_cell(args.cell), args.throws, args.seed, args.noise, tuple(args.objects),
-                              args.aim_spread, capture_during=not args.no_during, progress=progress)
+    options = {"noise": args.noise, "objects": tuple(args.objects), "aim_spread": args.aim_spread,
+               "capture_during": not args.no_during}
+    if args.cells is not None:
+        report = cells_accuracy(args.cells, args.throws, args.seed, args.boxes, args.cells_dir, progress, **options)
+    else:
+        if args.boxes is not None or args.cells_dir is not None:
+            raise ValueError("--boxes and --cells-dir go with --cells K (generated cells)")
+        cell = load_cell(args.cell)
+        check_cell(cell)  # before the simulator is built: CellError names the box or camera
+        report = landing_accuracy(cell, args.throws, args.seed, progress=progress, **options)
     print(file=sys.stderr)
     return report

@@ -25,10 +25,20 @@ def mpph_from_records(records: list[dict]) -> dict:
     picks = sum(r["grasp_success"] and r["throw_success"] for r in records)
     hours = cycle.sum() / 3600.0
     phases = {}
-    for key in ("grasp", "throw", "return"):
+    for key in ("grasp", "throw", "return", "landing_wait"):
         vals = [r["robot_time"][key] for r in records if key in r["robot_time"]]
         phases[key] = {"mean_s": float(np.mean(vals)) if vals else 0.0, "count": len(vals)}
     phases["perception_and_inference_wall"] = {"mean_s": float(perception.mean()), "count": n}
+    # the steps with a throw, phase by phase (a phase a step did not have counts 0 s for it)
+    thrown = [k for k, r in enumerate(records) if r.get("throw") is not None]
+    throw_steps = None
+    if thrown:
+        throw_steps = {"count": len(thrown), "cycle_mean_s": float(cycle[thrown].mean()),
+                       "cycle_median_s": float(np.median(cycle[thrown])),
+                       "robot_mean_s": float(robot[thrown].mean()),
+                       "perception_and_inference_wall_mean_s": float(perception[thrown].mean()),
+                       "phases_mean_s": {key: float(np.mean([records[k]["robot_time"].get(key, 0.0) for k in thrown]))
+                                         for key in ("grasp", "throw", "return", "landing_wait")}}
     return {
         "steps": n,
         "picks": int(picks),
@@ -38,6 +48,7 @@ def mpph_from_records(records: list[dict]) -> dict:
         "throw_accuracy": picks / grasps if grasps else None,
         "cycle_time_s": {"mean": float(cycle.mean()), "median": float(np.median(cycle))},
         "phases": phases,
+        "throw_steps": throw_steps,
         "wall_steps_per_hour": 3600.0 * n / sum(r["wall_time"] for r in records),
     }
 
@@ -48,6 +59,12 @@ def print_report(rep: dict) -> None:
           f"{(rep['throw_accuracy'] or 0):.0%}), grasps per hour {rep['grasps_per_hour']:.0f}")
     print(f"  cycle time mean {rep['cycle_time_s']['mean']:.2f} s: " + ", ".join(
         f"{k} {v['mean_s']:.2f} s (x{v['count']})" for k, v in rep["phases"].items()))
+    t = rep.get("throw_steps")
+    if t:
+        print(f"  steps with a throw ({t['count']}): cycle mean {t['cycle_mean_s']:.2f} s, median "
+              f"{t['cycle_median_s']:.2f} s (robot {t['robot_mean_s']:.2f} s + perception and inference "
+              f"{t['perception_and_inference_wall_mean_s']:.2f} s): "
+              + ", ".join(f"{k} {v:.2f} s" for k, v in t["phases_mean_s"].items()))
     print(f"  wall clock on this machine: {rep['wall_steps_per_hour']:.0f} steps per hour")
 
 

@@ -72,4 +72,6 @@ BENCHES: dict[str, Bench] = {b.name: b for b in (
           "tossingbot.bench.landing"),
     Bench("control", "servo-loop jitter against the UR emulator; simulator real-time factor",
           "tossingbot.bench.control", shared=("cell",)),
+    Bench("loop", "the training loop's wall time per step and where it goes, against a baseline in the same run",
+          "tossingbot.bench.loop"),
 )}

@@ -1,7 +1,9 @@
 """The cell configuration (``configs/*.toml``) as validated dataclasses.
 
 Units: metres, radians, seconds; frame: the robot base frame (see ``planning``). ``load_cell`` raises
-``ConfigError`` naming the file, the key, the value and what was expected; nothing is half-loaded.
+``ConfigError`` naming the file, the key, the value and what was expected; nothing is half-loaded. Any number of
+boxes from 1 up. Whether the loaded cell can work (every box in reach with a speed margin, boxes apart, the
+cameras seeing the openings and the workspace) is ``tossingbot.cell.validation.check_cell``'s to say.
 """
 
 from __future__ import annotations
@@ -185,6 +187,8 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
     if not 0 <= rel.velocity_margin < 1:
         raise ConfigError(f"{path}: 'release.velocity_margin' = {rel.velocity_margin} must be in [0, 1)")
 
+    if (data.get("boxes") or {}).get("targets") == []:
+        raise ConfigError(f"{path}: 'boxes.targets' = [] must list at least one box (any number from 1 up)")
     targets = r.get("boxes.targets", float, (-1, 3))
     yaw = r.get("boxes.yaw", float, (-1,))
     if len(targets) == 0 or len(yaw) != len(targets):

@@ -10,6 +10,7 @@ Units: metres, radians, seconds. Frame: the robot base frame.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -86,9 +87,11 @@ class CellIO(Protocol):
     def wait(self, seconds: float) -> None:
         """Let ``seconds`` (s) of robot time pass, the arm holding its target."""
 
-    def reset_if_empty(self, force: bool = False) -> bool:
+    def reset_if_empty(self, force: bool = False, before: Callable[[], None] | None = None) -> bool:
         """Refill the bin when no object is left in it (or, with ``force``, after a run of failed grasps reset
-        it anyway); True if the bin was reset."""
+        it anyway); True if the bin was reset. ``before`` (if given) is called once before the bin is reset (the
+        loop finishes tracking a landing whose object a reset would remove); a cell that cannot tell beforehand
+        whether it will reset calls it first."""
 
     def note_grasp(self) -> None:
         """Called once the fingers hold something: remember what, for ``truth()`` (a no-op without truth)."""
@@ -96,6 +99,10 @@ class CellIO(Protocol):
     def settle(self) -> None:
         """Let a thrown object come to rest before the overhead camera's after-image (robot time passes; the
         arm holds)."""
+
+    def at_rest(self, since: float) -> bool:
+        """Whether a thrown object has come to rest, asked without waiting (the arm may be moving): what
+        ``settle()`` waits for had it been called at robot time ``since`` (s, ``now()``'s clock)."""
 
     def stop_reason(self) -> str | None:
         """Why the arm's last protective stop happened, where the cell can tell (the simulator names the contact

@@ -7,6 +7,8 @@ simulator itself, for callers that need more than the contract (videos, scripted
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from drivers.pybullet.bin import held_object, refill_bin, rest_truth
@@ -20,6 +22,7 @@ from tossingbot.cell.sim_spec import sim_spec
 
 SETTLE_SPEED = 0.02  # m/s: thrown objects slower than this have come to rest
 SETTLE_TIMEOUT = 2.5  # s
+SETTLE_MIN = 0.3  # s: the shortest settle
 
 
 class SimCellIO:
@@ -63,8 +66,11 @@ class SimCellIO:
         """Step the physics for ``seconds`` (s) of simulated time, the arm holding its target."""
         self.robot.wait(seconds)
 
-    def reset_if_empty(self, force: bool = False) -> bool:
-        """Refill the bin when no object is left in it (or always, with ``force``); True if it refilled."""
+    def reset_if_empty(self, force: bool = False, before: Callable[[], None] | None = None) -> bool:
+        """Refill the bin when no object is left in it (or always, with ``force``); True if it refilled.
+        ``before`` is called first when it will refill (every object, the thrown ones too, is removed)."""
+        if before is not None and (force or not self.sim_cell.objects_in_workspace()):
+            before()
         return refill_bin(self.sim_cell, self.objects, self.n_objects, force)
 
     def note_grasp(self) -> None:
@@ -76,11 +82,21 @@ class SimCellIO:
     def settle(self) -> None:
         """Let thrown objects come to rest (simulated time passes; the arm holds)."""
         t_end = self.now() + SETTLE_TIMEOUT
-        self.wait(0.3)
+        self.wait(SETTLE_MIN)
         while self.now() < t_end:
             if self.held is None or np.linalg.norm(self.sim_cell.object_velocity(self.held)) < SETTLE_SPEED:
                 break
             self.wait(0.05)
+
+    def at_rest(self, since: float) -> bool:
+        """What ``settle()`` called at ``since`` (s of simulated time) waits for, asked now: at least
+        ``SETTLE_MIN`` s have passed and the object noted at the grasp moves slower than ``SETTLE_SPEED`` (or has
+        left the simulation), or ``SETTLE_TIMEOUT`` s have passed."""
+        waited = self.now() - since
+        if waited < SETTLE_MIN - 1e-9:
+            return False
+        return (waited >= SETTLE_TIMEOUT - 1e-9 or self.held is None or self.held not in self.sim_cell.objects
+                or np.linalg.norm(self.sim_cell.object_velocity(self.held)) < SETTLE_SPEED)
 
     def stop_reason(self) -> str | None:
         """The simulator's account of the protective stop the arm is in (the contact that caused it), else None."""

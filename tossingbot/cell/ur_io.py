@@ -328,8 +328,11 @@ class URCellIO:
         """Sleep ``seconds`` (s) of wall time: the robot runs in real time, holding its target."""
         time.sleep(seconds)
 
-    def reset_if_empty(self, force: bool = False) -> bool:
-        """The bin reset when it is empty (or, with ``force``, after a run of failed grasps); True if it was reset."""
+    def reset_if_empty(self, force: bool = False, before: Callable[[], None] | None = None) -> bool:
+        """The bin reset when it is empty (or, with ``force``, after a run of failed grasps); True if it was reset.
+        ``before`` is called first (whether the bin is empty is known only by looking)."""
+        if before is not None:
+            before()
         return bool(self.providers.reset_if_empty(force=force))
 
     def note_grasp(self) -> None:
@@ -339,6 +342,10 @@ class URCellIO:
     def settle(self) -> None:
         """Let a thrown object come to rest: ``[driver.ur] settle_time`` s (the arm holds)."""
         time.sleep(self.ur.settle_time)
+
+    def at_rest(self, since: float) -> bool:
+        """Whether ``[driver.ur] settle_time`` s have passed on the controller's clock since ``since`` (s)."""
+        return self.now() - since >= self.ur.settle_time
 
     def stop_reason(self) -> str | None:
         """None: the controller does not say through RTDE why it stopped (the teach pendant's log does)."""

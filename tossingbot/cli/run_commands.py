@@ -58,20 +58,35 @@ def checkpoint_to_load(args: argparse.Namespace, method: str) -> str | None:
     return str(path) if path else None
 
 
+def check_run_cell(settings) -> None:
+    """Refuse a cell that cannot work (``tossingbot.cell.validation.check_cell``: reach, overlaps, the cameras'
+    views) before anything is built or moves; ``CellError`` names each problem."""
+    from tossingbot.cell.config import load_cell
+    from tossingbot.cell.drivers import cell_io_driver
+    from tossingbot.cell.validation import check_cell
+
+    check_cell(load_cell(settings.cell), simulated=cell_io_driver(settings.driver).simulated)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
-    from tossingbot.analysis.summary import summarize
+    from tossingbot.analysis.summary import success_lines, summarize
     from tossingbot.loop.run import run
+    from tossingbot.loop.settings import load_settings
 
     settings = settings_from_args(args)
     out = Path(args.resume or args.out)
+    check_run_cell(load_settings(out) if args.resume else settings)
     records = run(settings, args.steps, out, checkpoint=checkpoint_to_load(args, settings.method),
                   resume=bool(args.resume), video=args.video)
     summary = summarize([asdict(r) for r in records])
     print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
           f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
           f"plots {out / 'plots'}")
+    if summary["throw_success_truth"] is not None:
+        for line in success_lines(summary):
+            print(f"  {line}")
     write_json(args.json, summary)
     return 0
 
@@ -85,24 +100,32 @@ def eval_records(args: argparse.Namespace):
     from tossingbot.loop.run import run
     from tossingbot.loop.settings import eval_settings
 
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
     settings = settings_from_args(args)
+    check_run_cell(settings)
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
     records = run(eval_settings(settings), args.steps, out, checkpoint=checkpoint_to_load(args, settings.method))
     return [asdict(r) for r in records], out, settings
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from tossingbot.analysis.summary import summarize
+    from tossingbot.analysis.summary import success_lines, summarize
 
     records, out, settings = eval_records(args)
     s = summarize(records)
-    print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, {s['steps']} test steps, "
-          f"no exploration, no training)")
-    print(f"  {'object':14s} {'throws':>7s} {'throwing %':>11s}")
+    truth = s["throw_success_truth"] is not None
+    print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
+          f"steps, no exploration, no training)")
+    print(f"  {'object':14s} {'throws':>7s} {'throwing %':>11s}" + (f" {'truth %':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
-        print(f"  {name:14s} {r['throws']:7d} {100 * r['throw_success']:10.1f}")
+        print(f"  {name:14s} {r['throws']:7d} {100 * r['throw_success']:10.1f}"
+              + (f" {100 * r['throw_success_truth']:8.1f}" if truth else ""))
     print(f"  {'all':14s} grasping {100 * s['grasp_success']:.1f} %, throwing {100 * s['throw_success']:.1f} % "
-          f"(of steps); throwing given a grasp {100 * (s['throw_success_given_grasp'] or 0):.1f} %")
+          f"(of steps); throwing given a grasp {100 * (s['throw_success_given_grasp'] or 0):.1f} %"
+          + (f" (truth: {100 * s['throw_success_truth']:.1f} %, given a grasp "
+             f"{100 * (s['throw_success_truth_given_grasp'] or 0):.1f} %)" if truth else ""))
+    if truth:
+        for line in success_lines(s):
+            print(f"  {line}")
     print(f"  log {out / 'steps.jsonl'}")
     write_json(args.json, s)
     return 0

@@ -1,4 +1,5 @@
-"""The tools: ``plan-throw``, ``throw``, ``ursim``, ``record-heightmap-stats`` and ``export-weights``."""
+"""The tools: ``plan-throw``, ``throw``, ``ursim``, ``record-heightmap-stats``, ``export-weights``, ``check-cell``
+and ``make-cell``."""
 
 from __future__ import annotations
 
@@ -101,6 +102,78 @@ def cmd_export_weights(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _cm(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def print_cell_report(rep: dict) -> None:
+    """The ``check-cell`` table of a ``tossingbot.cell.validation.CellReport`` (as a dict)."""
+    vmax = rep["max_release_speed"]
+    print(f"cell {rep['cell']}: {rep['n_boxes']} box{'es' if rep['n_boxes'] != 1 else ''}; the release configuration "
+          f"reaches {'-' if vmax is None else f'{vmax:.3f}'} m/s")
+    print(f"  {'box':>3s} {'dist m':>6s} {'d m':>5s} {'v_hat':>5s} {'|v|':>5s} {'margin%':>7s} {'throw cm':>8s} "
+          f"{'box cm':>10s} {'bin cm':>6s} {'edge cm':>7s}  {'overhead u px':>13s} {'v px':>9s} {'px^2':>5s} "
+          f"{'edge px':>7s} {'floor%':>6s} {'depth m':>7s}")
+    for r in rep["boxes"]:
+        o = r.get("overhead") or {}
+        near = "-" if r.get("nearest_box") is None else f"{_cm(r['gap_to_nearest_box'])} ({r['nearest_box']})"
+        uv = (f"{o['u'][0]:5.0f}..{o['u'][1]:<5.0f} {o['v'][0]:4.0f}..{o['v'][1]:<4.0f} {o['footprint_px']:5.0f} "
+              f"{o['pixel_margin']:7.0f} {_pct(o.get('floor_visible')):>6s} {o['floor_depth']:7.3f}") if o else "-"
+        no_speed = f"{'-':>5s} {'-':>5s} {'-':>5s} {'-':>7s}"
+        speed = (f"{r['throw_distance']:5.3f} {r['v_hat_xy']:5.3f} {r['release_speed']:5.3f} "
+                 f"{_pct(r['speed_margin']):>7s}") if "speed_margin" in r else no_speed
+        print(f"  {r['index']:3d} {r['distance']:6.3f} {speed} {_cm(r.get('throw_clearance')):>8s} {near:>10s} "
+              f"{_cm(r.get('gap_to_bin')):>6s} {_cm(r.get('gap_to_table_edge')):>7s}  {uv}")
+    side = rep.get("side")
+    if side and "pixel_margin" in side:
+        print(f"  side camera: the workspace floor within the {side['grasp_reach']:.3f} m top-down reach spans u "
+              f"{side['u'][0]:.0f}..{side['u'][1]:.0f}, v {side['v'][0]:.0f}..{side['v'][1]:.0f} px (margin "
+              f"{side['pixel_margin']:.0f} px), depth {side['depth'][0]:.2f}..{side['depth'][1]:.2f} m; "
+              f"{_pct(side['workspace_in_view'])} % of the whole floor in view")
+    th = rep["thresholds"]
+    print(f"  limits: speed margin >= {th['min_speed_margin']:.0%}, throw clearance >= "
+          f"{_cm(th['min_throw_clearance_m'])} cm, gaps box-box >= {_cm(th['min_box_gap_m'])} cm, box-bin >= "
+          f"{_cm(th['min_workspace_gap_m'])} cm, box-table edge >= {_cm(th['min_table_edge_gap_m'])} cm; images: "
+          f">= {th['min_pixel_margin_px']:.0f} px inside, floor seen >= {th['min_floor_visible']:.0%}, depth <= "
+          f"{th['max_tracking_depth_m']:.2f} m")
+    for note in rep["notes"]:
+        print(f"  note: {note}")
+    print("  OK: the cell is usable" if rep["ok"] else f"  INVALID: {len(rep['errors'])} problem(s)")
+
+
+def cmd_check_cell(args: argparse.Namespace) -> int:
+    from tossingbot.cell.drivers import cell_io_driver
+    from tossingbot.cell.validation import CellError, validate_cell
+
+    cell = load_cell(args.file)
+    rep = validate_cell(cell, simulated=cell_io_driver(args.driver).simulated)
+    data = rep.to_dict()
+    print_cell_report(data)
+    write_json(args.json, data)
+    if not rep.ok:
+        raise CellError(f"cell {cell.path} is not usable:\n  " + "\n  ".join(rep.errors))
+    return 0
+
+
+def cmd_make_cell(args: argparse.Namespace) -> int:
+    from tossingbot.cell.generate import make_cell
+
+    cell, rep, _ = make_cell(args.seed, args.boxes, args.out, base=args.base)
+    data = rep.to_dict()
+    dist = [r["distance"] for r in data["boxes"]]
+    cam = cell.cameras["overhead"]
+    print(f"wrote {args.out}: {len(dist)} box{'es' if len(dist) != 1 else ''} {min(dist):.3f}..{max(dist):.3f} m from "
+          f"the base axis, smallest speed margin {min(r['speed_margin'] for r in data['boxes']):.1%}; overhead camera "
+          f"at {np.round(cam.position, 3).tolist()} m looking straight down; validated "
+          f"(`tossingbot check-cell {args.out}` prints every figure)")
+    write_json(args.json, {"file": str(args.out), "seed": args.seed, **data})
+    return 0
+
+
 def add_tool_commands(sub) -> None:
     p = sub.add_parser("plan-throw", help="plan a throw to a target and write the trajectory as JSON",
                        description="Plan the curl/uncurl throw primitive from a post-grasp state to the "
@@ -156,3 +229,27 @@ def add_tool_commands(sub) -> None:
     p.add_argument("--out", required=True, help="where to write the weights")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_export_weights)
+
+    p = sub.add_parser("check-cell", help="check a cell file: reach, speed margins, overlaps, the cameras' views",
+                       description="Validate a cell file before anything moves (tossingbot/cell/validation.py): every "
+                                   "box reachable with a speed margin and clear of the throw, boxes apart from each "
+                                   "other, the bin and the table's edge, every opening inside the overhead camera's "
+                                   "image and not hidden, the graspable workspace inside the side camera's. Prints "
+                                   "the figures per box; exits 2 naming each problem.")
+    p.add_argument("file", help="the cell TOML file")
+    p.add_argument("--driver", default="sim", help="the cell IO that will run it (sim: the simulator's table and "
+                                                    "both cameras must be in the file; default sim)")
+    p.add_argument("--json", metavar="PATH", help="write the report here")
+    p.set_defaults(func=cmd_check_cell)
+
+    p = sub.add_parser("make-cell", help="write a random valid cell file (box layout and overhead camera)",
+                       description="Draw N boxes in reach around the arm, outside the bin, and an overhead camera "
+                                   "that sees every opening; the rest is copied from --base. The cell is validated "
+                                   "(check-cell's rules) before it is written.")
+    p.add_argument("--seed", type=int, required=True, help="one seed, one cell")
+    p.add_argument("--boxes", type=int, default=None, metavar="N", help="box count (default: drawn from 1..12)")
+    p.add_argument("--out", required=True, metavar="FILE", help="where to write the cell TOML")
+    p.add_argument("--base", default=str(DEFAULT_CELL), help="the cell the rest is copied from (default "
+                                                              "configs/sim.toml)")
+    p.add_argument("--json", metavar="PATH", help="write the validation report here")
+    p.set_defaults(func=cmd_make_cell)

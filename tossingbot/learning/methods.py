@@ -45,8 +45,9 @@ class Method(ABC):
 
     def condition(self, v_hat: float, d: float) -> float:
         """The scalar the network is conditioned on for a throw whose physics speed is ``v_hat`` (m/s) over the
-        horizontal distance ``d`` (m): d for methods conditioned on distance, else v_hat. Also gives a stored
-        sample's condition from its landing point (that landing's v_hat and d)."""
+        horizontal distance ``d`` (m): d for methods conditioned on distance, else v_hat. At the step's target it
+        conditions inference and the grasp loss; at a labelled throw's landing point (that landing's v_hat and d)
+        the throw loss (``tossingbot.learning.labels.label_step``)."""
         return float(d) if self.conditions_on_distance else float(v_hat)
 
     @abstractmethod

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from tossingbot.learning.checkpoint_file import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
 from tossingbot.learning.methods import get_method
-from tossingbot.learning.model import ModelConfig
+from tossingbot.learning.model import MODEL_CONFIG_ADDED, ModelConfig
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 
@@ -30,16 +30,19 @@ def default_weights(method: str) -> Path | None:
 
 
 def model_config_of(state: dict, source: str = "checkpoint") -> ModelConfig:
-    """The ``ModelConfig`` a checkpoint was trained with; raises ``ValueError`` naming what is wrong."""
+    """The ``ModelConfig`` a checkpoint was trained with; raises ``ValueError`` naming what is wrong. A field the
+    checkpoint does not record takes the value it was trained with (``MODEL_CONFIG_ADDED``: 16 rotations over
+    360 deg, zero padding after normalisation), not today's default."""
     cfg = state.get("model_config")
     if cfg is None:
         if "width" not in state:
             raise ValueError(f"{source}: no 'model_config' or 'width' recorded; cannot rebuild its network")
-        return ModelConfig(width=float(state["width"]))
+        cfg = {"width": float(state["width"])}
     known = set(asdict(ModelConfig()))
     unknown = set(cfg) - known
     if unknown:
         raise ValueError(f"{source}: model_config has fields this code does not know: {sorted(unknown)}")
+    cfg = {**{k: v for k, v in MODEL_CONFIG_ADDED.items() if k not in cfg}, **cfg}
     return ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
 
 

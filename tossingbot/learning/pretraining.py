@@ -8,7 +8,7 @@ step, the throwing head learns the map d -> v_hat(d) that the ballistic controll
   ``radius_margin`` on each side, so the unseen-location boxes fall inside too), at the boxes' height;
 - for each, ``planning.ballistics.plan_release`` gives the release position r, the distance
   d = ||r_xy - p_xy|| (the network's conditioning for Regression) and v_hat = ||v_xy|| (the label);
-- each update takes one heightmap of the cell and one of its 16 rotations, ``distances_per_update``
+- each update takes one heightmap of the cell and one of its rotations, ``distances_per_update``
   targets (a batch: the same image with different d, so every update sees v_hat change with d) and
   ``pixels_per_update`` random pixels, and regresses the throw output there on v_hat (Huber loss, the
   grasping head untouched), with the learner's optimiser.

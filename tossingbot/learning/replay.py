@@ -31,11 +31,16 @@ class Sample:
         height: (H, W) float32 heightmap, m above the bin floor.
         rotation: index of the heightmap rotation the grasp was executed at (0 .. R-1).
         row, col: the executed grasp's heightmap pixel.
-        condition: the scalar the network is trained conditioned on (``Method.condition``): v_hat (m/s) or
-            the distance d (m); for a labelled throw, that of its landing point, else that of the target.
-        grasp_label: the grasp label y, 0 or 1 (``tossingbot.learning.labels.label_grasp``).
+        condition: the scalar the grasping head is trained conditioned on (``Method.condition``): v_hat (m/s)
+            or the distance d (m) of the step's target, what inference saw (``tossingbot.learning.labels``,
+            grasp_condition "target"; with "landing", that of a labelled throw's landing point).
+        grasp_label: the grasp label y, 0 or 1 (``tossingbot.learning.labels.label_grasp``), or None: the
+            sample carries no grasp loss (a held object whose explored throw missed, explored-miss label "none").
         throw_label: the throw label (m/s; ``Method.throw_label``: Residual-physics' delta_bar, the
-            regression methods' speed), or None (no throw, landing not observed, or Physics-only).
+            regression methods' speed), or None (no throw, landing not observed or not labelled, Physics-only).
+        throw_condition: the scalar the throwing head is trained conditioned on: that of the landing point the
+            throw label was computed at (the paper's hindsight label); None: ``condition`` (samples stored before
+            2026-12-18 carry one condition, which both heads trained with).
         meta: JSON-ready facts for analysis (the loop stores step, target_box, throw_success, holding).
         id: the replay buffer's id, -1 until stored.
     """
@@ -46,10 +51,16 @@ class Sample:
     row: int
     col: int
     condition: float
-    grasp_label: int
+    grasp_label: int | None
     throw_label: float | None
     meta: dict = field(default_factory=dict)
     id: int = -1
+    throw_condition: float | None = None
+
+    @property
+    def throw_conditioned_on(self) -> float:
+        """The throwing head's conditioning scalar: ``throw_condition``, or ``condition`` if None."""
+        return float(self.condition if self.throw_condition is None else self.throw_condition)
 
 
 def _fsync_append(path: Path, line: str) -> None:
@@ -112,8 +123,9 @@ class ReplayBuffer:
             os.fsync(f.fileno())
         os.replace(tmp, path)
         rec = {"id": sid, "rotation": int(s.rotation), "row": int(s.row), "col": int(s.col),
-               "condition": float(s.condition), "grasp_label": int(s.grasp_label),
-               "throw_label": None if s.throw_label is None else float(s.throw_label), "meta": s.meta}
+               "condition": float(s.condition), "grasp_label": None if s.grasp_label is None else int(s.grasp_label),
+               "throw_label": None if s.throw_label is None else float(s.throw_label),
+               "throw_condition": None if s.throw_condition is None else float(s.throw_condition), "meta": s.meta}
         _fsync_append(self.root / "index.jsonl", json.dumps(rec))
         self._meta[sid] = rec
         self._priority[sid] = float("inf")  # new samples are replayed first
@@ -125,7 +137,7 @@ class ReplayBuffer:
             color, height = z["color"], z["height"]
         return Sample(color=color, height=height, rotation=rec["rotation"], row=rec["row"], col=rec["col"],
                       condition=rec["condition"], grasp_label=rec["grasp_label"], throw_label=rec["throw_label"],
-                      meta=rec["meta"], id=sid)
+                      meta=rec["meta"], id=sid, throw_condition=rec.get("throw_condition"))
 
     def update_priority(self, sid: int, priority: float) -> None:
         if not np.isfinite(priority) or priority < 0:
@@ -151,7 +163,7 @@ class ReplayBuffer:
         return self.get(int(self.rng.choice(ids, p=p)))
 
     def stats(self) -> dict:
-        return {"size": len(self), "grasp_successes": sum(r["grasp_label"] for r in self._meta.values())}
+        return {"size": len(self), "grasp_successes": sum(r["grasp_label"] or 0 for r in self._meta.values())}
 
 
 def sample_to_dict(s: Sample) -> dict:

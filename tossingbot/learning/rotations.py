@@ -1,9 +1,14 @@
-"""Nearest-neighbour rotations of heightmaps onto a zero-padded square canvas, and back.
+"""Nearest-neighbour rotations of heightmaps onto a padded square canvas, and back.
 
 The network sees the heightmap once per gripper orientation (Sec. III-B: 16 orientations, multiples of
-22.5 deg, nearest-neighbour sampling, 0-padding). These functions do the resampling with integer
-index maps (a gather), so the same maps serve the batched and the per-rotation paths, on any device,
-and the result is bit-identical between them.
+22.5 deg, nearest-neighbour sampling, 0-padding; new models use the 8 of them below 180 deg, since theta and
+theta + 180 deg are one grasp of the symmetric gripper: ``rotation_angle``, ``symmetric_partner``). These
+functions do the resampling with integer index maps (a gather), so the same maps serve the batched and the
+per-rotation paths, on any device, and the result is bit-identical between them.
+
+Padding: the canvas outside the heightmap reads ``pad`` (``rotate_to_canvas``): zero by default (the value
+after normalisation, what models saved before 2026-12-18 were trained with), or per channel the normalised
+value of empty floor (colour 0, height 0), ``tossingbot.learning.model.ModelConfig.pad_values``.
 
 Conventions (heightmap frame)
 -----------------------------
@@ -50,9 +55,31 @@ def canvas_size(height: int, width: int, multiple: int = 4) -> int:
     return int(math.ceil(n / multiple) * multiple)
 
 
-def rotation_angle(index: int, num_rotations: int = 16) -> float:
-    """Angle (rad) of rotation ``index`` among ``num_rotations`` equally spaced ones: ``index * 2 pi / n``."""
-    return 2.0 * math.pi * (index % num_rotations) / num_rotations
+FULL_TURN = 2.0 * math.pi  # rad: the span of the paper's 16 rotations (multiples of 22.5 deg over 360 deg)
+HALF_TURN = math.pi  # rad: the span that covers every grasp of a symmetric parallel-jaw gripper once
+
+
+def rotation_angle(index: int, num_rotations: int = 16, span: float = FULL_TURN) -> float:
+    """Angle (rad) of rotation ``index`` among ``num_rotations`` equally spaced over ``span`` (rad):
+    ``index * span / n``. The paper's 16 over 2 pi are multiples of 22.5 deg; 8 over pi are the same angles
+    modulo pi (the same grasps for a symmetric gripper, ``symmetric_partner``)."""
+    return span * (index % num_rotations) / num_rotations
+
+
+def symmetric_partner(index: int, num_rotations: int, span: float = FULL_TURN) -> int | None:
+    """The rotation whose angle is ``index``'s + pi (mod 2 pi), or None if the set has none.
+
+    A parallel-jaw gripper is symmetric, and ``planning.grasp.plan_grasp`` executes theta or theta + pi,
+    whichever is nearer its IK seed: the two rotations are one physical grasp (same joints, same throw;
+    ``tests/test_grasp_symmetry.py``). 16 rotations over 2 pi pair r with r + 8; 8 over pi have no pairs."""
+    n = int(num_rotations)
+    if n < 1:
+        raise ValueError(f"num_rotations must be >= 1, got {num_rotations!r}")
+    step = span / n
+    k = math.pi / step  # rotations between an angle and its half-turn partner
+    if abs(span - FULL_TURN) > 1e-9 or abs(k - round(k)) > 1e-9:
+        return None
+    return (int(index) + int(round(k))) % n
 
 
 def _cos_sin(theta: float) -> tuple[float, float]:
@@ -67,7 +94,7 @@ def _sample_index(out_hw: tuple[int, int], in_hw: tuple[int, int], theta: float)
 
     Output pixel ``u`` (``(col, row)`` from the output centre) takes the input pixel nearest to
     ``R(theta) u`` (from the input centre). Returns int64 ``(out_h * out_w,)``; ``in_h * in_w`` marks
-    samples that fall outside the input (they read the zero padding).
+    samples that fall outside the input (they read the padding).
     """
     (oh, ow), (ih, iw) = out_hw, in_hw
     c, s = _cos_sin(theta)
@@ -85,7 +112,7 @@ def _sample_index(out_hw: tuple[int, int], in_hw: tuple[int, int], theta: float)
 class RotationGrid:
     """Index maps for a set of rotations of an (H, W) map onto an N x N canvas and back.
 
-    ``to_canvas``: int64 ``(R, N*N)``, flat heightmap index per canvas pixel (``H*W`` = zero padding).
+    ``to_canvas``: int64 ``(R, N*N)``, flat heightmap index per canvas pixel (``H*W`` = the padding).
     ``from_canvas``: int64 ``(R, H*W)``, flat canvas index per heightmap pixel (always on the canvas).
     """
 
@@ -110,15 +137,22 @@ class RotationGrid:
                             torch.from_numpy(fwd).to(dev), torch.from_numpy(bwd).to(dev))
 
 
-def rotate_to_canvas(x: torch.Tensor, grid: RotationGrid) -> torch.Tensor:
-    """Rotate maps onto the zero-padded canvas, one copy per rotation of ``grid``.
+def rotate_to_canvas(x: torch.Tensor, grid: RotationGrid, pad: torch.Tensor | None = None) -> torch.Tensor:
+    """Rotate maps onto the padded canvas, one copy per rotation of ``grid``.
 
-    ``x``: ``(B, C, H, W)``. Returns ``(B, R, C, N, N)``; differentiable in ``x``.
+    ``x``: ``(B, C, H, W)``. ``pad``: ``(C,)`` value per channel of the canvas outside the map (None: 0).
+    Returns ``(B, R, C, N, N)``; differentiable in ``x``.
     """
     b, ch, h, w = x.shape
     if (h, w) != (grid.height, grid.width):
         raise ValueError(f"map is {h} x {w}, the rotation grid was built for {grid.height} x {grid.width}")
-    flat = torch.cat([x.reshape(b, ch, h * w), x.new_zeros(b, ch, 1)], dim=2)
+    if pad is None:
+        fill = x.new_zeros(b, ch, 1)
+    else:
+        if pad.shape != (ch,):
+            raise ValueError(f"pad must hold one value per channel ({ch}), got shape {tuple(pad.shape)}")
+        fill = pad.to(dtype=x.dtype, device=x.device).view(1, ch, 1).expand(b, ch, 1)
+    flat = torch.cat([x.reshape(b, ch, h * w), fill], dim=2)
     out = flat[:, :, grid.to_canvas]  # (B, C, R, N*N)
     n = grid.size
     return out.permute(0, 2, 1, 3).reshape(b, len(grid.angles), ch, n, n)

@@ -8,6 +8,7 @@ the replay keeps every completed step; log lines after the checkpoint are droppe
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -21,16 +22,15 @@ from tossingbot.cell.drivers import build_cell_io, cell_io_driver
 from tossingbot.cell.io import CellIO
 from tossingbot.learning.checkpoint_file import load_checkpoint
 from tossingbot.learning.exploration import NO_EXPLORATION, Exploration
-from tossingbot.learning.learner import Learner, TrainerConfig
+from tossingbot.learning.learner import Learner
+from tossingbot.learning.learner_process import build_owner
 from tossingbot.learning.methods import Method, get_method
 from tossingbot.learning.model import build_model, parameter_count
-from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.pretrained import model_config_of
 from tossingbot.learning.replay import ReplayBuffer
-from tossingbot.learning.rotations import rotation_angle
 from tossingbot.loop.log import read_log, truncate_log
 from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow, capture_heightmap, run_loop
-from tossingbot.loop.settings import RunSettings, load_settings, save_settings
+from tossingbot.loop.settings import RunSettings, fresh_model_config, load_settings, save_settings, trainer_config
 from tossingbot.perception.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.perception.landing import LandingTracker
 
@@ -87,12 +87,11 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
             raise ValueError(f"--width {settings.width} differs from the checkpoint {checkpoint}'s width {mcfg.width}")
         extra_cfg = {k: v for k, v in asdict(mcfg).items() if k != "width"}
         model = build_model(settings.device, mcfg.width, seed=settings.seed, **extra_cfg)
-    else:
-        model = build_model(settings.device, settings.width, seed=settings.seed)
-    learner = Learner(model, lambda c, h: normalise(c, h, stats),
-                      TrainerConfig(grasp_label=settings.grasp_label, throw_loss=settings.throw_loss,
-                                    huber_delta=settings.huber_delta,
-                                    precision=settings.precision), settings.device)
+    else:  # a fresh model: its rotations and canvas padding from the settings
+        model = build_model(settings.device, settings.width, seed=settings.seed,
+                            **fresh_model_config(settings, stats))
+    learner = Learner(model, functools.partial(normalise, stats=stats),  # picklable: the learner process gets it
+                      trainer_config(settings), settings.device)
     start, state = 0, None
     if ck is not None:
         learner.load_state_dict(ck)
@@ -114,8 +113,9 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         cell_io.close()
         raise
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
-    owner = ModelOwner(learner, replay, train=settings.train, infer_threads=settings.infer_threads,
-                       train_threads=settings.threads)
+    owner = build_owner(settings.learner, learner, replay, train=settings.train, infer_threads=settings.infer_threads,
+                        train_threads=settings.threads, updates_per_step=settings.updates_per_step,
+                        publish_every=settings.publish_every, nice=settings.learner_nice)
     recorder = None
     if video:
         from tossingbot.analysis.video import VideoRecorder
@@ -126,10 +126,12 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
     cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
                      explored_miss_label=settings.explored_miss_label, exploration=expl,
-                     landing_estimate=settings.landing_estimate,
-                     train=settings.train, updates_per_step=settings.updates_per_step)
+                     landing_estimate=settings.landing_estimate, off_box_label=settings.off_box_label,
+                     grasp_condition=settings.grasp_condition, train=settings.train, landing=settings.landing,
+                     fall_frames=settings.fall_frames, decide=settings.decide)
     loop = PickAndThrow(cell_io, cell, owner, tracker, cfg, seed=settings.seed + start,
-                        theta_of_rotation=lambda r: rotation_angle(r, model.config.num_rotations))
+                        theta_of_rotation=model.config.angle, n_rotations=model.config.num_rotations,
+                        paired_rotations=learner.cfg.pair_rotations)
     if state:
         loop.box_counts = list(state["box_counts"])
         loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))

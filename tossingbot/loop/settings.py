@@ -13,20 +13,49 @@ from pathlib import Path
 
 from tossingbot.cell.config import CONFIG_DIR
 from tossingbot.cell.drivers import CELL_IO_DRIVERS, cell_io_driver
-from tossingbot.learning.labels import GRASP_LABELS, LANDING_ESTIMATES, check_grasp_labels, check_landing_estimate
-from tossingbot.learning.learner import PRECISIONS, THROW_LOSSES, TrainerConfig, check_huber_delta
+from tossingbot.learning.labels import (
+    EXPLORED_MISS_LABELS,
+    GRASP_CONDITIONS,
+    GRASP_LABELS,
+    LANDING_ESTIMATES,
+    OFF_BOX_LABELS,
+    LabelRules,
+    check_grasp_labels,
+    check_label_choice,
+    check_landing_estimate,
+)
+from tossingbot.learning.learner import BN_INFERENCE, PRECISIONS, THROW_LOSSES, TrainerConfig, check_huber_delta
+from tossingbot.learning.learner_process import DEFAULT_PUBLISH_EVERY, LEARNERS, check_nice
 from tossingbot.learning.methods import METHODS, get_method
+from tossingbot.learning.model import CANVAS_PADDINGS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
+from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
+from tossingbot.loop.pick_and_throw import DECIDES, FALL_FRAMES, LANDINGS
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
 
-RUN_FORMAT_VERSION = 2  # run.json records it from 2026-12-18 on; a file without it is version 1
+RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
+# Version 3 (2026-12-18): updates_per_step counts all updates per stored step (0: as many as fit); before, a
+# value N > 0 meant N synchronous updates after each step on top of the background training (0 the same).
+UPDATES_REDEFINED_IN = 3
 
 # Settings added since runs began, with the value a run.json without them trained with (not today's default):
 SETTINGS_ADDED = {
     "throw_loss": "all",  # added 2026-12-13: earlier runs trained the throwing head on every observed throw
     "landing_estimate": "rest",  # added 2026-12-13: earlier runs labelled throws at the object's rest point
+    "learner": "thread",  # added 2026-12-18: earlier runs trained in a thread beside the simulator
+    # added 2026-12-18 (the learning fixes; each keeps the value earlier runs trained with):
+    "off_box_label": "rest",  # throws that landed off the boxes were labelled at their rest point
+    "grasp_condition": "landing",  # the grasping head trained at a labelled throw's landing condition
+    "grasp_symmetry": "none",  # 16 rotations over 360 deg, each trained apart
+    "canvas_padding": "zero",  # the rotated canvas padded with 0 after normalisation
+    "bn_inference": "eval",  # batch norm at inference with its running statistics
+    # added 2026-12-18 (the fast loop; the same labels either way, the old timing):
+    "landing": "wait",  # a throw's step waited for its landing (fall frames, then the object's rest)
+    "fall_frames": "read",  # every fall frame rendered as it was taken
+    "decide": "home",  # the next heightmap captured, and inferred on, with the arm home
+    "learner_nice": 0,  # the learner process at the robot's CPU priority
 }
 
 
@@ -55,16 +84,45 @@ class RunSettings:
         "flag": "--grasp-label", "choices": GRASP_LABELS,
         "help": "grasp supervision (Sec. VI): throw (the throw landed in the target box, default) or gripper (the "
                 "fingers hold something)"})
-    explored_miss_label: str = field(default="throw", metadata={  # "gripper": labelled by the fingertip check
-        "flag": "--explored-miss-label", "choices": GRASP_LABELS,
-        "help": "with --grasp-label throw, the label of a grasp whose throw missed at an explored (random) speed: "
-                "throw (the miss, default: the paper's words) or gripper (the fingertip check; a variant: a random "
-                "speed's miss says nothing about the grasp)"})
-    throw_loss: str = field(default="grasp-label", metadata={  # the throws carrying the throw loss
+    explored_miss_label: str = field(default="throw", metadata={  # "gripper": the fingertip check; "none": no L_g
+        "flag": "--explored-miss-label", "choices": EXPLORED_MISS_LABELS,
+        "help": "with --grasp-label throw, the label of a held object whose throw missed at an explored (random) "
+                "speed: throw (the miss, default: the paper's words), gripper (the fingertip check) or none (no "
+                "grasp loss for it); the two variants since a random speed's miss says nothing about the grasp"})
+    throw_loss: str = field(default="all", metadata={  # the labelled throws carrying the throw loss
         "flag": "--throw-loss", "choices": THROW_LOSSES,
-        "help": "which observed throws train the throwing head: grasp-label (default: only those whose grasp label "
-                "is 1, the paper's L_g + y_i L_t as written; with --grasp-label throw, the hits) or all (every throw "
-                "whose landing was seen: what runs begun before this option trained with, and resume with)"})
+        "help": "which labelled throws train the throwing head: all (default: every one, greedy or explored, hit or "
+                "miss, the paper's \"regardless of where the object lands\"; what runs begun before 2026-12-13 "
+                "trained with) or grasp-label (only those whose grasp label is 1, L_g + y_i L_t read literally: with "
+                "--grasp-label throw the hits, whose greedy labels are the residual thrown, so the residual learns "
+                "only from explored hits)"})
+    off_box_label: str = field(default="none", metadata={  # a throw that landed off every box
+        "flag": "--off-box-label", "choices": OFF_BOX_LABELS,
+        "help": "a throw that landed off the boxes: none (default: no throw label; its rest point lies past where "
+                "it came down by how far it slid, and no unbiased estimate is made) or rest (labelled at the rest "
+                "point the overhead camera sees: what runs begun before 2026-12-18 did, and resume with)"})
+    grasp_condition: str = field(default="target", metadata={  # the grasping head's conditioning scalar
+        "flag": "--grasp-condition", "choices": GRASP_CONDITIONS,
+        "help": "what the grasp loss is conditioned on: target (default: the step's target v_hat, what inference "
+                "sees; the grasp label is success at that target) or landing (a labelled throw's landing v_hat, "
+                "as the throw loss: what runs begun before 2026-12-18 did, and resume with). The throw loss is "
+                "always conditioned on the landing (the hindsight label)"})
+    grasp_symmetry: str = field(default="half-turn", metadata={  # rotations of a fresh model, and pairing
+        "flag": "--grasp-symmetry", "choices": GRASP_SYMMETRIES,
+        "help": "theta and theta + 180 deg are one grasp of the symmetric gripper (same joints, same throw): "
+                "half-turn (default: a fresh model has 8 rotations over 180 deg, each grasp once), pair (16 over "
+                "360 deg; a label trains r and r + 8, inference reads their mean; also for a 16-rotation "
+                "checkpoint) or none (16 over 360 deg learned apart: what runs begun before 2026-12-18 did). A "
+                "checkpoint keeps its rotations (the shipped weights: 16 over 360 deg, read apart unless pair)"})
+    canvas_padding: str = field(default="floor", metadata={  # a fresh model's canvas outside the heightmap
+        "flag": "--canvas-padding", "choices": CANVAS_PADDINGS,
+        "help": "a fresh model's rotated canvas outside the heightmap: floor (default: empty floor, colour 0 and "
+                "height 0, normalised) or zero (0 after normalisation, i.e. mean colour at mean height: what runs "
+                "begun before 2026-12-18 did). A checkpoint keeps the padding it was trained with"})
+    bn_inference: str = field(default="eval", metadata={  # batch norm statistics at inference
+        "flag": "--bn-inference", "choices": BN_INFERENCE,
+        "help": "batch norm at inference: eval (default: the running statistics of training) or train (the "
+                "statistics of the inference batch, all rotations of the heightmap; running statistics untouched)"})
     huber_delta: float = field(default=TrainerConfig.huber_delta, metadata={  # m/s: the throw loss's Huber delta
         "flag": "--huber-delta", "metavar": "M/S",
         "help": "the throw loss's Huber delta in m/s (default {default}; the paper does not give it): errors beyond "
@@ -87,9 +145,46 @@ class RunSettings:
         "flag": "--drag", "help": "aerodynamic drag coefficient of the objects (default {default:g})"})
     train: bool = True
     explore: bool = True
-    updates_per_step: int = field(default=0, metadata={
-        "flag": "--updates-per-step", "training": True,
-        "help": "extra synchronous training updates after each step (default {default}: background only)"})
+    updates_per_step: int = field(default=0, metadata={  # SGD updates per stored step; 0: as many as fit
+        "flag": "--updates-per-step", "training": True, "metavar": "N",
+        "help": "SGD updates per stored step: N > 0 trains exactly N per step on average (the robot waits only "
+                f"while the learner is more than {UPDATE_SLACK_STEPS} steps' updates behind; checkpoints hold N x "
+                "steps), so runs compare across machines; 0 (default) as many as fit. Runs begun before "
+                "2026-12-18 meant N extra synchronous updates after each step, beside the background training "
+                "(0 the same as now)"})
+    learner: str = field(default="process", metadata={  # where the Learner and the replay run
+        "flag": "--learner", "choices": LEARNERS,
+        "help": "where training runs: process (default: its own process, off the simulator's GIL; the robot "
+                "infers with a copy of the weights it publishes) or thread (a thread beside the simulator: what "
+                "runs begun before this option used, and resume with)"})
+    publish_every: int = field(default=DEFAULT_PUBLISH_EVERY, metadata={  # updates between weight publications
+        "flag": "--publish-every", "training": True, "metavar": "K",
+        "help": "with --learner process: the learner publishes its weights to the robot's copy every K updates "
+                "(default {default})"})
+    learner_nice: int = field(default=15, metadata={  # the learner process's CPU priority offset (os.nice)
+        "flag": "--learner-nice", "training": True, "metavar": "N",
+        "help": "with --learner process: the learner lowers its CPU priority by N (0..19, default {default}) and "
+                "trains on the CPU time the simulator and the inference leave; 0: the same priority (what runs begun "
+                "before 2026-12-18 had, and resume with)"})
+    landing: str = field(default="overlap", metadata={  # when a throw's landing is tracked
+        "flag": "--landing", "choices": LANDINGS,
+        "help": "when a throw's landing is tracked: overlap (default: during the next step's decision and grasp, as "
+                "Algorithm 1 overlaps them; a step with a throw ends once the arm is home) or wait (before the step "
+                "ends: the fall frames, then the object's rest; what runs begun before 2026-12-18 did, and resume "
+                "with). A cell whose cameras are not read inside the servo loop (a real UR) always waits"})
+    fall_frames: str = field(default="snapshot", metadata={  # how the frames of a throw's fall are taken
+        "flag": "--fall-frames", "choices": FALL_FRAMES,
+        "help": "the overhead camera's frames of a throw's fall: snapshot (default: the simulator records the scene "
+                "and renders a frame only when the landing tracker looks at it, bit-identical to an eager render) or "
+                "read (each rendered as it is taken: what runs begun before 2026-12-18 did); a real camera reads"})
+    decide: str = field(default="home", metadata={  # when the next step's heightmap is captured and inferred on
+        "flag": "--decide", "choices": DECIDES,
+        "help": "when the next step's decision begins: home (default: its heightmap is captured with the arm home, "
+                "then inferred on) or ahead (captured as soon as the arm, throwing or on its way home, is out of the "
+                "side camera's view of the bin, and inferred on while the arm goes on: the robot waits only for what "
+                "that motion does not cover; the same draws in the same order; slower on a 2-core CPU, where the "
+                "inference then competes with the simulator: docs/BENCHMARKS.md). A cell whose cameras are not read "
+                "inside the servo loop (a real UR) decides at home"})
     threads: int = field(default=1, metadata={  # torch intra-op threads for background training
         "flag": "--threads", "help": "torch threads for training (default {default}, beside the simulator)"})
     infer_threads: int = field(default=2, metadata={  # torch threads for inference: the simulator is idle then
@@ -114,13 +209,53 @@ class RunSettings:
         check_grasp_labels(self.grasp_label, self.explored_miss_label)
         if self.throw_loss not in THROW_LOSSES:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
+        for name, choices in (("off_box_label", OFF_BOX_LABELS), ("grasp_condition", GRASP_CONDITIONS),
+                              ("grasp_symmetry", GRASP_SYMMETRIES), ("canvas_padding", CANVAS_PADDINGS),
+                              ("bn_inference", BN_INFERENCE)):
+            check_label_choice(f"RunSettings.{name}", getattr(self, name), choices)
+        if self.explored_miss_label == "none" and self.throw_loss == "grasp-label" and self.grasp_label == "throw":
+            raise ValueError("RunSettings.explored_miss_label 'none' with throw_loss 'grasp-label' leaves an explored "
+                             "miss with no loss at all (no grasp label, and only hits train the throw): use "
+                             "throw_loss 'all' or another explored_miss_label")
         check_huber_delta(self.huber_delta)
         check_landing_estimate(self.landing_estimate)
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
+        if self.learner not in LEARNERS:
+            raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
+        for name, choices in (("landing", LANDINGS), ("fall_frames", FALL_FRAMES), ("decide", DECIDES)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"RunSettings.{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if isinstance(self.publish_every, bool) or not isinstance(self.publish_every, int) or self.publish_every < 1:
+            raise ValueError(f"RunSettings.publish_every must be an integer >= 1 (updates), got {self.publish_every!r}")
+        check_owner_settings(infer_threads=self.infer_threads, train_threads=self.threads,
+                             updates_per_step=self.updates_per_step)
+        check_nice(self.learner_nice)
         for k in ("pop_updates", "pop_scenes"):
             if not isinstance(getattr(self, k), int) or getattr(self, k) < 1:
                 raise ValueError(f"RunSettings.{k} must be an integer >= 1, got {getattr(self, k)!r}")
         driver.check(self.cell, self.calibration)  # e.g. 'ur' needs a calibration file and a [driver.ur] section
+
+
+def label_rules(s: RunSettings) -> LabelRules:
+    """The label rules a run with settings ``s`` labels its steps by (``tossingbot.learning.labels.label_step``)."""
+    return LabelRules(grasp_label=s.grasp_label, explored_miss_label=s.explored_miss_label,
+                      landing_estimate=s.landing_estimate, off_box_label=s.off_box_label,
+                      grasp_condition=s.grasp_condition)
+
+
+def trainer_config(s: RunSettings) -> TrainerConfig:
+    """The ``TrainerConfig`` of a run with settings ``s``."""
+    return TrainerConfig(grasp_label=s.grasp_label, throw_loss=s.throw_loss, huber_delta=s.huber_delta,
+                         precision=s.precision, pair_rotations=s.grasp_symmetry == "pair",
+                         bn_inference=s.bn_inference)
+
+
+def fresh_model_config(s: RunSettings, stats) -> dict:
+    """``ModelConfig`` fields (besides the width) of a fresh model of a run with settings ``s``: its rotations
+    (``grasp_symmetry``) and its canvas padding (``canvas_padding``: the normalised floor of ``stats``, a
+    ``HeightmapStats``). A run from a checkpoint rebuilds the checkpoint's model instead."""
+    pad = floor_pad_values(stats) if s.canvas_padding == "floor" else None
+    return {**rotation_config(s.grasp_symmetry), "pad_values": pad}
 
 
 def load_settings(out_dir: Path) -> RunSettings:
@@ -136,6 +271,13 @@ def load_settings(out_dir: Path) -> RunSettings:
         raise ValueError(f"{path}: format_version {version!r} is not one this version reads (1..{RUN_FORMAT_VERSION})")
     for k, v in SETTINGS_ADDED.items():
         saved.setdefault(k, v)
+    n = saved.get("updates_per_step", 0)
+    if version < UPDATES_REDEFINED_IN and n:
+        raise ValueError(f"{path}: updates_per_step {n!r} meant {n} synchronous updates after each step on top of "
+                         f"the background training (run format {version}); it now means {n} updates per step in "
+                         f"all, which this run did not train with. To resume, set in run.json format_version "
+                         f"{UPDATES_REDEFINED_IN} and updates_per_step 0 (as many as fit) or the run's mean updates "
+                         f"per step (the last steps.jsonl line's learner.train_steps / steps)")
     unknown = sorted(set(saved) - {f.name for f in fields(RunSettings)})
     if unknown:
         raise ValueError(f"{path}: unknown settings {unknown} (written by a newer version?)")
@@ -150,6 +292,6 @@ def save_settings(settings: RunSettings, out_dir: Path) -> Path:
 
 
 def eval_settings(s: RunSettings) -> RunSettings:
-    """Test mode: no exploration, no training."""
-    return replace(s, train=False, explore=False)
+    """Test mode: no exploration, no training (so the model stays in this process: no learner process to start)."""
+    return replace(s, train=False, explore=False, learner="thread")
 

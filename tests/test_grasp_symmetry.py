@@ -1,0 +1,44 @@
+"""Rotations r and r + 8 of the paper's 16 are one physical grasp: same joints, same lifted state, same throw.
+
+``planning.grasp.plan_grasp`` plans theta and theta + pi and executes the one whose pre-grasp IK solution is
+nearer the IK seed (the cell's fixed ``grasp_seed``, as the loop calls it). For theta_r and theta_{r+8} =
+theta_r + pi it compares the same two tool poses (theta + 2 pi is theta), so the executed wrist, the whole
+grasp trajectory and the lifted state the throw starts from are the same, and so is the planned throw. This is
+why new models hold 8 rotations over 180 deg (``tossingbot.learning.model``, "Symmetry").
+"""
+
+import numpy as np
+import pytest
+
+from planning.grasp import plan_grasp
+from planning.kinematics import fk
+from planning.throw import plan_throw
+from tossingbot.cell.arm import cell_arm, throw_input
+from tossingbot.cell.config import load_cell
+from tossingbot.learning.model import ModelConfig
+
+
+@pytest.fixture(scope="module")
+def cell_and_arm():
+    cell = load_cell()
+    return cell, cell_arm(cell)
+
+
+@pytest.mark.parametrize("xy", [(0.0, -0.5), (0.15, -0.62), (-0.12, -0.42)])
+def test_rotation_r_and_r_plus_8_execute_the_same_grasp_and_throw(cell_and_arm, xy):
+    cell, arm = cell_and_arm
+    paper = ModelConfig(num_rotations=16, rotation_span=2 * np.pi)
+    x = np.array([xy[0], xy[1], cell.workspace.z_bottom + 0.03])
+    inp = throw_input(cell, min_tcp_height=cell.table_height + 0.03)
+    target = cell.boxes.targets[3]
+    for r in range(8):
+        plans = [plan_grasp(arm, cell.limits, cell.home, x, paper.angle(k), dt=cell.dt, ik_seed=cell.grasp_seed)
+                 for k in (r, paper.partner(r))]
+        a, b = (p.trajectory for p in plans)
+        assert a.q.shape == b.q.shape and a.events == b.events
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-9)  # the same joints at every tick: the same wrist
+        np.testing.assert_allclose(fk(arm, plans[0].q_grasp), fk(arm, plans[1].q_grasp), rtol=0, atol=1e-9)
+        if r % 4 == 0:  # the throw starts from the lifted state: the same plan
+            throws = [plan_throw(arm, inp, target, p.trajectory.q[-1]) for p in plans]
+            np.testing.assert_allclose(throws[0].trajectory.q, throws[1].trajectory.q, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(throws[0].release.velocity, throws[1].release.velocity, rtol=0, atol=1e-9)

@@ -1,0 +1,236 @@
+"""A learning test of the residual: where the throw's speed offset depends on where the object is grasped.
+
+The world: one hammer (a 3 x 8 cm head, a 20 x 2.5 cm handle, its centre of mass 2 cm into the handle from the
+head) drawn into a 64 x 80 heightmap at 5 mm; the simulated cell's 12 boxes, release constants and gravity
+(``configs/sim.toml``); no physics engine. A grasp centred on the hammer's axis with the fingers across it holds;
+the object then leaves the gripper with the executed release velocity scaled to |v_xy| - offset(u), where u is
+the grasp's distance from the centre of mass along the axis: offset 0 within 3 cm of it, +0.6 m/s beyond 11 cm
+(the far end of the handle; the simulator's hammers grasped 3-10 cm from the centre of mass lose 0.5-0.7 m/s,
+docs/RESULTS.md). It lands by ballistics (``planning.ballistics.landing_point``); in a box if that point is in a
+box's opening, else on the table, where its rest point lies 5 cm further along the throw (it slides).
+
+Every step: a target box (stow evenly), a random grasp on the axis across the handle (every rotation of the model
+that holds), the method's epsilon-greedy speed from the network's output there (the loop's epsilon schedule),
+the landing, and the labels by ``tossingbot.learning.labels.label_step`` with the run's label rules, the sample
+into the replay buffer, and two SGD updates of the run's ``Learner`` on prioritised samples: the code a run
+uses, built from ``RunSettings`` by the run's own functions (``trainer_config``, ``label_rules``,
+``fresh_model_config``). Only the network is small (width 0.0625) and the grasp chosen at random, so that the
+data do not depend on the grasp head.
+
+The assertions: with the default settings, within 300 steps (600 updates) the greedy residual cuts the mean
+landing error of grasps 11-17 cm from the centre of mass (every rotation that holds them, every box) by more than
+half, and the mean residual of those grasps exceeds that of grasps within 3 cm of it by more than 0.2 m/s.
+
+What it guards, measured by ``python -m tests.test_residual_learning [ARM ...] [seed=N ...]`` (each arm one
+setting reverted; far-end error after / before, residual far - centre; seed 0 unless said):
+- the defaults: 24 % (seeds 1, 2: 42 %, 20 %), 0.28 m/s (0.25, 0.51): passes.
+- today's defaults before 2026-12-18 (``throw_loss`` "grasp-label", ``off_box_label`` "rest", ``grasp_condition``
+  "landing", ``grasp_symmetry`` "none", ``canvas_padding`` "zero"): 73 %, 0.01 m/s: fails.
+- the informative labels, ``throw_loss`` "grasp-label" alone (hits only: a greedy hit labels the residual it
+  was thrown with, and the misses train nothing): 70 % (seeds 1, 2: 90 %, 70 %), 0.10 m/s: fails. This is the fix
+  the test guards.
+- not guarded here (each passes when reverted alone): ``grasp_symmetry`` "none" 28 %, 0.21 m/s (16 rotations
+  learned apart: the hammer's two half-turn views share enough features that each copy learns from the other's
+  samples in this world); "pair" 25 %; ``grasp_condition`` "landing" 36 % (it changes only what the grasping head
+  is trained at, which the random grasps here do not use); ``off_box_label`` "rest" 45 %; ``canvas_padding``
+  "zero" 30 %. The symmetry is checked by ``tests/test_grasp_symmetry.py`` (r and r + 8 are one grasp) and
+  ``tests/test_trainer.py`` (a paired label trains both), the conditioning by ``tests/test_trainer.py`` (the grasp
+  loss at the target's condition, the throw loss at the landing's, in one pass).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tempfile
+
+import numpy as np
+import torch
+
+from planning.ballistics import landing_point, plan_release
+from tossingbot.cell.config import CONFIG_DIR, load_cell
+from tossingbot.learning.exploration import Exploration, choose_target
+from tossingbot.learning.labels import label_step
+from tossingbot.learning.learner import Learner
+from tossingbot.learning.methods import get_method
+from tossingbot.learning.model import build_model
+from tossingbot.learning.replay import ReplayBuffer, Sample
+from tossingbot.loop.settings import RunSettings, fresh_model_config, label_rules, trainer_config
+from tossingbot.perception.heightmap import HeightmapStats, normalise
+
+H, W, RES = 64, 80, 0.005  # heightmap rows (y), columns (x), m per pixel
+PHI = math.radians(30.0)  # the hammer's axis, from +x towards +y
+COM_U = 0.05  # m: the centre of mass, along the axis from the head's outer face
+LENGTH = 0.23  # m: head 3 cm + handle 20 cm
+OFFSET = 0.6  # m/s lost at the far end of the handle
+NEAR, FAR = 0.03, 0.11  # m from the centre of mass: no offset within NEAR, the full OFFSET beyond FAR
+SLIDE = 0.05  # m an object landing on the table slides on along the throw
+STEPS, UPDATES_PER_STEP, WIDTH = 300, 2, 0.0625
+
+
+def offset(u: float) -> float:
+    """The speed (m/s) the object loses against the executed |v_xy| when grasped ``u`` m along the axis."""
+    return OFFSET * float(np.clip((abs(u - COM_U) - NEAR) / (FAR - NEAR), 0.0, 1.0))
+
+
+def hammer() -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, float]]]:
+    """(colour (H, W, 3) uint8, height (H, W) m, the grasp pixels on the axis as (row, col, u m))."""
+    rows, cols = np.indices((H, W))
+    x, y = (cols + 0.5 - W / 2) * RES, (rows + 0.5 - H / 2) * RES  # from the map centre, m
+    a, b = np.cos(PHI), np.sin(PHI)
+    u = a * x + b * y + LENGTH / 2  # along the axis, from the head's outer face
+    v = -b * x + a * y  # across it
+    head = (u >= 0) & (u < 0.03) & (np.abs(v) <= 0.04)
+    handle = (u >= 0.03) & (u <= LENGTH) & (np.abs(v) <= 0.0125)
+    color = np.full((H, W, 3), 90, np.uint8)  # the bin floor
+    height = np.zeros((H, W), np.float32)
+    color[handle], height[handle] = (150, 100, 50), 0.025
+    color[head], height[head] = (70, 80, 110), 0.04
+    on_axis = handle & (np.abs(v) <= RES / 2)
+    grasps = [(int(i), int(j), float(u[i, j])) for i, j in zip(*np.nonzero(on_axis), strict=True)]
+    return color, height, grasps
+
+
+def holding_rotations(angles: list[float]) -> list[int]:
+    """The rotations whose fingers close across the axis (within 25 deg of perpendicular): the grasps that hold."""
+    return [r for r, th in enumerate(angles) if abs(math.sin(th - PHI)) > math.cos(math.radians(25.0))]
+
+
+class World:
+    """The cell's boxes and release, and the ballistic landing of an object thrown with a grasp offset."""
+
+    def __init__(self):
+        self.cell = load_cell()
+        self.targets = self.cell.boxes.targets
+        rel = self.cell.release
+        self.releases = [plan_release(p, rel.c_d, rel.c_h, rel.gravity) for p in self.targets]
+
+    def land(self, box: int, speed: float, off: float) -> tuple[np.ndarray, int | None]:
+        """Where an object thrown at ``box`` with |v_xy| = ``speed`` (m/s) losing ``off`` comes down (m), and the
+        box it is in (None: off the boxes)."""
+        rel = self.releases[box]
+        v_eff = max(speed - off, 1e-3)
+        p = landing_point(rel.position, rel.velocity / rel.horizontal_speed * v_eff, 0.0, self.cell.release.gravity)
+        b = self.cell.boxes
+        d = p[None, :2] - self.targets[:, :2]
+        c, s = np.cos(b.yaw), np.sin(b.yaw)
+        inside = ((np.abs(c * d[:, 0] + s * d[:, 1]) <= b.size[0] / 2)
+                  & (np.abs(-s * d[:, 0] + c * d[:, 1]) <= b.size[1] / 2))
+        return p, (int(np.argmax(inside)) if inside.any() else None)
+
+    def error(self, box: int, speed: float, off: float) -> float:
+        """Horizontal distance (m) from the target to where the throw comes down."""
+        return float(np.linalg.norm(self.land(box, speed, off)[0][:2] - self.targets[box, :2]))
+
+
+def _outputs(learner: Learner, x: torch.Tensor, condition: float, rotations: list[int], pixels) -> np.ndarray:
+    """The throwing head's output at ``pixels`` ((row, col) list) of each rotation, read as ``Learner.infer`` reads
+    it (a rotation's maps are the mean over the rotations of its grasp when they are paired): (R, P)."""
+    model = learner.model
+    model.eval()
+    rows, cols = (torch.tensor([p[k] for p in pixels]) for k in (0, 1))
+    with torch.no_grad():
+        out = []
+        for r in rotations:
+            same = learner.rotations_of(r)
+            t = model.forward_maps(x, condition, same).throw[:, rows, cols]
+            out.append(t.mean(0).numpy())
+    return np.array(out)
+
+
+def landing_errors(learner: Learner, world: World, x: torch.Tensor, rotations: list[int], grasps, method) -> float:
+    """Mean landing error (m) of the greedy throws of ``grasps`` ((row, col, u)) at ``rotations``, every box."""
+    errs = []
+    for box, rel in enumerate(world.releases):
+        cond = method.condition(rel.horizontal_speed, float(np.linalg.norm(world.targets[box, :2] - rel.position[:2])))
+        out = _outputs(learner, x, cond, rotations, [(i, j) for i, j, _ in grasps])
+        for k, (_, _, u) in enumerate(grasps):
+            for r in range(len(rotations)):
+                errs.append(world.error(box, method.greedy_speed(rel.horizontal_speed, float(out[r, k])), offset(u)))
+    return float(np.mean(errs))
+
+
+def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER_STEP, **overrides) -> dict:
+    """Train a fresh model of ``RunSettings(**overrides)`` in the hammer world for ``steps`` steps; returns the
+    greedy landing errors (m) of far-end and centre grasps before and after, and what was stored."""
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
+    settings = RunSettings(method="residual", width=WIDTH, precision="fp32", seed=seed, **overrides)
+    stats = HeightmapStats.load(CONFIG_DIR / "heightmap_stats_sim.json")
+    model = build_model("cpu", WIDTH, seed=seed, **fresh_model_config(settings, stats))
+    learner = Learner(model, lambda c, h: normalise(c, h, stats), trainer_config(settings))
+    rules, method = label_rules(settings), get_method(settings.method)
+    replay = ReplayBuffer(tempfile.mkdtemp(prefix="residual-learning-"), alpha=learner.cfg.replay_alpha, seed=seed)
+    rng = np.random.default_rng(seed)
+    world, expl = World(), Exploration()
+    color, height, grasps = hammer()
+    x = learner._input(color, height)
+    held = holding_rotations(model.angles())
+    far = [g for g in grasps if FAR <= abs(g[2] - COM_U) <= FAR + 0.06]
+    centre = [g for g in grasps if abs(g[2] - COM_U) <= NEAR]
+    v_max = 2.6  # m/s: about the simulated UR5's fastest horizontal release (PickAndThrow.v_xy_max)
+    before = {"far": landing_errors(learner, world, x, held, far, method),
+              "centre": landing_errors(learner, world, x, held, centre, method)}
+    counts, stored, hits, labelled = [0] * len(world.targets), 0, 0, 0
+    for k in range(steps):
+        box = choose_target(counts, rng)
+        rel = world.releases[box]
+        d = float(np.linalg.norm(world.targets[box, :2] - rel.position[:2]))
+        c_target = method.condition(rel.horizontal_speed, d)
+        i, j, u = grasps[int(rng.integers(len(grasps)))]
+        r = held[int(rng.integers(len(held)))]
+        out = float(_outputs(learner, x, c_target, [r], [(i, j)])[0, 0])
+        speed, explored = method.throw_speed(rel.horizontal_speed, out, expl.epsilon(k), rng, v_max)
+        landed, in_box = world.land(box, speed, offset(u))
+        p_hat = (np.array([landed[0], landed[1], world.targets[in_box, 2]]) if in_box is not None else
+                 landed + SLIDE * np.append(rel.velocity[:2] / np.linalg.norm(rel.velocity[:2]), 0.0))
+        success = in_box == box
+        counts[box] += success
+        labels = label_step(method, rules, target_condition=c_target, holding=True, throw_success=success,
+                            throw_explored=explored, executed_speed=speed, landing_box=in_box, p_hat=p_hat,
+                            targets=world.targets, release_position=rel.position, gravity=world.cell.release.gravity)
+        hits += success
+        if labels.grasp_label is None and labels.throw_label is None:
+            continue
+        labelled += labels.throw_label is not None
+        replay.add(Sample(color, height, r, i, j, labels.grasp_condition, labels.grasp_label, labels.throw_label,
+                          throw_condition=labels.throw_condition))
+        stored += 1
+        for _ in range(updates_per_step):
+            s = replay.sample()
+            replay.update_priority(s.id, learner.train_step(s)["loss"])
+    after = {"far": landing_errors(learner, world, x, held, far, method),
+             "centre": landing_errors(learner, world, x, held, centre, method)}
+    c_mid = method.condition(world.releases[0].horizontal_speed, 0.0)  # v_hat of the near boxes
+    residual = {name: float(_outputs(learner, x, c_mid, held, [(i, j) for i, j, _ in g]).mean())
+                for name, g in (("far", far), ("centre", centre))}
+    return {"before": before, "after": after, "residual": residual, "stored": stored, "labelled": labelled,
+            "hits": hits, "updates": learner.steps, "rotations": len(model.angles()), "held": held}
+
+
+def test_the_default_residual_learns_the_offset_of_far_end_grasps():
+    res = learn()
+    assert res["before"]["far"] > 0.2  # the offset is large: the physics speed lands far-end grasps > 20 cm short
+    assert res["after"]["far"] < 0.5 * res["before"]["far"], res
+    # the residual depends on the grasp: far-end grasps get more than centre ones (the offsets differ by 0.6 m/s)
+    assert res["residual"]["far"] - res["residual"]["centre"] > 0.2, res
+
+
+if __name__ == "__main__":  # the test's arms: the defaults, and each fix reverted by its setting
+    arms = {"defaults": {}, "throw_loss=grasp-label": {"throw_loss": "grasp-label"},
+            "grasp_symmetry=none": {"grasp_symmetry": "none"}, "grasp_symmetry=pair": {"grasp_symmetry": "pair"},
+            "grasp_condition=landing": {"grasp_condition": "landing"},
+            "off_box_label=rest": {"off_box_label": "rest"}, "canvas_padding=zero": {"canvas_padding": "zero"},
+            "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
+                                 "off_box_label": "rest", "canvas_padding": "zero"}}
+    seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]
+    names = [a for a in sys.argv[1:] if not a.startswith("seed=")] or list(arms)
+    for name in names:
+        for seed in seeds:
+            res = learn(seed=seed, **arms[name])
+            b, a, d = res["before"], res["after"], res["residual"]
+            print(f"{name:24s} seed {seed}: far-end error {b['far']:.3f} -> {a['far']:.3f} m "
+                  f"({a['far'] / b['far']:.0%}), "
+                  f"centre {b['centre']:.3f} -> {a['centre']:.3f} m; residual far {d['far']:+.2f}, centre "
+                  f"{d['centre']:+.2f} m/s; {res['stored']} stored, {res['labelled']} throw labels, {res['hits']} "
+                  f"hits, {res['updates']} updates, {res['rotations']} rotations (held {res['held']})", flush=True)

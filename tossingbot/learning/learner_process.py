@@ -1,0 +1,519 @@
+"""``LearnerProcess``: the ``Learner`` and its replay buffer in their own process, off the simulator's GIL.
+
+PyBullet holds the GIL while it steps, so a training thread beside the simulator gets only what the simulator
+leaves it (``tossingbot.learning.owner.ModelOwner``). Here the weights have one owner, a child process (the
+"learner"), and the robot loop's process (the "actor") keeps a copy for inference:
+
+- The learner process holds the ``Learner`` (network, optimiser, step count) and the ``ReplayBuffer`` (on disk,
+  crash-safe as ever). Its main thread trains continuously on prioritised samples; a second thread reads the
+  actor's requests from a pipe and stores samples at once (under a lock with the replay, not with the update),
+  so a ``store`` waits for its sample's fsync, never for an SGD update.
+- Every ``publish_every`` updates (and whenever it goes idle, and before answering ``train_now`` or
+  ``checkpoint``) the learner copies its ``state_dict`` (parameters and batch-norm buffers) into tensors in
+  shared memory, under an inter-process lock, and increments a version counter beside them. Before each
+  inference the actor compares the version with that of its copy and, if it changed, copies the weights in
+  (about 2.6 MB at width 0.25: a millisecond); inference then runs in the actor, on its own copy, with
+  ``infer_threads`` torch threads, and never waits for an update.
+- A shared "board" (float64 tensor) carries what ``stats`` reports (updates, the last losses, the replay's
+  size), written by the learner after each update and each store: ``stats`` sends no message.
+
+Messages, actor -> learner, over a ``multiprocessing`` pipe: ``store`` (answered once the sample is on disk:
+its id), ``checkpoint`` (answered once the file is written), ``train`` (``train_now``: n updates, then the
+answer), ``stop``. Answers go back on the same pipe: ``("ok", id, value)``, ``("err", id, (exception,
+traceback))`` for a request that failed (the learner keeps serving), or ``("fatal", 0, (exception,
+traceback))`` when the training loop itself failed (the learner exits; the actor raises ``LearnerProcessError``
+with the learner's traceback at its next call). A learner whose actor died sees the pipe close and exits.
+
+``updates_per_step`` N > 0: the learner trains until it has made N updates per sample stored through it
+(``steps_at_start + N * stored``), then waits for the next sample; the actor waits after a ``store`` only while
+the learner owes more than ``slack_steps`` x N updates (``UPDATE_SLACK_STEPS`` steps by default), and a
+``checkpoint`` first lets the learner catch up, so a checkpoint holds exactly N updates per stored sample.
+N = 0: as many updates as fit.
+
+The process is started with the 'spawn' context (the actor holds a PyBullet client, which must not be forked)
+and is a daemon; ``close`` stops it.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import os
+import pickle
+import queue
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+
+from tossingbot.learning.checkpoint_file import save_checkpoint
+from tossingbot.learning.learner import Learner
+from tossingbot.learning.owner import UPDATE_SLACK_STEPS, ModelOwner, check_owner_settings
+from tossingbot.learning.replay import ReplayBuffer, Sample
+
+LEARNERS = ("process", "thread")  # RunSettings.learner: LearnerProcess, or ModelOwner's thread
+CONTEXT = "spawn"
+DEFAULT_PUBLISH_EVERY = 1  # updates between publications of the weights (copying them costs ~1 ms at width 0.25)
+START_TIMEOUT_S = 300.0  # s: a spawned learner imports torch and the package first (seconds; more on a busy machine)
+STOP_TIMEOUT_S = 60.0  # s: how long ``close`` waits for the learner to finish its update and exit
+LOCK_TIMEOUT_S = 5.0  # s: between liveness checks while waiting for the weights' lock
+
+# Slots of the shared board (float64): NaN = no value yet.
+BOARD = ("version", "train_steps", "loss", "loss_grasp", "loss_throw", "replay_size", "grasp_successes", "threads",
+         "inferring")  # inferring: 1 while the actor infers (the learner starts no update then)
+YIELD_POLL_S = 0.005  # s between the learner's looks at "inferring" while the actor infers
+_B = {name: k for k, name in enumerate(BOARD)}
+_LOSSES = ("loss", "loss_grasp", "loss_throw")
+
+
+class LearnerProcessError(RuntimeError):
+    """The learner process failed, or died; the message carries its traceback (or its exit code)."""
+
+
+class LearnerProcess:
+    """The ``ModelOwner`` interface (``infer``, ``store``, ``stats``, ``checkpoint``, ``train_now``, ``close``) with
+    the learner in a child process; see the module docstring.
+
+    ``learner`` and ``replay`` are sent to the child by value (``learner.prepare`` must be picklable: a
+    module-level function or a ``functools.partial``); the actor keeps ``learner`` only as its inference copy
+    and must not use ``replay`` any more. ``train``: train in the background at all; ``max_train_steps``: stop
+    training at this many updates (tests); ``infer_threads`` / ``train_threads``: torch threads of the actor's
+    inference and of the learner process (None: torch's default); ``updates_per_step``: N > 0 updates per stored
+    sample, 0 as many as fit; ``publish_every``: updates between weight publications (>= 1); ``slack_steps``:
+    how many steps' updates the learner may owe before a ``store`` waits; ``nice``: the learner process lowers its
+    CPU priority by this much (``os.nice``, 0..19) when it starts, so that it trains on the CPU time the robot's
+    process leaves (on a 2-core machine the simulator and the inference come first; with ``updates_per_step`` N
+    the robot waits for it only past the slack).
+    """
+
+    def __init__(self, learner: Learner, replay: ReplayBuffer, train: bool = True, max_train_steps: int | None = None,
+                 infer_threads: int | None = None, train_threads: int | None = None, updates_per_step: int = 0,
+                 publish_every: int = DEFAULT_PUBLISH_EVERY, slack_steps: int = UPDATE_SLACK_STEPS,
+                 start_timeout: float = START_TIMEOUT_S, nice: int = 0):
+        check_owner_settings(infer_threads=infer_threads, train_threads=train_threads,
+                             updates_per_step=updates_per_step, slack_steps=slack_steps,
+                             max_train_steps=max_train_steps)
+        if isinstance(publish_every, bool) or not isinstance(publish_every, int) or publish_every < 1:
+            raise ValueError(f"publish_every must be an integer >= 1 (updates), got {publish_every!r}")
+        check_nice(nice)
+        self.learner, self.train = learner, train
+        self.max_train_steps, self.infer_threads, self.train_threads = max_train_steps, infer_threads, train_threads
+        self.updates_per_step, self.publish_every, self.slack_steps = updates_per_step, publish_every, slack_steps
+        self._start_steps, self._stored = learner.steps, 0
+        self._closed, self._error, self._error_raised = False, None, False
+        self._ids = itertools.count(1)
+        try:
+            blob = pickle.dumps((learner, replay))  # by value: the child's tensors are its own, not the actor's
+        except (pickle.PicklingError, AttributeError, TypeError) as e:
+            raise ValueError(f"the learner process needs a picklable learner and replay (learner.prepare: a "
+                             f"module-level function or functools.partial, got {learner.prepare!r}): {e}") from e
+        ctx = mp.get_context(CONTEXT)
+        self._lock = ctx.Lock()
+        self._weights = {k: torch.empty_like(v, device="cpu").copy_(v).share_memory_()
+                         for k, v in learner.model.state_dict().items()}
+        self._board = torch.full((len(BOARD),), float("nan"), dtype=torch.float64).share_memory_()
+        self._board[_B["version"]] = 0.0
+        self._board[_B["train_steps"]] = float(learner.steps)
+        self._board[_B["inferring"]] = 0.0
+        self._version = 0  # of the actor's copy
+        self._conn, child_conn = ctx.Pipe(duplex=True)
+        cfg = {"train": train, "max_train_steps": max_train_steps, "threads": train_threads,
+               "updates_per_step": updates_per_step, "publish_every": publish_every, "nice": nice}
+        self._proc = ctx.Process(target=_learner_main, name="learner",
+                                 args=(child_conn, blob, self._weights, self._board, self._lock, cfg), daemon=True)
+        self._proc.start()
+        child_conn.close()
+        try:
+            self._wait_reply(0, "start", timeout=start_timeout)
+        except BaseException:
+            self._closed = True
+            self._proc.terminate()
+            self._proc.join(timeout=STOP_TIMEOUT_S)
+            self._conn.close()
+            raise
+
+    # ---------------------------------------------------------------- the ModelOwner interface
+    def infer(self, color, height, condition) -> tuple[np.ndarray, np.ndarray]:
+        """(grasp probability (R, H, W), throwing output (R, H, W)) from the actor's copy of the latest published
+        weights, with ``infer_threads`` torch threads; waits for no update. Meanwhile the learner starts no update
+        (``inferring`` on the board): the inference has the cores (its threads wait for each other at every layer,
+        so a core taken by the learner slows all of them)."""
+        self._check()
+        self._refresh_weights()
+        before = torch.get_num_threads()
+        if self.infer_threads is not None and before != self.infer_threads:
+            torch.set_num_threads(self.infer_threads)
+        self._board[_B["inferring"]] = 1.0
+        try:
+            return self.learner.infer(color, height, condition)
+        finally:
+            self._board[_B["inferring"]] = 0.0
+            if torch.get_num_threads() != before:
+                torch.set_num_threads(before)
+
+    def store(self, sample: Sample) -> int:
+        """Store ``sample`` in the replay; returns its id once it is on disk (a kill -9 after this keeps it). With
+        ``updates_per_step`` N > 0, then waits while the learner owes more than ``slack_steps`` x N updates."""
+        sid = self._request("store", sample)
+        self._stored += 1
+        self._wait_for_learner()
+        return sid
+
+    def stats(self) -> dict:
+        """Updates so far (``train_steps``), the replay's size and grasp successes, the learner's torch threads,
+        the last update's losses and ``weights_version`` (publications so far; the actor's copy is the one its
+        last inference used). Read from shared memory: no message, no wait."""
+        self._check()
+        b = self._board.tolist()
+        out = {"train_steps": int(b[_B["train_steps"]]),
+               "replay": {"size": int(b[_B["replay_size"]]), "grasp_successes": int(b[_B["grasp_successes"]])},
+               "torch_threads": int(b[_B["threads"]]), "weights_version": int(b[_B["version"]])}
+        out.update({k: b[_B[k]] for k in _LOSSES if np.isfinite(b[_B[k]])})
+        return out
+
+    def checkpoint(self, path, extra: dict) -> None:
+        """Write the learner's state and ``extra`` to ``path`` atomically (after the learner has caught up with
+        ``updates_per_step``); returns once the file is written."""
+        self._request("checkpoint", str(Path(path)), extra)
+
+    def train_now(self, n: int) -> dict:
+        """Run ``n`` training updates in the learner before answering (the last one's losses); the weights are
+        published before the answer, so the next ``infer`` uses them."""
+        return self._request("train", int(n))
+
+    def close(self) -> None:
+        """Stop the learner (after its update in progress) and wait for it to exit; raises the learner's error if
+        it failed and no call has raised it yet."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._error is None and self._proc.is_alive():
+                try:
+                    self._request("stop", timeout=STOP_TIMEOUT_S, closing=True)
+                except LearnerProcessError:
+                    pass  # it failed meanwhile: raised below unless already raised
+        finally:
+            self._proc.join(timeout=STOP_TIMEOUT_S)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=STOP_TIMEOUT_S)
+            self._conn.close()
+        if self._error is not None and not self._error_raised:
+            self._error_raised = True
+            raise self._error
+
+    # ---------------------------------------------------------------- actor side
+    def _refresh_weights(self) -> None:
+        """Copy the published weights into the actor's model if their version changed since the last copy."""
+        if int(self._board[_B["version"]]) == self._version:
+            return
+        self._acquire()
+        try:
+            with torch.no_grad():
+                dst = self.learner.model.state_dict()
+                for k, t in self._weights.items():
+                    dst[k].copy_(t)
+            self._version = int(self._board[_B["version"]])
+        finally:
+            self._lock.release()
+
+    def _acquire(self) -> None:
+        while not self._lock.acquire(timeout=LOCK_TIMEOUT_S):
+            self._check_alive()
+
+    def _wait_for_learner(self) -> None:
+        """With N = ``updates_per_step`` > 0: wait while the learner owes more than ``slack_steps`` x N updates."""
+        n = self.updates_per_step
+        if not (self.train and n):
+            return
+        budget = self._start_steps + n * self._stored
+        if self.max_train_steps is not None:
+            budget = min(budget, self.max_train_steps)
+        while budget - int(self._board[_B["train_steps"]]) > self.slack_steps * n:
+            self._check()
+            time.sleep(0.01)
+
+    def _request(self, kind: str, *args, timeout: float | None = None, closing: bool = False):
+        if self._closed and not closing:
+            raise LearnerProcessError(f"the learner process is closed: no {kind!r} request")
+        self._check()
+        rid = next(self._ids)
+        try:
+            self._conn.send((kind, rid, args))
+        except (BrokenPipeError, ConnectionResetError, EOFError):
+            self._check_alive()
+            raise
+        return self._wait_reply(rid, kind, timeout)
+
+    def _wait_reply(self, rid: int, kind: str, timeout: float | None):
+        t_end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._conn.poll(0.05):
+                status, mrid, payload = self._recv()
+                if status == "fatal":
+                    self._fail(payload)
+                if mrid != rid:
+                    raise LearnerProcessError(f"the learner answered request {mrid}, expected {rid} ({kind!r})")
+                if status == "err":
+                    exc, tb = payload
+                    remote = LearnerProcessError(f"{kind!r} failed in the learner process:\n{tb}")
+                    if exc is None:
+                        raise remote
+                    raise exc from remote
+                return payload
+            self._check_alive()
+            if t_end is not None and time.monotonic() > t_end:
+                raise LearnerProcessError(f"the learner process did not answer {kind!r} within {timeout:.0f} s")
+
+    def _check(self) -> None:
+        """Raise the learner's failure, if it reported one or died."""
+        if self._error is not None:
+            self._error_raised = True
+            raise self._error
+        while self._conn.poll(0):  # only a fatal report arrives unasked: every request waits for its answer
+            status, _, payload = self._recv()
+            if status == "fatal":
+                self._fail(payload)
+        self._check_alive()
+
+    def _recv(self):
+        """The learner's next message; a closed pipe (the learner is gone) raises ``LearnerProcessError``."""
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            self._proc.join(timeout=LOCK_TIMEOUT_S)  # it closed its end: it is exiting
+            self._error = LearnerProcessError(f"the learner process closed its pipe (exit code {self._proc.exitcode})")
+            self._error_raised = True
+            raise self._error from None
+
+    def _check_alive(self) -> None:
+        if self._error is None and not self._proc.is_alive():
+            while self._conn.poll(0):  # its last words, if it said any
+                status, _, payload = self._recv()
+                if status == "fatal":
+                    self._fail(payload)
+            self._error = LearnerProcessError(f"the learner process exited (exit code {self._proc.exitcode})")
+        if self._error is not None:
+            self._error_raised = True
+            raise self._error
+
+    def _fail(self, payload) -> None:
+        exc, tb = payload
+        last = tb.strip().splitlines()[-1] if tb.strip() else repr(exc)
+        self._error = LearnerProcessError(f"the learner process failed: {last}\n{tb}")
+        self._error_raised = True
+        raise self._error
+
+
+# -------------------------------------------------------------------- the learner process
+def _learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
+    """The child's entry point: unpickle the learner and replay, serve requests, train until told to stop."""
+    send_lock = threading.Lock()
+
+    def send(msg) -> None:
+        with send_lock:
+            conn.send(msg)
+
+    try:
+        if cfg.get("nice"):
+            os.nice(cfg["nice"])
+        if cfg["threads"] is not None:
+            torch.set_num_threads(cfg["threads"])
+        learner, replay = pickle.loads(blob)
+        server = _LearnerServer(learner, replay, weights, board, lock, send, cfg)
+    except BaseException as e:
+        send(("fatal", 0, _exc_payload(e)))
+        raise SystemExit(1) from None
+    server.run(conn)
+
+
+def _exc_payload(e: BaseException) -> tuple[BaseException | None, str]:
+    """(the exception if it pickles, else None; its formatted traceback)."""
+    tb = "".join(traceback.format_exception(type(e), e, e.__traceback__))
+    try:
+        pickle.loads(pickle.dumps(e))  # the actor must be able to rebuild it
+    except Exception:
+        return None, tb
+    return e, tb
+
+
+class _LearnerServer:
+    """The learner process's state: the Learner, the replay, the publication of the weights, the request loop."""
+
+    def __init__(self, learner: Learner, replay: ReplayBuffer, weights: dict, board: torch.Tensor, lock, send,
+                 cfg: dict):
+        self.learner, self.replay, self.weights, self.board, self.lock, self.send = (
+            learner, replay, weights, board, lock, send)
+        self.train, self.max_train_steps = cfg["train"], cfg["max_train_steps"]
+        self.updates_per_step, self.publish_every = cfg["updates_per_step"], cfg["publish_every"]
+        self.start_steps, self.stored, self.unpublished = learner.steps, 0, 0
+        self.replay_lock = threading.Lock()  # the reader thread's stores against the trainer's sample/priority
+        self.control: queue.Queue = queue.Queue()  # requests for the training thread, in arrival order
+        with self.lock:
+            self.board[_B["threads"]] = float(torch.get_num_threads())
+            self._board_replay()
+
+    # ---------------------------------------------------------------- threads
+    def run(self, conn) -> None:
+        reader = threading.Thread(target=self._read, args=(conn,), name="learner-requests", daemon=True)
+        reader.start()
+        self.send(("ok", 0, None))  # started
+        try:
+            self._train_loop()
+        except BaseException as e:
+            self._fatal(e)
+            raise SystemExit(1) from None
+
+    def _read(self, conn) -> None:
+        """Read requests; stores are served here at once, the rest queued for the training thread."""
+        try:
+            while True:
+                try:
+                    kind, rid, args = conn.recv()
+                except (EOFError, OSError):  # the actor is gone: stop
+                    self.control.put(("stop", None, ()))
+                    return
+                if kind == "store":
+                    try:
+                        self.send(("ok", rid, self._store(*args)))
+                    except Exception as e:  # answer the caller, keep serving
+                        self.send(("err", rid, _exc_payload(e)))
+                else:
+                    self.control.put((kind, rid, args))
+                    if kind == "stop":
+                        return
+        except BaseException as e:
+            self._fatal(e)
+            self.control.put(("stop", None, ()))
+
+    def _train_loop(self) -> None:
+        pending: collections.deque = collections.deque()
+        while True:
+            try:
+                while True:
+                    pending.append(self.control.get_nowait())
+            except queue.Empty:
+                pass
+            if pending and not (pending[0][0] == "checkpoint" and self.updates_per_step and self._can_train()):
+                kind, rid, args = pending.popleft()
+                if kind == "stop":
+                    self._publish_if_needed()
+                    if rid is not None:
+                        self.send(("ok", rid, None))
+                    return
+                try:
+                    value = self._handle(kind, args)
+                except Exception as e:  # answer the caller, keep serving
+                    self.send(("err", rid, _exc_payload(e)))
+                else:
+                    self.send(("ok", rid, value))
+                continue
+            if self._can_train():
+                if self.board[_B["inferring"]] > 0:  # the actor infers: leave it the cores (the update waits)
+                    time.sleep(YIELD_POLL_S)
+                    continue
+                self._train_once()
+                continue
+            self._publish_if_needed()
+            if not pending:
+                try:
+                    pending.append(self.control.get(timeout=0.05))
+                except queue.Empty:
+                    pass
+
+    def _fatal(self, e: BaseException) -> None:
+        try:
+            self.send(("fatal", 0, _exc_payload(e)))
+        except Exception:
+            pass  # the actor is gone
+
+    # ---------------------------------------------------------------- work
+    def _store(self, sample: Sample) -> int:
+        with self.replay_lock:
+            sid = self.replay.add(sample)
+            self.stored += 1
+            with self.lock:
+                self._board_replay()
+        return sid
+
+    def _board_replay(self) -> None:
+        st = self.replay.stats()
+        self.board[_B["replay_size"]] = float(st["size"])
+        self.board[_B["grasp_successes"]] = float(st["grasp_successes"])
+
+    def _can_train(self) -> bool:
+        steps = self.learner.steps
+        return (self.train and len(self.replay) > 0
+                and (self.max_train_steps is None or steps < self.max_train_steps)
+                and (not self.updates_per_step or steps < self.start_steps + self.updates_per_step * self.stored))
+
+    def _train_once(self) -> dict | None:
+        if not self.train or len(self.replay) == 0:
+            return None
+        if self.max_train_steps is not None and self.learner.steps >= self.max_train_steps:
+            return None
+        with self.replay_lock:
+            s = self.replay.sample()
+        out = self.learner.train_step(s)
+        with self.replay_lock:
+            self.replay.update_priority(s.id, out["loss"])
+        self.unpublished += 1
+        with self.lock:
+            self.board[_B["train_steps"]] = float(self.learner.steps)
+            for k in _LOSSES:
+                self.board[_B[k]] = float(out[k])
+        if self.unpublished >= self.publish_every:
+            self._publish()
+        return out
+
+    def _publish(self) -> None:
+        """Copy the weights into shared memory and increment the version (under the lock the actor copies with)."""
+        state = self.learner.model.state_dict()
+        with self.lock, torch.no_grad():
+            for k, t in self.weights.items():
+                t.copy_(state[k])
+            self.board[_B["version"]] += 1.0
+        self.unpublished = 0
+
+    def _publish_if_needed(self) -> None:
+        if self.unpublished:
+            self._publish()
+
+    def _handle(self, kind: str, args):
+        if kind == "checkpoint":
+            path, extra = args
+            save_checkpoint(path, {**self.learner.state_dict(), **extra})
+            self._publish_if_needed()
+            return None
+        if kind == "train":
+            out: dict = {}
+            for _ in range(args[0]):
+                out = self._train_once() or out
+            self._publish_if_needed()
+            return out
+        raise ValueError(f"unknown request {kind!r} (known: store, checkpoint, train, stop)")
+
+
+def check_nice(nice: int) -> None:
+    """``nice`` (the learner process's CPU priority offset) must be an integer in 0..19."""
+    if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+        raise ValueError(f"nice must be an integer in 0..19 (os.nice), got {nice!r}")
+
+
+def build_owner(kind: str, learner: Learner, replay: ReplayBuffer, *, train: bool = True,
+                infer_threads: int | None = None, train_threads: int | None = None, updates_per_step: int = 0,
+                publish_every: int = DEFAULT_PUBLISH_EVERY, nice: int = 0) -> LearnerProcess | ModelOwner:
+    """The model owner ``kind`` names (``LEARNERS``): "process" (``LearnerProcess``) or "thread" (``ModelOwner``);
+    the other arguments as theirs (``publish_every`` and ``nice`` are the process's only)."""
+    if kind == "process":
+        return LearnerProcess(learner, replay, train=train, infer_threads=infer_threads, train_threads=train_threads,
+                              updates_per_step=updates_per_step, publish_every=publish_every, nice=nice)
+    if kind == "thread":
+        return ModelOwner(learner, replay, train=train, infer_threads=infer_threads, train_threads=train_threads,
+                          updates_per_step=updates_per_step)
+    raise ValueError(f"learner must be one of {LEARNERS}, got {kind!r}")
