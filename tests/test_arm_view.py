@@ -79,6 +79,10 @@ def test_where_the_arm_is_out_of_view_the_heightmap_is_the_one_at_home(box):
 
         throw = plan_throw(arm, throw_input(cell), cell.boxes.targets[box], np.array(sim.robot.getTargetQ()))
         assert view.exit_tick(throw.trajectory.q) is None  # the shoulder is at the back edge when the throw ends
+        release = throw.trajectory.events["release"]
+        first, first_held = (view.first_clear_tick(throw.trajectory.q, held_until=h) for h in (0, release + 1))
+        # an object in the fingers (up to HELD_REACH from the TCP) keeps the view blocked at least as long
+        assert first_held is None or (first is not None and first_held >= first)
         execute(sim, cell, throw.trajectory, {"gripper_open_command": lambda: sim.gripper.open(blocking=False)},
                 after_tick=lambda k: check(k, throw.trajectory.q))
         back = plan_transfer(np.array(sim.robot.getTargetQ()), cell.home, cell.limits, cell.dt)

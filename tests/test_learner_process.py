@@ -208,7 +208,7 @@ def test_run_settings_record_the_learner_and_old_runs_resume_with_what_they_trai
         RunSettings(publish_every=0)
     old = asdict(RunSettings())
     del old["learner"], old["publish_every"]
-    old["format_version"] = 2
+    old["format_version"], old["updates_per_step"] = 2, 0  # the default then: background updates only
     (tmp_path / "run.json").write_text(json.dumps(old))
     assert load_settings(tmp_path).learner == "thread"  # what it trained with
     old["updates_per_step"] = 1  # then: one synchronous update after each step, beside the background ones

@@ -118,17 +118,26 @@ def _settings(cfg: dict, args: argparse.Namespace, work: Path, tag: str):
     return RunSettings(**run)
 
 
+def _trained(path: Path | str | None) -> int:
+    """The SGD updates a checkpoint holds (0 without one)."""
+    from tossingbot.learning.checkpoint_file import load_checkpoint
+
+    return int(load_checkpoint(path).get("train_steps", 0)) if path and Path(path).exists() else 0
+
+
 def _block(settings, out: Path, steps: int, checkpoint: str | None, first: bool) -> dict:
     """One block: ``steps`` steps of ``run`` (fresh, or resumed), profiled."""
     from drivers.profile import Profile, profiling
     from tossingbot.loop.run import run
 
     prof = Profile()
+    trained0 = _trained(checkpoint if first else out / "checkpoint.pt")
     t0, times0 = time.perf_counter(), os.times()
     with profiling(prof):
         run(settings, steps, out, checkpoint=checkpoint if first else None, resume=not first, quiet=True)
     times1 = os.times()
-    return {"profile": prof, "wall_s": time.perf_counter() - t0,
+    return {"profile": prof, "wall_s": time.perf_counter() - t0, "steps": steps,
+            "trained": _trained(out / "checkpoint.pt") - trained0,
             "cpu_self_s": (times1.user - times0.user) + (times1.system - times0.system),
             "cpu_children_s": (times1.children_user - times0.children_user)
             + (times1.children_system - times0.children_system)}
@@ -151,6 +160,7 @@ def summarize(blocks: list[dict], warmup: int) -> dict:
     """The figures of one configuration's blocks (see the module docstring)."""
     steps, totals = [], {"sections": {}, "components": {}, "inside": {}}
     n_iter, cpu_children, n_all, updates, n_updates = 0, 0.0, 0, 0, 0
+    checkpointed = sum(b["trained"] for b in blocks) / max(sum(b["steps"] for b in blocks), 1)
     for b_index, b in enumerate(blocks):
         prof = b["profile"]
         iters = [s for s in prof.steps if s["kind"] == "iteration"]
@@ -208,7 +218,8 @@ def summarize(blocks: list[dict], warmup: int) -> dict:
         "steps_measured": n_iter, "steps_run": n_all, "blocks": len(blocks),
         "wall_s_per_step": _stats(wall), "wall_s_per_throw_step": _stats(throw),
         "wall_s_per_step_without_throw": _stats(other), "steps_per_hour": 3600.0 / mean if wall else None,
-        "updates_per_step": updates / n_updates if n_updates else None,
+        "updates_per_step": updates / n_updates if n_updates else None,  # seen by the measured steps
+        "updates_per_step_checkpointed": checkpointed,  # the blocks' checkpoints: what a run trains per step
         "robot_s_per_step": _stats(robot), "robot_s_per_throw_step": _stats(robot_throw),
         "cpu_s_per_step": {"this_process": _stats([s["cpu_s"] for s in steps]),
                            "learner_process": cpu_children / max(n_all, 1)},
@@ -300,7 +311,9 @@ def print_report(rep: dict) -> None:
               f"(n {w['n']}); with a throw {_s(wt and wt['median'])} s (n {wt['n'] if wt else 0}), without "
               f"{_s(wo and wo['median'])} s; {c['steps_per_hour']:.0f} steps/h")
         r, rt = c["robot_s_per_step"], c["robot_s_per_throw_step"]
-        print(f"  updates per step {_s(c['updates_per_step'])}; robot time per step median {_s(r and r['median'])} s, "
+        print(f"  updates per step {_s(c['updates_per_step'])} (checkpointed "
+              f"{_s(c['updates_per_step_checkpointed'])}); "
+              f"robot time per step median {_s(r and r['median'])} s, "
               f"with a throw {_s(rt and rt['median'])} s; CPU per step: this process "
               f"{_s(c['cpu_s_per_step']['this_process']['mean'])} s, learner process "
               f"{_s(c['cpu_s_per_step']['learner_process'])} s")

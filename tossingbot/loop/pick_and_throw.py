@@ -446,12 +446,14 @@ class PickAndThrow:
             return None
         return ahead
 
-    def _ahead_tick(self, q_traj, ahead: int | None, also=None):
+    def _ahead_tick(self, q_traj, ahead: int | None, also=None, held_until: int = 0):
         """An ``after_tick`` for a motion after the grasp (joint targets ``q_traj``: the throw, the way home):
-        ``also(k)`` every tick, and, with ``ahead`` (the next step's index) and from the first tick the arm is out of
-        the side camera's view (``BinView.first_clear_tick``), the next step's decision begun (``_decide_ahead``)
-        unless it already is. None if there is nothing to do."""
-        exit_k = None if ahead is None or self._ahead is not None else self.view.first_clear_tick(q_traj)
+        ``also(k)`` every tick, and, with ``ahead`` (the next step's index) and from the first tick the arm, and an
+        object in its fingers before tick ``held_until``, are out of the side camera's view
+        (``BinView.first_clear_tick``), the next step's decision begun (``_decide_ahead``) unless it already is.
+        None if there is nothing to do."""
+        exit_k = None if ahead is None or self._ahead is not None else \
+            self.view.first_clear_tick(q_traj, held_until=held_until)
         if exit_k is None:
             return also
 
@@ -673,7 +675,8 @@ class PickAndThrow:
             t_phase["throw"] = self._execute(plan.trajectory, {
                 "gripper_open_command": lambda: cell_io.gripper.open(blocking=False),
                 "release": lambda: t_rel.append(cell_io.now())},
-                after_tick=self._ahead_tick(plan.trajectory.q, ahead if cell_io.frames_in_control_loop else None))
+                after_tick=self._ahead_tick(plan.trajectory.q, ahead if cell_io.frames_in_control_loop else None,
+                                            held_until=plan.trajectory.events["release"] + 1))
             # frames of the fall for the tracker, taken while the arm already returns home
             watch = LandingWatch(cell_io, before, t_rel[0] + during_times(
                 plan.release.position, plan.release.velocity, float(p[2]), self.cell.release.gravity), self._fall_frame)

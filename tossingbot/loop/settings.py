@@ -145,13 +145,14 @@ class RunSettings:
         "flag": "--drag", "help": "aerodynamic drag coefficient of the objects (default {default:g})"})
     train: bool = True
     explore: bool = True
-    updates_per_step: int = field(default=0, metadata={  # SGD updates per stored step; 0: as many as fit
+    updates_per_step: int = field(default=3, metadata={  # SGD updates per stored step; 0: as many as fit
         "flag": "--updates-per-step", "training": True, "metavar": "N",
-        "help": "SGD updates per stored step: N > 0 trains exactly N per step on average (the robot waits only "
-                f"while the learner is more than {UPDATE_SLACK_STEPS} steps' updates behind; checkpoints hold N x "
-                "steps), so runs compare across machines; 0 (default) as many as fit. Runs begun before "
-                "2026-12-18 meant N extra synchronous updates after each step, beside the background training "
-                "(0 the same as now)"})
+        "help": "SGD updates per stored step: N > 0 (default {default}) trains exactly N per step on average (the "
+                f"robot waits only while the learner is more than {UPDATE_SLACK_STEPS} steps' updates behind; "
+                "checkpoints hold N x steps), so runs compare across machines; 0 as many as fit (with the learner "
+                "at its lower priority, --learner-nice, only in the CPU time the robot leaves: under 3 per step on a "
+                "2-core CPU). Runs begun before 2026-12-18 meant N extra synchronous updates after each step, "
+                "beside the background training (0 the same as now)"})
     learner: str = field(default="process", metadata={  # where the Learner and the replay run
         "flag": "--learner", "choices": LEARNERS,
         "help": "where training runs: process (default: its own process, off the simulator's GIL; the robot "

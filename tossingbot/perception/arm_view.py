@@ -9,8 +9,9 @@ image's edges): one convex set, given by its face planes; the arm is out of view
 is sampled along its kinematic chain (``ARM_FRAMES``, from ``planning.kinematics.fk_frames``) every ``spacing``
 m; ``radius`` covers the links' and the gripper's thickness around that chain with a margin, and a point is
 taken to be near the hull when it is within ``radius`` of every one of the hull's face planes (a superset of
-the true neighbourhood: the test errs towards "in view"). ``tests/test_arm_view.py`` checks the test against
-renders of the simulated cell with and without the arm.
+the true neighbourhood: the test errs towards "in view"). An object in the fingers is covered by a sphere of
+``HELD_REACH`` around the TCP. ``tests/test_arm_view.py`` checks the test against renders of the simulated cell
+with and without the arm.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from scipy.spatial import ConvexHull
 
 from planning.kinematics import ArmModel, fk_frames
 
+HELD_REACH = 0.27  # m from the TCP that a held object may reach: the seen and unseen objects are up to 0.2 m long
+#                    (screwdriver, hammer) and grasped anywhere, plus their thickness and a margin
 ARM_FRAMES = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link",
               "tool0", "tcp")
 ARM_RADIUS = 0.10  # m around the frames' chain: the UR5's links and joint housings (up to about 0.075 m), the
@@ -64,6 +67,11 @@ class BinView:
         self.planes = np.vstack(planes)
         self.arm, self.radius, self.spacing = arm, float(radius), float(spacing)
 
+    def _near(self, points: np.ndarray, radius) -> np.ndarray:
+        """Per point (n, 3): within ``radius`` (scalar or (n,)) of every face plane of the view."""
+        d = points @ self.planes[:, :3].T + self.planes[:, 3]
+        return np.all(d <= np.reshape(radius, (-1, 1)), axis=1)
+
     def points(self, q) -> np.ndarray:
         """(n, 3) samples of the arm at ``q`` along ``ARM_FRAMES`` (m, base frame)."""
         frames = fk_frames(self.arm, np.asarray(q, dtype=float), ARM_FRAMES)
@@ -73,23 +81,31 @@ class BinView:
             out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
         return np.vstack(out)
 
-    def clear(self, q) -> bool:
-        """Whether the arm at ``q`` is out of view (no sample within ``radius`` of the view's hull)."""
-        d = self.points(q) @ self.planes[:, :3].T + self.planes[:, 3]
-        return not bool(np.any(np.all(d <= self.radius, axis=1)))
+    def clear(self, q, holding: bool = False) -> bool:
+        """Whether the arm at ``q`` is out of view (no sample within ``radius`` of the view's hull); ``holding``:
+        also no point within ``HELD_REACH`` of the TCP (an object in the fingers)."""
+        pts = self.points(q)
+        if self._near(pts, self.radius).any():
+            return False
+        return not (holding and self._near(pts[-1:], HELD_REACH).any())
 
-    def first_clear_tick(self, q_traj, stride: int = STRIDE, coarse: int = COARSE) -> int | None:
-        """The first sample index of ``q_traj`` ((T, 6) rad) at which the arm is out of view, or None. Searched
-        every ``coarse`` samples (and at the last one), then back from the first clear one every ``stride``: the
-        index returned is a checked one; a clear spell shorter than ``coarse`` samples may be missed."""
+    def first_clear_tick(self, q_traj, held_until: int = 0, stride: int = STRIDE, coarse: int = COARSE) -> int | None:
+        """The first sample index of ``q_traj`` ((T, 6) rad) at which the arm is out of view, or None; samples
+        before ``held_until`` count with an object in the fingers (``clear(holding=True)``). Searched every
+        ``coarse`` samples (and at the last one), then back from the first clear one every ``stride``: the index
+        returned is a checked one; a clear spell shorter than ``coarse`` samples may be missed."""
         q_traj = np.asarray(q_traj, dtype=float)
         last = len(q_traj) - 1
+
+        def clear(k: int) -> bool:
+            return self.clear(q_traj[k], holding=k < held_until)
+
         prev = -1
         for k in [*range(0, last + 1, coarse), last] if last >= 0 else []:
-            if self.clear(q_traj[k]):
+            if clear(k):
                 first = k
                 for j in range(k - stride, prev, -stride):
-                    if not self.clear(q_traj[j]):
+                    if not clear(j):
                         break
                     first = j
                 return first
