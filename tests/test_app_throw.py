@@ -17,7 +17,8 @@ from tossingbot.learning.learner import Learner, TrainerConfig
 from tossingbot.learning.model import build_model
 from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import ReplayBuffer
-from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow
+from tossingbot.loop.config import LoopConfig
+from tossingbot.loop.pick_and_throw import PickAndThrow
 from tossingbot.perception.landing import LandingTracker
 
 
@@ -100,7 +101,7 @@ def test_the_bin_is_reset_after_a_run_of_failed_grasps():
     cell_io = cell_with_one_ball(cell, (0.44, -0.84))
     loop, owner = make_loop(cell, cell_io, reset_after_failures=2)
     try:
-        assert not loop.feasible_grasps(loop.capture()[1])[:, 0:12, -12:].any()  # nothing graspable in the corner
+        assert not loop.grasps.feasible(loop.capture()[1])[:, 0:12, -12:].any()  # nothing graspable in the corner
         loop.failures_in_a_row = 1
         first, _ = loop.step(0)
         assert not first.reset and not first.grasp_success and loop.failures_in_a_row == 2
@@ -148,21 +149,22 @@ def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
 
 
 def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
-    from tossingbot.loop.pick_and_throw import LoopConfig, scene_changed
+    from tossingbot.loop.config import LoopConfig
+    from tossingbot.loop.grasp_space import scene_changed
 
     cell = load_cell()
     cell_io = cell_with_one_ball(cell)
     loop, owner = make_loop(cell, cell_io)
     try:
         height = loop.capture().height
-        assert loop.untried_grasps(height).all()
-        loop.failed_here, loop._failed_height = [(3, 70, 90)], height.copy()
-        m = loop.untried_grasps(height)
+        assert loop.grasps.untried(height).all()
+        loop.grasps.failed_here, loop.grasps._failed_height = [(3, 70, 90)], height.copy()
+        m = loop.grasps.untried(height)
         assert not m[3, 68:73, 88:93].any() and m[3, 67, 90] and m[2, 70, 90]  # only near it, at that angle
         moved = height.copy()
         moved[:20, :20] += 0.05  # 400 pixels 5 cm higher: the scene changed, every grasp may be tried again
-        assert scene_changed(height, moved, LoopConfig()) and loop.untried_grasps(moved).all()
-        assert loop.failed_here == []
+        assert scene_changed(height, moved, LoopConfig()) and loop.grasps.untried(moved).all()
+        assert loop.grasps.failed_here == []
     finally:
         owner.close()
         cell_io.close()

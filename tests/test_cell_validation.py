@@ -11,15 +11,8 @@ import torch
 
 from tossingbot.cell.config import CONFIG_DIR, DEFAULT_CELL, load_cell
 from tossingbot.cell.generate import make_cell
-from tossingbot.cell.validation import (
-    MIN_SPEED_MARGIN,
-    CellError,
-    check_cell,
-    polygon_gap,
-    rays_blocked,
-    validate_cell,
-    wall_slabs,
-)
+from tossingbot.cell.validation import MIN_SPEED_MARGIN, CellError, check_cell, validate_cell
+from tossingbot.cell.view_geometry import polygon_gap, rays_blocked, wall_slabs
 from tossingbot.cli import main
 
 
@@ -220,8 +213,10 @@ def test_a_short_loop_runs_on_generated_cells(generated, n, tmp_path):
     from tossingbot.learning.owner import ModelOwner
     from tossingbot.learning.replay import ReplayBuffer
     from tossingbot.learning.rotations import rotation_angle
+    from tossingbot.loop.config import LoopConfig
     from tossingbot.loop.log import read_log
-    from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow, run_loop
+    from tossingbot.loop.pick_and_throw import PickAndThrow
+    from tossingbot.loop.run_loop import run_loop
     from tossingbot.perception.landing import LandingTracker
 
     class SteeredOwner(ModelOwner):

@@ -15,8 +15,9 @@ from tossingbot.learning.methods import (
     registered,
     unregister_method,
 )
+from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.log import read_log
-from tossingbot.loop.pick_and_throw import LoopConfig, run_loop
+from tossingbot.loop.run_loop import run_loop
 
 from .test_app_throw import cell_with_one_ball, make_loop
 

@@ -10,13 +10,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tossingbot.learning.layers import MaxPool, ResidualBlock, Upsample
 from tossingbot.learning.model import (
     CPU_DEFAULT_WIDTH,
-    MaxPool,
     ModelConfig,
-    ResidualBlock,
     TossingNet,
-    Upsample,
     build_model,
     default_width,
     parameter_count,

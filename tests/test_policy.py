@@ -77,7 +77,7 @@ def test_grasp_label_modes_are_checked():
 
 def test_the_trainer_the_loop_and_the_run_settings_check_the_grasp_label_by_one_rule():
     from tossingbot.learning.learner import TrainerConfig
-    from tossingbot.loop.pick_and_throw import LoopConfig
+    from tossingbot.loop.config import LoopConfig
     from tossingbot.loop.settings import RunSettings
 
     for make in (TrainerConfig, LoopConfig, RunSettings):
@@ -96,7 +96,7 @@ def test_targets_stow_evenly():
 def test_the_explored_miss_label_reaches_the_run_settings_and_is_checked():
     from tossingbot.cli import build_parser
     from tossingbot.cli.run_commands import settings_from_args
-    from tossingbot.loop.pick_and_throw import LoopConfig
+    from tossingbot.loop.config import LoopConfig
     from tossingbot.loop.settings import RunSettings
 
     args = build_parser().parse_args(["run", "--explored-miss-label", "gripper", "--objects", "hammers"])
@@ -135,7 +135,7 @@ def test_the_huber_delta_setting_reaches_the_trainer_and_is_checked():
 def test_the_landing_estimate_setting_reaches_the_loop_and_is_checked():
     from tossingbot.cli import build_parser
     from tossingbot.cli.run_commands import settings_from_args
-    from tossingbot.loop.pick_and_throw import LoopConfig
+    from tossingbot.loop.config import LoopConfig
     from tossingbot.loop.settings import RunSettings
 
     args = build_parser().parse_args(["run", "--landing-estimate", "rest"])
@@ -151,15 +151,15 @@ def test_a_run_saved_before_the_throw_loss_setting_resumes_with_the_loss_it_trai
     import json
     from dataclasses import asdict
 
-    from tossingbot.loop.settings import RunSettings, load_settings
+    from tossingbot.loop.settings import RunSettings, load_settings, save_settings
 
     old = asdict(RunSettings(method="regression-pop"))
-    del old["throw_loss"], old["huber_delta"], old["landing_estimate"]
+    del old["throw_loss"], old["huber_delta"], old["landing_estimate"], old["updates_per_step"]
     (tmp_path / "run.json").write_text(json.dumps(old))
     assert load_settings(tmp_path).throw_loss == "all" and load_settings(tmp_path).method == "regression-pop"
     assert load_settings(tmp_path).huber_delta == 1.0  # the delta every run before the setting trained with
     assert load_settings(tmp_path).landing_estimate == "rest"  # and the landing point
-    (tmp_path / "run.json").write_text(json.dumps(asdict(RunSettings(throw_loss="grasp-label"))))
+    save_settings(RunSettings(throw_loss="grasp-label"), tmp_path)
     assert load_settings(tmp_path).throw_loss == "grasp-label"  # a recorded setting resumes as recorded
 
 

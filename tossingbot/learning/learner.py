@@ -1,7 +1,8 @@
 """Training (Sec. VI): L = L_g + w L_t through the executed pixel only, SGD with momentum.
 
-``Learner`` owns the network and its optimiser (``tossingbot.learning.owner.ModelOwner`` runs one in a thread
-beside the robot, ``tossingbot.learning.learner_process.LearnerProcess`` in its own process;
+``Learner`` owns the network and its optimiser; a run's learner lives in its own process
+(``tossingbot.learning.learner_process.LearnerProcess``, the default) or in a thread beside the robot
+(``tossingbot.learning.owner.ModelOwner``, ``--learner thread``);
 ``tossingbot.learning.checkpoint_file`` writes and reads its state).
 
 Loss at the executed grasp (rotation r, pixel i, j):

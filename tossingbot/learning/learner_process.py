@@ -36,22 +36,18 @@ and is a daemon; ``close`` stops it.
 
 from __future__ import annotations
 
-import collections
 import itertools
-import os
 import pickle
-import queue
-import threading
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.multiprocessing as mp
 
-from tossingbot.learning.checkpoint_file import save_checkpoint
 from tossingbot.learning.learner import Learner
+from tossingbot.learning.learner_server import BOARD, LOSSES, learner_main
+from tossingbot.learning.learner_server import BOARD_INDEX as _B
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, ModelOwner, check_owner_settings
 from tossingbot.learning.replay import ReplayBuffer, Sample
 
@@ -61,14 +57,6 @@ DEFAULT_PUBLISH_EVERY = 1  # updates between publications of the weights (copyin
 START_TIMEOUT_S = 300.0  # s: a spawned learner imports torch and the package first (seconds; more on a busy machine)
 STOP_TIMEOUT_S = 60.0  # s: how long ``close`` waits for the learner to finish its update and exit
 LOCK_TIMEOUT_S = 5.0  # s: between liveness checks while waiting for the weights' lock
-
-# Slots of the shared board (float64): NaN = no value yet.
-BOARD = ("version", "train_steps", "loss", "loss_grasp", "loss_throw", "replay_size", "grasp_successes", "threads",
-         "inferring")  # inferring: 1 while the actor infers (the learner starts no update then)
-YIELD_POLL_S = 0.005  # s between the learner's looks at "inferring" while the actor infers
-_B = {name: k for k, name in enumerate(BOARD)}
-_LOSSES = ("loss", "loss_grasp", "loss_throw")
-
 
 class LearnerProcessError(RuntimeError):
     """The learner process failed, or died; the message carries its traceback (or its exit code)."""
@@ -123,7 +111,7 @@ class LearnerProcess:
         self._conn, child_conn = ctx.Pipe(duplex=True)
         cfg = {"train": train, "max_train_steps": max_train_steps, "threads": train_threads,
                "updates_per_step": updates_per_step, "publish_every": publish_every, "nice": nice}
-        self._proc = ctx.Process(target=_learner_main, name="learner",
+        self._proc = ctx.Process(target=learner_main, name="learner",
                                  args=(child_conn, blob, self._weights, self._board, self._lock, cfg), daemon=True)
         self._proc.start()
         child_conn.close()
@@ -172,7 +160,7 @@ class LearnerProcess:
         out = {"train_steps": int(b[_B["train_steps"]]),
                "replay": {"size": int(b[_B["replay_size"]]), "grasp_successes": int(b[_B["grasp_successes"]])},
                "torch_threads": int(b[_B["threads"]]), "weights_version": int(b[_B["version"]])}
-        out.update({k: b[_B[k]] for k in _LOSSES if np.isfinite(b[_B[k]])})
+        out.update({k: b[_B[k]] for k in LOSSES if np.isfinite(b[_B[k]])})
         return out
 
     def checkpoint(self, path, extra: dict) -> None:
@@ -308,195 +296,6 @@ class LearnerProcess:
         self._error = LearnerProcessError(f"the learner process failed: {last}\n{tb}")
         self._error_raised = True
         raise self._error
-
-
-# -------------------------------------------------------------------- the learner process
-def _learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
-    """The child's entry point: unpickle the learner and replay, serve requests, train until told to stop."""
-    send_lock = threading.Lock()
-
-    def send(msg) -> None:
-        with send_lock:
-            conn.send(msg)
-
-    try:
-        if cfg.get("nice"):
-            os.nice(cfg["nice"])
-        if cfg["threads"] is not None:
-            torch.set_num_threads(cfg["threads"])
-        learner, replay = pickle.loads(blob)
-        server = _LearnerServer(learner, replay, weights, board, lock, send, cfg)
-    except BaseException as e:
-        send(("fatal", 0, _exc_payload(e)))
-        raise SystemExit(1) from None
-    server.run(conn)
-
-
-def _exc_payload(e: BaseException) -> tuple[BaseException | None, str]:
-    """(the exception if it pickles, else None; its formatted traceback)."""
-    tb = "".join(traceback.format_exception(type(e), e, e.__traceback__))
-    try:
-        pickle.loads(pickle.dumps(e))  # the actor must be able to rebuild it
-    except Exception:
-        return None, tb
-    return e, tb
-
-
-class _LearnerServer:
-    """The learner process's state: the Learner, the replay, the publication of the weights, the request loop."""
-
-    def __init__(self, learner: Learner, replay: ReplayBuffer, weights: dict, board: torch.Tensor, lock, send,
-                 cfg: dict):
-        self.learner, self.replay, self.weights, self.board, self.lock, self.send = (
-            learner, replay, weights, board, lock, send)
-        self.train, self.max_train_steps = cfg["train"], cfg["max_train_steps"]
-        self.updates_per_step, self.publish_every = cfg["updates_per_step"], cfg["publish_every"]
-        self.start_steps, self.stored, self.unpublished = learner.steps, 0, 0
-        self.replay_lock = threading.Lock()  # the reader thread's stores against the trainer's sample/priority
-        self.control: queue.Queue = queue.Queue()  # requests for the training thread, in arrival order
-        with self.lock:
-            self.board[_B["threads"]] = float(torch.get_num_threads())
-            self._board_replay()
-
-    # ---------------------------------------------------------------- threads
-    def run(self, conn) -> None:
-        reader = threading.Thread(target=self._read, args=(conn,), name="learner-requests", daemon=True)
-        reader.start()
-        self.send(("ok", 0, None))  # started
-        try:
-            self._train_loop()
-        except BaseException as e:
-            self._fatal(e)
-            raise SystemExit(1) from None
-
-    def _read(self, conn) -> None:
-        """Read requests; stores are served here at once, the rest queued for the training thread."""
-        try:
-            while True:
-                try:
-                    kind, rid, args = conn.recv()
-                except (EOFError, OSError):  # the actor is gone: stop
-                    self.control.put(("stop", None, ()))
-                    return
-                if kind == "store":
-                    try:
-                        self.send(("ok", rid, self._store(*args)))
-                    except Exception as e:  # answer the caller, keep serving
-                        self.send(("err", rid, _exc_payload(e)))
-                else:
-                    self.control.put((kind, rid, args))
-                    if kind == "stop":
-                        return
-        except BaseException as e:
-            self._fatal(e)
-            self.control.put(("stop", None, ()))
-
-    def _train_loop(self) -> None:
-        pending: collections.deque = collections.deque()
-        while True:
-            try:
-                while True:
-                    pending.append(self.control.get_nowait())
-            except queue.Empty:
-                pass
-            if pending and not (pending[0][0] == "checkpoint" and self.updates_per_step and self._can_train()):
-                kind, rid, args = pending.popleft()
-                if kind == "stop":
-                    self._publish_if_needed()
-                    if rid is not None:
-                        self.send(("ok", rid, None))
-                    return
-                try:
-                    value = self._handle(kind, args)
-                except Exception as e:  # answer the caller, keep serving
-                    self.send(("err", rid, _exc_payload(e)))
-                else:
-                    self.send(("ok", rid, value))
-                continue
-            if self._can_train():
-                if self.board[_B["inferring"]] > 0:  # the actor infers: leave it the cores (the update waits)
-                    time.sleep(YIELD_POLL_S)
-                    continue
-                self._train_once()
-                continue
-            self._publish_if_needed()
-            if not pending:
-                try:
-                    pending.append(self.control.get(timeout=0.05))
-                except queue.Empty:
-                    pass
-
-    def _fatal(self, e: BaseException) -> None:
-        try:
-            self.send(("fatal", 0, _exc_payload(e)))
-        except Exception:
-            pass  # the actor is gone
-
-    # ---------------------------------------------------------------- work
-    def _store(self, sample: Sample) -> int:
-        with self.replay_lock:
-            sid = self.replay.add(sample)
-            self.stored += 1
-            with self.lock:
-                self._board_replay()
-        return sid
-
-    def _board_replay(self) -> None:
-        st = self.replay.stats()
-        self.board[_B["replay_size"]] = float(st["size"])
-        self.board[_B["grasp_successes"]] = float(st["grasp_successes"])
-
-    def _can_train(self) -> bool:
-        steps = self.learner.steps
-        return (self.train and len(self.replay) > 0
-                and (self.max_train_steps is None or steps < self.max_train_steps)
-                and (not self.updates_per_step or steps < self.start_steps + self.updates_per_step * self.stored))
-
-    def _train_once(self) -> dict | None:
-        if not self.train or len(self.replay) == 0:
-            return None
-        if self.max_train_steps is not None and self.learner.steps >= self.max_train_steps:
-            return None
-        with self.replay_lock:
-            s = self.replay.sample()
-        out = self.learner.train_step(s)
-        with self.replay_lock:
-            self.replay.update_priority(s.id, out["loss"])
-        self.unpublished += 1
-        with self.lock:
-            self.board[_B["train_steps"]] = float(self.learner.steps)
-            for k in _LOSSES:
-                self.board[_B[k]] = float(out[k])
-        if self.unpublished >= self.publish_every:
-            self._publish()
-        return out
-
-    def _publish(self) -> None:
-        """Copy the weights into shared memory and increment the version (under the lock the actor copies with)."""
-        state = self.learner.model.state_dict()
-        with self.lock, torch.no_grad():
-            for k, t in self.weights.items():
-                t.copy_(state[k])
-            self.board[_B["version"]] += 1.0
-        self.unpublished = 0
-
-    def _publish_if_needed(self) -> None:
-        if self.unpublished:
-            self._publish()
-
-    def _handle(self, kind: str, args):
-        if kind == "checkpoint":
-            path, extra = args
-            save_checkpoint(path, {**self.learner.state_dict(), **extra})
-            self._publish_if_needed()
-            return None
-        if kind == "train":
-            out: dict = {}
-            for _ in range(args[0]):
-                out = self._train_once() or out
-            self._publish_if_needed()
-            return out
-        raise ValueError(f"unknown request {kind!r} (known: store, checkpoint, train, stop)")
 
 
 def check_nice(nice: int) -> None:

@@ -79,9 +79,9 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from tossingbot.learning.layers import MaxPool, ResidualBlock, Upsample
 from tossingbot.learning.rotations import (
     FULL_TURN,
     HALF_TURN,
@@ -197,45 +197,6 @@ class Maps(NamedTuple):
     def grasp_prob(self) -> torch.Tensor:
         """Predicted grasp success probability, ``(..., H, W)`` in [0, 1]."""
         return torch.softmax(self.grasp_logits.float(), dim=-3)[..., 1, :, :]  # fp32 also under bf16 autocast
-
-
-class ResidualBlock(nn.Module):
-    """RB(c): conv3x3-BN-ReLU-conv3x3-BN + shortcut (1x1 conv + BN if channels change), ReLU."""
-
-    def __init__(self, c_in: int, c_out: int) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(c_in, c_out, 3, padding=1, bias=False)
-        self.bn1 = nn.BatchNorm2d(c_out)
-        self.conv2 = nn.Conv2d(c_out, c_out, 3, padding=1, bias=False)
-        self.bn2 = nn.BatchNorm2d(c_out)
-        self.shortcut: nn.Module = (nn.Identity() if c_in == c_out else
-                                    nn.Sequential(nn.Conv2d(c_in, c_out, 1, bias=False), nn.BatchNorm2d(c_out)))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.relu(self.bn1(self.conv1(x)))
-        y = self.bn2(self.conv2(y))
-        return F.relu(y + self.shortcut(x))
-
-
-class MaxPool(nn.Module):
-    """MP: 3 x 3 max pooling, stride 2. ``centred``: windows centred on even pixels (2k-1..2k+1, pad 1 each
-    side); else windows 2k..2k+2 (padding only at the bottom/right, via ``ceil_mode``). Output ceil(n / 2)."""
-
-    def __init__(self, centred: bool) -> None:
-        super().__init__()
-        self.centred = centred
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.centred:
-            return F.max_pool2d(x, 3, stride=2, padding=1)
-        return F.max_pool2d(x, 3, stride=2, padding=0, ceil_mode=True)
-
-
-class Upsample(nn.Module):
-    """UP: bilinear 2x upsampling (``align_corners=False``)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
 
 
 class Perception(nn.Sequential):

@@ -1,4 +1,4 @@
-"""A run's per-step log, ``steps.jsonl``: one JSON object per step (``loop.pick_and_throw.StepRecord``)."""
+"""A run's per-step log, ``steps.jsonl``: one JSON object per step (``loop.records.StepRecord``)."""
 
 from __future__ import annotations
 

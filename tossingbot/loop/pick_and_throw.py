@@ -1,256 +1,59 @@
-"""Algorithm 1: the self-supervised pick-and-throw loop.
+"""Algorithm 1: the self-supervised pick-and-throw loop, ``PickAndThrow``.
 
 Each step: capture the side RGB-D image -> heightmap; pick the target box (stow evenly) and the
 physics estimate v_hat for it; infer grasp and throw maps (every rotation of the model) from the model owner; choose a
 grasp epsilon-greedily and execute the grasping primitive; if the fingers hold something, choose the
 release speed (method-dependent, epsilon-greedy), execute the throwing primitive, let the object land,
-and track the landing from the overhead camera's before/after images; store the labelled sample in the
-replay buffer. Training runs in parallel in the model owner (a process, or a thread: ``RunSettings.learner``).
-The bin is refilled when empty.
+and track the landing from the overhead camera's before/after images; label the step and hand its sample to the
+model owner, which stores it in the replay buffer and trains in parallel (a process, or a thread:
+``RunSettings.learner``). The bin is refilled when empty. ``decide`` makes the choices (nothing moves), ``execute``
+carries them out; ``tossingbot.loop.run_loop`` runs the steps one after another.
 
 Robot time (the simulated clock, or the real robot's) is logged per phase for MPPH.
 
 As in Algorithm 1, the landing of a throw is tracked while the next step goes on (``LoopConfig.landing``
-"overlap", in ``run_loop``): the throw's step ends once the arm is home; its fall frames are taken, and the object's
-rest awaited, during the next step's decision and grasp (the simulator films inside the control loop), and the
-throw's record and sample are finished before that step throws or refills the bin. ``execute`` (and ``step``)
-still track a step's own landing before returning. With ``LoopConfig.decide`` "ahead" the next step's heightmap
-is captured as soon as the arm, throwing or on its way home, is out of the side camera's view of the bin
-(``tossingbot.perception.arm_view``), and its inference runs while the arm goes on; ``decide`` takes the result up
-and makes its random draws in the same order as when it captures at home (on a 2-core CPU the inference then
-competes with the simulator, and "home", the default, is faster).
+"overlap", ``execute_step``): the throw's step ends once the arm is home; its fall frames are taken, and the
+object's rest awaited (``tossingbot.loop.landing_watch``), during the next step's decision and grasp (the simulator
+films inside the control loop), and the throw's record and sample are finished before that step throws or refills
+the bin. ``execute`` (and ``step``) still track a step's own landing before returning. With ``LoopConfig.decide``
+"ahead" the next step's decision begins during the motion (``tossingbot.loop.decide_ahead``).
 """
 
 from __future__ import annotations
 
-import copy
-import json
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from drivers import profile
 from drivers.interface import DriverError, ProtectiveStop
-from drivers.streaming import StreamLimits, stream_trajectory
-from planning.ballistics import BallisticRelease, plan_release
+from drivers.streaming import StreamLimits
+from planning.ballistics import plan_release
 from planning.errors import PlanningError
-from planning.grasp import fingers_inside_walls, plan_grasp, plan_transfer, top_down_reach
+from planning.grasp import plan_grasp, plan_transfer
 from planning.release import optimal_release
 from planning.throw import plan_throw
-from planning.tool import gripper_geometry
 from planning.trajectory import JointTrajectory
 from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell
 from tossingbot.cell.io import CellIO
-from tossingbot.learning.exploration import Exploration, choose_grasp, choose_target
-from tossingbot.learning.labels import LabelRules, label_step
+from tossingbot.learning.exploration import choose_grasp, choose_target
+from tossingbot.learning.labels import label_step
 from tossingbot.learning.methods import get_method
 from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import Sample
 from tossingbot.learning.rotations import rotation_angle
+from tossingbot.loop.config import LoopConfig
+from tossingbot.loop.decide_ahead import DecideAhead
+from tossingbot.loop.grasp_space import GraspSpace
+from tossingbot.loop.landing_watch import LandingWatch
+from tossingbot.loop.motion import recover, stream
+from tossingbot.loop.records import Decision, StepRecord
 from tossingbot.perception.arm_view import BinView
-from tossingbot.perception.heightmap import Heightmap, HeightmapSpec, heightmap_from_rgbd, pixel_to_point
+from tossingbot.perception.heightmap import Heightmap, HeightmapSpec, heightmap_from_rgbd
 from tossingbot.perception.landing import Landing, during_times
 
-LANDINGS = ("overlap", "wait")  # LoopConfig.landing
-FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
-DECIDES = ("ahead", "home")  # LoopConfig.decide
-REST_POLL = 0.05  # s between rest checks while the arm holds (as cell_io.settle() checks)
 TABLE_CLEARANCE = 0.03  # m the TCP must keep above the table during a throw
-REACH_SPAN = 0.30  # m above the bin floor over which top-down grasps must be reachable (grasp .. pre-grasp)
-REACH_MARGIN = 0.005  # m kept inside the top-down reach
-
-
-@dataclass(frozen=True)
-class LoopConfig:
-    """Settings of the loop. Lengths in m, times in s."""
-
-    method: str = "residual"  # a registered method's name (tossingbot.learning.methods.METHODS)
-    grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
-    min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
-    wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
-    grasp_label: str = "throw"  # "throw" or "gripper"
-    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
-    landing_estimate: str = "box"  # the throw label's landing point: "box" (the landed box's target) or "rest"
-    off_box_label: str = "none"  # a throw landed off the boxes: "none" (no throw label) or "rest" (at its rest point)
-    grasp_condition: str = "target"  # the grasp loss's scalar: "target" (what inference sees) or "landing"
-    exploration: Exploration = field(default_factory=Exploration)
-    train: bool = True
-    explore_min_height: float = 0.01  # m: random (exploration) grasps go where the heightmap shows something
-    reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
-    retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
-    #                        not chosen again (a deterministic test policy would repeat the failure)
-    scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
-    scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
-    landing: str = "overlap"  # "overlap": run_loop tracks a throw's landing during the next step; "wait": before
-    #                           the step ends (the fall frames, then the object's rest: cell_io.settle())
-    fall_frames: str = "snapshot"  # "snapshot": fall frames rendered only if the tracker looks at them (a camera
-    #                                with snapshot(), the simulator's); "read": every one as it is taken
-    decide: str = "home"  # "home": the next heightmap captured with the arm home; "ahead": run_loop captures it once
-    #                       the arm is out of the side camera's view (throwing, or on its way home) and infers meanwhile
-
-    def __post_init__(self) -> None:
-        get_method(self.method)
-        self.rules  # noqa: B018 -- validates the label settings
-        if self.landing not in LANDINGS:
-            raise ValueError(f"LoopConfig.landing must be one of {LANDINGS}, got {self.landing!r}")
-        if self.fall_frames not in FALL_FRAMES:
-            raise ValueError(f"LoopConfig.fall_frames must be one of {FALL_FRAMES}, got {self.fall_frames!r}")
-        if self.decide not in DECIDES:
-            raise ValueError(f"LoopConfig.decide must be one of {DECIDES}, got {self.decide!r}")
-
-    @property
-    def rules(self) -> LabelRules:
-        """The label rules of these settings (``tossingbot.learning.labels.label_step``)."""
-        return LabelRules(grasp_label=self.grasp_label, explored_miss_label=self.explored_miss_label,
-                          landing_estimate=self.landing_estimate, off_box_label=self.off_box_label,
-                          grasp_condition=self.grasp_condition)
-
-
-@dataclass
-class StepRecord:
-    """One line of the per-step log (JSONL)."""
-
-    step: int
-    method: str
-    epsilon: float
-    target_box: int
-    grasp: dict
-    grasp_success: bool
-    throw: dict | None = None
-    landing: dict | None = None
-    throw_success: bool = False
-    truth: dict | None = None
-    robot_time: dict = field(default_factory=dict)
-    wall_time: float = 0.0
-    learner: dict = field(default_factory=dict)
-    reset: bool = False
-    error: str | None = None
-
-
-@dataclass
-class Decision:
-    """What the loop chose for one step before anything moved (``PickAndThrow.decide``).
-
-    Attributes:
-        step, epsilon, reset: the step index, its exploration rate, whether the bin was refilled first.
-        heightmap: the side camera's ``Heightmap`` the choice was made on.
-        target_box, target, release: the box chosen (index), its target point (m, base frame) and the physics
-            release for it (``planning.ballistics.BallisticRelease``).
-        condition: the scalar the network was conditioned on (the method's: v_hat m/s or d m).
-        grasp_prob, throw_out: the inferred (R, H, W) maps.
-        rotation, row, col, theta, position, explored: the chosen grasp (rotation index, pixel, angle rad,
-            point m in the base frame) and whether it was a random (exploration) choice.
-        robot_t0, wall_t0, perception_wall: robot clock (s) and wall clock (s) at the step's start, and the
-            wall time (s) the robot waited for capture and inference: all of it when captured at home; when decided
-            ahead, the part the robot time of the motion after the capture did not cover.
-        ahead_wall: when decided ahead, the wall time (s) from the capture to the end of the inference; else None.
-        landing_wait: robot time (s) spent before ``robot_t0`` finishing an earlier throw's landing (before a
-            bin refill removed its object).
-        resume_state: the loop's state before this decision (``PickAndThrow.resume_state``: what a run resumed
-            at this step starts from).
-    """
-
-    step: int
-    epsilon: float
-    reset: bool
-    heightmap: Heightmap
-    target_box: int
-    target: np.ndarray
-    release: BallisticRelease
-    condition: float
-    grasp_prob: np.ndarray
-    throw_out: np.ndarray
-    rotation: int
-    row: int
-    col: int
-    theta: float
-    position: np.ndarray
-    explored: bool
-    robot_t0: float
-    wall_t0: float
-    perception_wall: float
-    landing_wait: float = 0.0
-    resume_state: dict = field(default_factory=dict)
-    ahead_wall: float | None = None
-
-
-@dataclass
-class _Ahead:
-    """The next step's decision begun during this step's motion (``PickAndThrow._decide_ahead``)."""
-
-    step: int
-    heightmap: Heightmap
-    target: tuple  # (box, target point, release, condition), drawn on ``rng``
-    rng: np.random.Generator  # a copy of the loop's generator, advanced by the target's draw
-    inference: Future  # -> ((grasp_prob, throw_out), wall clock when done)
-    robot_t0: float  # robot clock (s) and wall clock (s) at the capture
-    wall_t0: float
-
-
-class LandingWatch:
-    """A throw's landing as the overhead camera films it: the frame ``before`` the throw, the fall frames due at
-    robot times ``times`` (``tossingbot.perception.landing.during_times`` after the release; taken by ``grab``),
-    then, once the object has come to rest, the frame ``after`` and the simulator's truth (``truth``: a dict, or
-    None on a real cell).
-
-    ``poll()`` takes the frames that are due and, with ``rest``, the after frame once ``CellIO.at_rest`` says so
-    (from the last fall frame on): called after every control period of whatever the arm does meanwhile.
-    ``finish()`` waits (robot time, the arm holding) for what is left.
-    """
-
-    def __init__(self, cell_io: CellIO, before, times: np.ndarray, grab):
-        self.cell_io, self.before, self.times, self._grab = cell_io, before, np.asarray(times, dtype=float), grab
-        self.during: list = []
-        self.after = None
-        self.truth: dict | None = None
-        self.filmed_at: float | None = None  # robot time (s) of the last fall frame: the rest is awaited from it
-
-    @property
-    def done(self) -> bool:
-        return self.after is not None
-
-    def poll(self, _k: int | None = None, rest: bool = True) -> None:
-        cell_io, during, times = self.cell_io, self.during, self.times
-        now = cell_io.now()
-        while len(during) < len(times) and now >= times[len(during)] - 1e-9:
-            during.append(self._grab())
-        if rest and self.after is None and len(during) == len(times):
-            if self.filmed_at is None:
-                self.filmed_at = now
-            if cell_io.at_rest(self.filmed_at):
-                self.take_after()
-
-    def wait_for_frames(self) -> None:
-        """Wait (robot time) until every fall frame is taken."""
-        cell_io = self.cell_io
-        while len(self.during) < len(self.times):
-            cell_io.wait(max(self.times[len(self.during)] - cell_io.now(), 0.0))
-            self.poll(rest=False)
-
-    def take_after(self) -> None:
-        """The after frame and the truth, now."""
-        self.after = self.cell_io.overhead.read()
-        truth = self.cell_io.truth()
-        self.truth = None if truth is None else asdict(truth)
-
-    def finish(self) -> float:
-        """Wait for the fall frames left, then for the object's rest, and take the after frame; returns the robot
-        time waited (s)."""
-        cell_io = self.cell_io
-        t0 = cell_io.now()
-        self.wait_for_frames()
-        if self.filmed_at is None:
-            self.filmed_at = cell_io.now()
-        while not self.done:
-            if cell_io.at_rest(self.filmed_at):
-                self.take_after()
-            else:
-                cell_io.wait(REST_POLL)
-        return cell_io.now() - t0
 
 
 class PickAndThrow:
@@ -264,7 +67,6 @@ class PickAndThrow:
         self.cell_io, self.cell, self.owner, self.tracker, self.cfg = cell_io, cell, owner, tracker, cfg
         self.method = get_method(cfg.method)
         self.arm = cell_arm(cell)
-        self.gripper = gripper_geometry(cell.gripper)
         self.rng = np.random.default_rng(seed)
         self.spec = HeightmapSpec.from_workspace(cell.workspace)
         self.release_cfg = optimal_release(self.arm, cell.release.c_d, cell.release.c_h, cell.limits,
@@ -272,20 +74,11 @@ class PickAndThrow:
         self.v_xy_max = self.release_cfg.max_speed / np.sqrt(2.0)
         self.box_counts = [0] * len(cell.boxes.targets)
         self.failures_in_a_row = 0
-        self.failed_here: list[tuple[int, int, int]] = []  # (rotation, row, col) failed since the scene last changed
-        self._failed_height: np.ndarray | None = None  # the heightmap those failures were tried on
         self.last_grasp_view: dict | None = None  # the latest step's heightmap, affordance and grasp (for plots)
         self.theta_of_rotation = theta_of_rotation or (lambda r: rotation_angle(r, n_rotations))  # the model's angles
-        self.thetas = np.array([self.theta_of_rotation(r) for r in range(n_rotations)])
-        half_turn = np.abs(np.angle(np.exp(1j * (self.thetas[None, :] - self.thetas[:, None] - np.pi)))) < 1e-9
-        self.same_grasp = [[r, *np.flatnonzero(half_turn[r]).tolist()] if paired_rotations else [r]
-                           for r in range(n_rotations)]  # the rotations one grasp at r occupies
-        rows, cols = np.indices(cell.workspace.shape)
-        self.pixel_xy = pixel_to_point(self.spec, rows, cols)[..., :2]
-        # top-down reach over every height the grasp primitive visits (grasp, lift, pre-grasp), less a margin
-        z_b = cell.workspace.z_bottom
-        reach = min(top_down_reach(self.arm, z, cell.grasp_seed) for z in np.linspace(z_b, z_b + REACH_SPAN, 7))
-        self.reachable = np.linalg.norm(self.pixel_xy, axis=-1) <= reach - REACH_MARGIN
+        self.grasps = GraspSpace(cell, self.arm, self.spec, cfg,
+                                 np.array([self.theta_of_rotation(r) for r in range(n_rotations)]), paired_rotations)
+        self.thetas = self.grasps.thetas
         lim = cell.limits
         self.stream_limits = StreamLimits(lim.position_min, lim.position_max, lim.velocity)
         snapshot = getattr(cell_io.overhead, "snapshot", None)  # the simulator's lazy frames
@@ -294,38 +87,15 @@ class PickAndThrow:
         self._pending: tuple | None = None
         ws = cell.workspace
         self.view = BinView(self.arm, cell_io.side_pose, cell_io.side.intrinsics, ws.x, ws.y, ws.z_bottom)
-        self._ahead: _Ahead | None = None  # the next step's decision begun ahead (execute_step)
-        self._pool: ThreadPoolExecutor | None = None  # the thread that infers ahead, made on first use
+        self.ahead = DecideAhead(self)  # the next step's decision begun during this one's motion (execute_step)
         self._finished: list[tuple[StepRecord, Sample | None]] = []  # steps finished meanwhile, oldest first
 
-    # ---------------------------------------------------------------- motion
-    # Every plan starts from the robot's *target* joints (what its servo holds after the last stream), not the
-    # measured ones: a loaded arm sags by up to ~0.01 rad, and a first servo target that far from the last one
-    # would be a velocity jump the controller refuses.
     def _execute(self, traj: JointTrajectory, actions: dict, after_tick=None) -> float:
-        """Stream a trajectory; returns the robot time it took (s)."""
-        events: dict[int, list] = {}
-        for name, fire in actions.items():
-            if name in traj.events:
-                events.setdefault(traj.events[name], []).append((name, fire))
-        cell_io = self.cell_io
-        t0 = cell_io.now()
-        with profile.section("motion"):
-            stream_trajectory(cell_io.robot, traj.q, traj.dt, self.stream_limits, events,
-                              realtime=cell_io.realtime, after_tick=after_tick, stall_periods=cell_io.stall_periods)
-        return cell_io.now() - t0
+        """Stream a trajectory (``tossingbot.loop.motion.stream``); returns the robot time it took (s)."""
+        return stream(self.cell_io, traj, self.stream_limits, actions, after_tick)
 
     def _recover(self) -> None:
-        """After a protective stop: wait out the controller, unlock, back off 5 cm upwards."""
-        robot = self.cell_io.robot
-        if robot.isProtectiveStopped():
-            robot.recover()
-            pose = np.array(robot.getActualTCPPose())
-            pose[2] += 0.05
-            try:
-                robot.moveL(pose.tolist(), 0.1, 0.5)
-            except DriverError:
-                robot.recover()
+        recover(self.cell_io.robot)
 
     def _go_home(self, t_phase: dict, ahead: int | None = None) -> None:
         try:
@@ -333,41 +103,14 @@ class PickAndThrow:
             q0 = np.array(self.cell_io.robot.getTargetQ())
             with profile.section("planning"):
                 home = plan_transfer(q0, self.cell.home, self.cell.limits, self.cell.dt)
-            self._execute(home, {}, after_tick=self._ahead_tick(home.q, ahead))
+            self._execute(home, {}, after_tick=self.ahead.after_tick(home.q, ahead))
             t_phase["return"] = self.cell_io.now() - t0
         except (PlanningError, DriverError):
             self._recover()
 
-    # ---------------------------------------------------------------- one step
     def capture(self) -> Heightmap:
         """The side camera's heightmap of the bin, now."""
         return capture_heightmap(self.cell_io, self.spec)
-
-    def grasp_points(self, height: np.ndarray) -> np.ndarray:
-        """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
-        return np.maximum(height - self.cfg.grasp_depth, self.cfg.min_grasp_height)
-
-    def feasible_grasps(self, height: np.ndarray) -> np.ndarray:
-        """(R, H, W): grasps the primitive can execute: within the arm's top-down reach, the open fingers
-        clear of the bin walls (the others would fail to plan, or hit a wall and stop the robot)."""
-        ws = self.cell.workspace
-        z = ws.z_bottom + self.grasp_points(height)
-        clear = fingers_inside_walls(self.pixel_xy[..., 0], self.pixel_xy[..., 1], z, self.thetas, ws.x, ws.y,
-                                     ws.z_bottom + ws.wall_height, self.gripper, self.cfg.wall_margin)
-        return clear & self.reachable
-
-    def untried_grasps(self, height: np.ndarray) -> np.ndarray:
-        """(R, H, W): False near grasps that failed on this same scene (the heightmap has not changed since)."""
-        cfg = self.cfg
-        R = len(self.thetas)
-        mask = np.ones((R, *height.shape), dtype=bool)
-        if self._failed_height is None or scene_changed(self._failed_height, height, cfg):
-            self.failed_here, self._failed_height = [], None
-            return mask
-        d = cfg.retry_radius
-        for r, i, j in self.failed_here:
-            mask[self.same_grasp[r], max(i - d, 0):i + d + 1, max(j - d, 0):j + d + 1] = False
-        return mask
 
     def decide(self, k: int) -> Decision:
         """Algorithm 1's choices for step ``k``, before anything moves: refill the bin if it is empty, capture the
@@ -390,12 +133,12 @@ class PickAndThrow:
             self.failures_in_a_row = 0
         t_start = cell_io.now()
         w_perc = time.perf_counter()
-        ahead, self._ahead = self._taken_ahead(k, reset), None
+        ahead = self.ahead.take(k, reset)
         rng, ahead_wall = self.rng, None
         if ahead is None:
             with profile.section("capture"):
                 hm = self.capture()
-            box, p, rel, condition = self._target(rng)
+            box, p, rel, condition = self.choose_target(rng)
             with profile.section("infer"):
                 grasp_prob, throw_out = self.owner.infer(hm.color, hm.height, condition)
             # the robot waits for perception and inference: wall time on this machine (the simulated clock stands
@@ -412,76 +155,24 @@ class PickAndThrow:
                              f"{len(self.thetas)} (pass n_rotations and theta_of_rotation of the model)")
         with profile.section("choose"):
             r, i, j, g_explored = choose_grasp(grasp_prob, eps, rng,
-                                               self.feasible_grasps(hm.height) & self.untried_grasps(hm.height),
+                                               self.grasps.feasible(hm.height) & self.grasps.untried(hm.height),
                                                hm.height > cfg.explore_min_height)
         if rng is not self.rng:
             self.rng.bit_generator.state = rng.bit_generator.state  # the draws made ahead, in decide's order
-        z = float(self.grasp_points(hm.height)[i, j])
-        x = np.asarray(pixel_to_point(self.spec, i, j, z), dtype=float)
+        x = self.grasps.position(hm.height, i, j)
         return Decision(step=k, epsilon=eps, reset=reset, heightmap=hm, target_box=box, target=p, release=rel,
                         condition=condition, grasp_prob=grasp_prob, throw_out=throw_out, rotation=r, row=i, col=j,
                         theta=float(self.thetas[r]), position=x, explored=g_explored, robot_t0=t_start, wall_t0=w0,
                         perception_wall=perception_wall, landing_wait=waited[0], resume_state=state,
                         ahead_wall=ahead_wall)
 
-    def _target(self, rng: np.random.Generator) -> tuple:
+    def choose_target(self, rng: np.random.Generator) -> tuple:
         """The target box (drawn on ``rng``), its target point, physics release and the network's condition."""
         box = choose_target(self.box_counts, rng)
         p = self.cell.boxes.targets[box]
         rel = plan_release(p, self.cell.release.c_d, self.cell.release.c_h, self.cell.release.gravity)
         d = float(np.linalg.norm(p[:2] - rel.position[:2]))
         return box, p, rel, self.method.condition(rel.horizontal_speed, d)
-
-    def _taken_ahead(self, k: int, reset: bool) -> _Ahead | None:
-        """The decision begun ahead for step ``k``, if it is the one made now: no refill since its capture, and its
-        target the one drawn now (the same box and draws: the counts of hits unchanged since); else None."""
-        ahead = self._ahead
-        if ahead is None:
-            return None
-        fresh = copy.deepcopy(self.rng)
-        box = choose_target(self.box_counts, fresh)
-        if ahead.step != k or reset or box != ahead.target[0] or \
-                fresh.bit_generator.state != ahead.rng.bit_generator.state:
-            ahead.inference.result()  # let it finish (it may not be cancelled once running): then it is dropped
-            return None
-        return ahead
-
-    def _ahead_tick(self, q_traj, ahead: int | None, also=None, held_until: int = 0):
-        """An ``after_tick`` for a motion after the grasp (joint targets ``q_traj``: the throw, the way home):
-        ``also(k)`` every tick, and, with ``ahead`` (the next step's index) and from the first tick the arm, and an
-        object in its fingers before tick ``held_until``, are out of the side camera's view
-        (``BinView.first_clear_tick``), the next step's decision begun (``_decide_ahead``) unless it already is.
-        None if there is nothing to do."""
-        exit_k = None if ahead is None or self._ahead is not None else \
-            self.view.first_clear_tick(q_traj, held_until=held_until)
-        if exit_k is None:
-            return also
-
-        def tick(k: int) -> None:
-            if also is not None:
-                also(k)
-            if k >= exit_k and self._ahead is None:
-                self._decide_ahead(ahead)
-
-        return tick
-
-    def _decide_ahead(self, k: int) -> None:
-        """Begin step ``k``'s decision now, with the arm out of the side camera's view: capture the heightmap, draw
-        the target (on a copy of the generator), infer in a worker thread while the arm goes on."""
-        t0, w0 = self.cell_io.now(), time.perf_counter()
-        with profile.section("capture"):
-            hm = self.capture()
-        rng = copy.deepcopy(self.rng)
-        target = self._target(rng)
-
-        def infer() -> tuple:
-            with profile.section("infer_ahead"):  # in its own thread, beside the motion
-                maps = self.owner.infer(hm.color, hm.height, target[3])
-            return maps, time.perf_counter()
-
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="decide-ahead")
-        self._ahead = _Ahead(k, hm, target, rng, self._pool.submit(infer), t0, w0)
 
     def execute(self, dec: Decision) -> tuple[StepRecord, Sample | None]:
         """Carry out a decided step: the grasp, then (if the fingers hold something) the throw and the landing's
@@ -513,9 +204,7 @@ class PickAndThrow:
             self._finished.append(stop.value)
         else:
             self._pending = (run, watch, dec)
-        if self._ahead is not None:  # the owner serves one caller at a time: the inference ends before it is asked more
-            with profile.section("infer_wait"):
-                self._ahead.inference.result()
+        self.ahead.wait()  # the owner serves one caller at a time: the inference ends before it is asked more
         finished, self._finished = self._finished, []
         return finished
 
@@ -572,7 +261,7 @@ class PickAndThrow:
         """The step ``dec`` as a generator: it runs to its end (returning (record, sample)), except that with
         ``overlap`` a throw pauses it once the arm is home, yielding the throw's ``LandingWatch``: the next step
         polls that watch while it moves and resumes this generator to finish the record. ``ahead``: the next step's
-        index, whose decision the throw or the way home begins (``_ahead_tick``)."""
+        index, whose decision the throw or the way home begins (``DecideAhead.after_tick``)."""
         cfg, cell_io = self.cfg, self.cell_io
         k, r, i, j, theta, x, hm, box = (dec.step, dec.rotation, dec.row, dec.col, dec.theta, dec.position,
                                          dec.heightmap, dec.target_box)
@@ -612,8 +301,7 @@ class PickAndThrow:
         rec.grasp_success = holding
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
         if not holding and not not_the_grasps_fault:
-            self.failed_here.append((r, i, j))
-            self._failed_height = hm.height if self._failed_height is None else self._failed_height
+            self.grasps.note_failure(r, i, j, hm.height)
         landing, release_position = None, None
         t_end = w_end = None  # robot and wall clock where the step's own work ended (before its landing's tracking)
         if holding:
@@ -675,7 +363,7 @@ class PickAndThrow:
             t_phase["throw"] = self._execute(plan.trajectory, {
                 "gripper_open_command": lambda: cell_io.gripper.open(blocking=False),
                 "release": lambda: t_rel.append(cell_io.now())},
-                after_tick=self._ahead_tick(plan.trajectory.q, ahead if cell_io.frames_in_control_loop else None,
+                after_tick=self.ahead.after_tick(plan.trajectory.q, ahead if cell_io.frames_in_control_loop else None,
                                             held_until=plan.trajectory.events["release"] + 1))
             # frames of the fall for the tracker, taken while the arm already returns home
             watch = LandingWatch(cell_io, before, t_rel[0] + during_times(
@@ -685,7 +373,8 @@ class PickAndThrow:
                 back = plan_transfer(np.array(cell_io.robot.getTargetQ()), self.cell.home, self.cell.limits,
                                      self.cell.dt)
             if cell_io.frames_in_control_loop:  # the fall is filmed while the arm returns
-                self._execute(back, {}, after_tick=self._ahead_tick(back.q, ahead, lambda _k: watch.poll(rest=overlap)))
+                poll = self.ahead.after_tick(back.q, ahead, lambda _k: watch.poll(rest=overlap))
+                self._execute(back, {}, after_tick=poll)
                 if overlap:  # the rest of the fall, and the rest, during the next step
                     t_phase["return"] = cell_io.now() - t1
                     return watch, plan.release.position
@@ -719,62 +408,9 @@ class PickAndThrow:
         return landing
 
 
+
 def capture_heightmap(cell_io: CellIO, spec: HeightmapSpec) -> Heightmap:
     """The ``Heightmap`` (colour (H, W, 3) uint8, height (H, W) m above the bin floor, valid) from the cell's
     side camera, built with the pose the cell IO says (``side_pose``: a calibration's, or the simulator's)."""
     frame = cell_io.side.read()
     return heightmap_from_rgbd(frame.color, frame.depth, cell_io.side.intrinsics, cell_io.side_pose, spec)
-
-
-def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> bool:
-    """Whether the scene changed between two heightmaps (m): enough pixels moved by enough."""
-    return int(np.count_nonzero(np.abs(after - before) > cfg.scene_change_height)) > cfg.scene_change_pixels
-
-
-def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, checkpoint_every: int = 25,
-             progress=None, run_extra: dict | None = None) -> list[StepRecord]:
-    """Run ``steps`` steps, logging each to ``out_dir/steps.jsonl`` and checkpointing atomically.
-
-    A throw's landing is tracked during the next step, and the next step's decision begun on the way home
-    (``PickAndThrow.execute_step``; the last step tracks its own landing), so a throw's sample is stored and its
-    line written once that is done, after the next step's grasp; a checkpoint taken meanwhile resumes at the
-    throw's step (``PickAndThrow.resume_state``)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    log = out_dir / "steps.jsonl"
-    records = []
-
-    def finished(done: list) -> None:
-        for rec, sample in done:
-            if sample is not None:
-                with profile.section("store"):
-                    loop.owner.store(sample)  # with --updates-per-step N, waits while the learner is too far behind
-            with profile.section("stats"):
-                rec.learner = loop.owner.stats()
-            with profile.section("log"), open(log, "a", encoding="utf-8") as f:
-                f.write(json.dumps(asdict(rec)) + "\n")
-            records.append(rec)
-            if profile.ACTIVE is not None:
-                profile.ACTIVE.step(kind="record", step=rec.step, grasp=rec.grasp_success, throw=rec.throw is not None,
-                                    robot_time=rec.robot_time, train_steps=rec.learner.get("train_steps"))
-            if progress:
-                progress(rec)
-
-    end = start_step + steps
-    for k in range(start_step, end):
-        w0, c0 = time.perf_counter(), time.process_time()
-        finished(loop.execute_step(loop.decide(k), track_now=k == end - 1, decide_next=k + 1 if k + 1 < end else None))
-        if (k + 1 - start_step) % checkpoint_every == 0 or k == end - 1:
-            with profile.section("checkpoint"):
-                loop.owner.checkpoint(out_dir / "checkpoint.pt",
-                                      {"run_state": loop.resume_state(k + 1), **(run_extra or {})})
-            if loop.last_grasp_view is not None:
-                from tossingbot.analysis.plots import plot_grasp
-
-                with profile.section("plots"):
-                    (out_dir / "plots").mkdir(exist_ok=True)
-                    plot_grasp(**loop.last_grasp_view, path=out_dir / "plots" / "grasp_latest.png")
-        if profile.ACTIVE is not None:
-            profile.ACTIVE.step(kind="iteration", step=k, wall_s=time.perf_counter() - w0,
-                                cpu_s=time.process_time() - c0)
-    finished(loop.finish())  # nothing is left: the last step tracked its own landing
-    return records

@@ -28,8 +28,10 @@ from tossingbot.learning.methods import Method, get_method
 from tossingbot.learning.model import build_model, parameter_count
 from tossingbot.learning.pretrained import model_config_of
 from tossingbot.learning.replay import ReplayBuffer
+from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.log import read_log, truncate_log
-from tossingbot.loop.pick_and_throw import LoopConfig, PickAndThrow, capture_heightmap, run_loop
+from tossingbot.loop.pick_and_throw import PickAndThrow, capture_heightmap
+from tossingbot.loop.run_loop import run_loop
 from tossingbot.loop.settings import RunSettings, fresh_model_config, load_settings, save_settings, trainer_config
 from tossingbot.perception.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.perception.landing import LandingTracker

@@ -30,7 +30,7 @@ from tossingbot.learning.methods import METHODS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
-from tossingbot.loop.pick_and_throw import DECIDES, FALL_FRAMES, LANDINGS
+from tossingbot.loop.config import DECIDES, FALL_FRAMES, LANDINGS
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
@@ -272,6 +272,8 @@ def load_settings(out_dir: Path) -> RunSettings:
         raise ValueError(f"{path}: format_version {version!r} is not one this version reads (1..{RUN_FORMAT_VERSION})")
     for k, v in SETTINGS_ADDED.items():
         saved.setdefault(k, v)
+    if version < UPDATES_REDEFINED_IN:
+        saved.setdefault("updates_per_step", 0)  # the default then
     n = saved.get("updates_per_step", 0)
     if version < UPDATES_REDEFINED_IN and n:
         raise ValueError(f"{path}: updates_per_step {n!r} meant {n} synchronous updates after each step on top of "

@@ -1,0 +1,216 @@
+"""The learner's side of ``tossingbot.learning.learner_process.LearnerProcess`` (whose docstring describes the
+protocol): ``learner_main``, the spawned process's entry point, and ``LearnerServer``, its state (the ``Learner``,
+the replay, the weights it publishes to shared memory) and request loop; the shared board's layout (``BOARD``).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import pickle
+import queue
+import threading
+import time
+import traceback
+
+import torch
+
+from tossingbot.learning.checkpoint_file import save_checkpoint
+from tossingbot.learning.learner import Learner
+from tossingbot.learning.replay import ReplayBuffer, Sample
+
+# Slots of the shared board (float64): NaN = no value yet.
+BOARD = ("version", "train_steps", "loss", "loss_grasp", "loss_throw", "replay_size", "grasp_successes", "threads",
+         "inferring")  # inferring: 1 while the actor infers (the learner starts no update then)
+YIELD_POLL_S = 0.005  # s between the learner's looks at "inferring" while the actor infers
+BOARD_INDEX = {name: k for k, name in enumerate(BOARD)}
+LOSSES = ("loss", "loss_grasp", "loss_throw")
+
+
+
+def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
+    """The child's entry point: unpickle the learner and replay, serve requests, train until told to stop."""
+    send_lock = threading.Lock()
+
+    def send(msg) -> None:
+        with send_lock:
+            conn.send(msg)
+
+    try:
+        if cfg.get("nice"):
+            os.nice(cfg["nice"])
+        if cfg["threads"] is not None:
+            torch.set_num_threads(cfg["threads"])
+        learner, replay = pickle.loads(blob)
+        server = LearnerServer(learner, replay, weights, board, lock, send, cfg)
+    except BaseException as e:
+        send(("fatal", 0, exc_payload(e)))
+        raise SystemExit(1) from None
+    server.run(conn)
+
+
+def exc_payload(e: BaseException) -> tuple[BaseException | None, str]:
+    """(the exception if it pickles, else None; its formatted traceback)."""
+    tb = "".join(traceback.format_exception(type(e), e, e.__traceback__))
+    try:
+        pickle.loads(pickle.dumps(e))  # the actor must be able to rebuild it
+    except Exception:
+        return None, tb
+    return e, tb
+
+
+class LearnerServer:
+    """The learner process's state: the Learner, the replay, the publication of the weights, the request loop."""
+
+    def __init__(self, learner: Learner, replay: ReplayBuffer, weights: dict, board: torch.Tensor, lock, send,
+                 cfg: dict):
+        self.learner, self.replay, self.weights, self.board, self.lock, self.send = (
+            learner, replay, weights, board, lock, send)
+        self.train, self.max_train_steps = cfg["train"], cfg["max_train_steps"]
+        self.updates_per_step, self.publish_every = cfg["updates_per_step"], cfg["publish_every"]
+        self.start_steps, self.stored, self.unpublished = learner.steps, 0, 0
+        self.replay_lock = threading.Lock()  # the reader thread's stores against the trainer's sample/priority
+        self.control: queue.Queue = queue.Queue()  # requests for the training thread, in arrival order
+        with self.lock:
+            self.board[BOARD_INDEX["threads"]] = float(torch.get_num_threads())
+            self._board_replay()
+
+    # ---------------------------------------------------------------- threads
+    def run(self, conn) -> None:
+        reader = threading.Thread(target=self._read, args=(conn,), name="learner-requests", daemon=True)
+        reader.start()
+        self.send(("ok", 0, None))  # started
+        try:
+            self._train_loop()
+        except BaseException as e:
+            self._fatal(e)
+            raise SystemExit(1) from None
+
+    def _read(self, conn) -> None:
+        """Read requests; stores are served here at once, the rest queued for the training thread."""
+        try:
+            while True:
+                try:
+                    kind, rid, args = conn.recv()
+                except (EOFError, OSError):  # the actor is gone: stop
+                    self.control.put(("stop", None, ()))
+                    return
+                if kind == "store":
+                    try:
+                        self.send(("ok", rid, self._store(*args)))
+                    except Exception as e:  # answer the caller, keep serving
+                        self.send(("err", rid, exc_payload(e)))
+                else:
+                    self.control.put((kind, rid, args))
+                    if kind == "stop":
+                        return
+        except BaseException as e:
+            self._fatal(e)
+            self.control.put(("stop", None, ()))
+
+    def _train_loop(self) -> None:
+        pending: collections.deque = collections.deque()
+        while True:
+            try:
+                while True:
+                    pending.append(self.control.get_nowait())
+            except queue.Empty:
+                pass
+            if pending and not (pending[0][0] == "checkpoint" and self.updates_per_step and self._can_train()):
+                kind, rid, args = pending.popleft()
+                if kind == "stop":
+                    self._publish_if_needed()
+                    if rid is not None:
+                        self.send(("ok", rid, None))
+                    return
+                try:
+                    value = self._handle(kind, args)
+                except Exception as e:  # answer the caller, keep serving
+                    self.send(("err", rid, exc_payload(e)))
+                else:
+                    self.send(("ok", rid, value))
+                continue
+            if self._can_train():
+                if self.board[BOARD_INDEX["inferring"]] > 0:  # the actor infers: leave it the cores (the update waits)
+                    time.sleep(YIELD_POLL_S)
+                    continue
+                self._train_once()
+                continue
+            self._publish_if_needed()
+            if not pending:
+                try:
+                    pending.append(self.control.get(timeout=0.05))
+                except queue.Empty:
+                    pass
+
+    def _fatal(self, e: BaseException) -> None:
+        try:
+            self.send(("fatal", 0, exc_payload(e)))
+        except Exception:
+            pass  # the actor is gone
+
+    # ---------------------------------------------------------------- work
+    def _store(self, sample: Sample) -> int:
+        with self.replay_lock:
+            sid = self.replay.add(sample)
+            self.stored += 1
+            with self.lock:
+                self._board_replay()
+        return sid
+
+    def _board_replay(self) -> None:
+        st = self.replay.stats()
+        self.board[BOARD_INDEX["replay_size"]] = float(st["size"])
+        self.board[BOARD_INDEX["grasp_successes"]] = float(st["grasp_successes"])
+
+    def _can_train(self) -> bool:
+        steps = self.learner.steps
+        return (self.train and len(self.replay) > 0
+                and (self.max_train_steps is None or steps < self.max_train_steps)
+                and (not self.updates_per_step or steps < self.start_steps + self.updates_per_step * self.stored))
+
+    def _train_once(self) -> dict | None:
+        if not self.train or len(self.replay) == 0:
+            return None
+        if self.max_train_steps is not None and self.learner.steps >= self.max_train_steps:
+            return None
+        with self.replay_lock:
+            s = self.replay.sample()
+        out = self.learner.train_step(s)
+        with self.replay_lock:
+            self.replay.update_priority(s.id, out["loss"])
+        self.unpublished += 1
+        with self.lock:
+            self.board[BOARD_INDEX["train_steps"]] = float(self.learner.steps)
+            for k in LOSSES:
+                self.board[BOARD_INDEX[k]] = float(out[k])
+        if self.unpublished >= self.publish_every:
+            self._publish()
+        return out
+
+    def _publish(self) -> None:
+        """Copy the weights into shared memory and increment the version (under the lock the actor copies with)."""
+        state = self.learner.model.state_dict()
+        with self.lock, torch.no_grad():
+            for k, t in self.weights.items():
+                t.copy_(state[k])
+            self.board[BOARD_INDEX["version"]] += 1.0
+        self.unpublished = 0
+
+    def _publish_if_needed(self) -> None:
+        if self.unpublished:
+            self._publish()
+
+    def _handle(self, kind: str, args):
+        if kind == "checkpoint":
+            path, extra = args
+            save_checkpoint(path, {**self.learner.state_dict(), **extra})
+            self._publish_if_needed()
+            return None
+        if kind == "train":
+            out: dict = {}
+            for _ in range(args[0]):
+                out = self._train_once() or out
+            self._publish_if_needed()
+            return out
+        raise ValueError(f"unknown request {kind!r} (known: store, checkpoint, train, stop)")

@@ -1,0 +1,60 @@
+"""The loop's settings (``LoopConfig``) and the choices its string settings take."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from tossingbot.learning.exploration import Exploration
+from tossingbot.learning.labels import LabelRules
+from tossingbot.learning.methods import get_method
+
+LANDINGS = ("overlap", "wait")  # LoopConfig.landing
+FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
+DECIDES = ("ahead", "home")  # LoopConfig.decide
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Settings of the loop. Lengths in m, times in s."""
+
+    method: str = "residual"  # a registered method's name (tossingbot.learning.methods.METHODS)
+    grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
+    min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
+    wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
+    grasp_label: str = "throw"  # "throw" or "gripper"
+    explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
+    landing_estimate: str = "box"  # the throw label's landing point: "box" (the landed box's target) or "rest"
+    off_box_label: str = "none"  # a throw landed off the boxes: "none" (no throw label) or "rest" (at its rest point)
+    grasp_condition: str = "target"  # the grasp loss's scalar: "target" (what inference sees) or "landing"
+    exploration: Exploration = field(default_factory=Exploration)
+    train: bool = True
+    explore_min_height: float = 0.01  # m: random (exploration) grasps go where the heightmap shows something
+    reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
+    retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
+    #                        not chosen again (a deterministic test policy would repeat the failure)
+    scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
+    scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
+    landing: str = "overlap"  # "overlap": run_loop tracks a throw's landing during the next step; "wait": before
+    #                           the step ends (the fall frames, then the object's rest: cell_io.settle())
+    fall_frames: str = "snapshot"  # "snapshot": fall frames rendered only if the tracker looks at them (a camera
+    #                                with snapshot(), the simulator's); "read": every one as it is taken
+    decide: str = "home"  # "home": the next heightmap captured with the arm home; "ahead": run_loop captures it once
+    #                       the arm is out of the side camera's view (throwing, or on its way home) and infers meanwhile
+
+    def __post_init__(self) -> None:
+        get_method(self.method)
+        self.rules  # noqa: B018 -- validates the label settings
+        if self.landing not in LANDINGS:
+            raise ValueError(f"LoopConfig.landing must be one of {LANDINGS}, got {self.landing!r}")
+        if self.fall_frames not in FALL_FRAMES:
+            raise ValueError(f"LoopConfig.fall_frames must be one of {FALL_FRAMES}, got {self.fall_frames!r}")
+        if self.decide not in DECIDES:
+            raise ValueError(f"LoopConfig.decide must be one of {DECIDES}, got {self.decide!r}")
+
+    @property
+    def rules(self) -> LabelRules:
+        """The label rules of these settings (``tossingbot.learning.labels.label_step``)."""
+        return LabelRules(grasp_label=self.grasp_label, explored_miss_label=self.explored_miss_label,
+                          landing_estimate=self.landing_estimate, off_box_label=self.off_box_label,
+                          grasp_condition=self.grasp_condition)
+

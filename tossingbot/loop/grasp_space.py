@@ -1,0 +1,83 @@
+"""``GraspSpace``: the grasps the loop may choose among on a heightmap, (R, H, W) = the model's rotations x the
+heightmap's pixels: where the grasp point sits below a pixel's surface, which grasps the primitive can execute
+(within the arm's top-down reach, the open fingers clear of the bin walls) and which failed on this same scene
+(not chosen again until the scene changes)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planning.grasp import fingers_inside_walls, top_down_reach
+from planning.kinematics import ArmModel
+from planning.tool import gripper_geometry
+from tossingbot.cell.config import Cell
+from tossingbot.loop.config import LoopConfig
+from tossingbot.perception.heightmap import HeightmapSpec, pixel_to_point
+
+REACH_SPAN = 0.30  # m above the bin floor over which top-down grasps must be reachable (grasp .. pre-grasp)
+REACH_MARGIN = 0.005  # m kept inside the top-down reach
+
+
+def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> bool:
+    """Whether the scene changed between two heightmaps (m): enough pixels moved by enough."""
+    return int(np.count_nonzero(np.abs(after - before) > cfg.scene_change_height)) > cfg.scene_change_pixels
+
+
+class GraspSpace:
+    """The grasps of one cell and model: ``thetas`` (R,) the gripper angle (rad) of each rotation; with
+    ``paired_rotations`` rotations whose angles differ by pi are one grasp (a model trained with
+    ``TrainerConfig.pair_rotations``), so a failed grasp rules out both on the same scene."""
+
+    def __init__(self, cell: Cell, arm: ArmModel, spec: HeightmapSpec, cfg: LoopConfig, thetas: np.ndarray,
+                 paired_rotations: bool = False):
+        self.cell, self.cfg, self.spec = cell, cfg, spec
+        self.gripper = gripper_geometry(cell.gripper)
+        self.thetas = np.asarray(thetas, dtype=float)
+        n = len(self.thetas)
+        half_turn = np.abs(np.angle(np.exp(1j * (self.thetas[None, :] - self.thetas[:, None] - np.pi)))) < 1e-9
+        self.same_grasp = [[r, *np.flatnonzero(half_turn[r]).tolist()] if paired_rotations else [r]
+                           for r in range(n)]  # the rotations one grasp at r occupies
+        rows, cols = np.indices(cell.workspace.shape)
+        self.pixel_xy = pixel_to_point(spec, rows, cols)[..., :2]  # (H, W, 2) m, base frame
+        # top-down reach over every height the grasp primitive visits (grasp, lift, pre-grasp), less a margin
+        z_b = cell.workspace.z_bottom
+        reach = min(top_down_reach(arm, z, cell.grasp_seed) for z in np.linspace(z_b, z_b + REACH_SPAN, 7))
+        self.reachable = np.linalg.norm(self.pixel_xy, axis=-1) <= reach - REACH_MARGIN
+        self.failed_here: list[tuple[int, int, int]] = []  # (rotation, row, col) failed since the scene last changed
+        self._failed_height: np.ndarray | None = None  # the heightmap those failures were tried on
+
+    def grasp_points(self, height: np.ndarray) -> np.ndarray:
+        """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
+        return np.maximum(height - self.cfg.grasp_depth, self.cfg.min_grasp_height)
+
+    def position(self, height: np.ndarray, row: int, col: int) -> np.ndarray:
+        """The grasp point (m, base frame) of pixel (row, col) on ``height``."""
+        z = float(self.grasp_points(height)[row, col])
+        return np.asarray(pixel_to_point(self.spec, row, col, z), dtype=float)
+
+    def feasible(self, height: np.ndarray) -> np.ndarray:
+        """(R, H, W): grasps the primitive can execute: within the arm's top-down reach, the open fingers
+        clear of the bin walls (the others would fail to plan, or hit a wall and stop the robot)."""
+        ws = self.cell.workspace
+        z = ws.z_bottom + self.grasp_points(height)
+        clear = fingers_inside_walls(self.pixel_xy[..., 0], self.pixel_xy[..., 1], z, self.thetas, ws.x, ws.y,
+                                     ws.z_bottom + ws.wall_height, self.gripper, self.cfg.wall_margin)
+        return clear & self.reachable
+
+    def untried(self, height: np.ndarray) -> np.ndarray:
+        """(R, H, W): False near grasps that failed on this same scene (the heightmap has not changed since)."""
+        cfg = self.cfg
+        mask = np.ones((len(self.thetas), *height.shape), dtype=bool)
+        if self._failed_height is None or scene_changed(self._failed_height, height, cfg):
+            self.failed_here, self._failed_height = [], None
+            return mask
+        d = cfg.retry_radius
+        for r, i, j in self.failed_here:
+            mask[self.same_grasp[r], max(i - d, 0):i + d + 1, max(j - d, 0):j + d + 1] = False
+        return mask
+
+    def note_failure(self, rotation: int, row: int, col: int, height: np.ndarray) -> None:
+        """The grasp (rotation, row, col) tried on ``height`` failed: ``untried`` rules it out on this scene."""
+        self.failed_here.append((rotation, row, col))
+        if self._failed_height is None:
+            self._failed_height = height
