@@ -104,3 +104,27 @@ def test_a_fresh_regression_pop_run_pretrains_on_physics_once(tmp_path):
     assert main(["run", "--resume", str(out), "--steps", "1"]) == 0  # resumed: no second pre-training
     assert not (out / "pretraining.json").exists()
     assert torch.load(out / "checkpoint.pt", weights_only=False)["physics_pretraining"] == summary
+
+
+def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, capsys):
+    from tossingbot.learning.checkpoint_file import load_checkpoint
+    from tossingbot.loop.settings import load_settings
+
+    first, weights = tmp_path / "first", tmp_path / "weights.pt"
+    assert main(["run", "--steps", "2", "--out", str(first), "--seed", "1", "--learner", "thread", *FAST]) == 0
+    assert main(["export-weights", str(first / "checkpoint.pt"), "--out", str(weights)]) == 0
+    trained = int(load_checkpoint(weights)["train_steps"])
+    again = tmp_path / "again"
+    # the command line's settings are not used: the weights' run had width 0.0625 and seed 1
+    assert main(["run", "--continue-from", str(weights), "--out", str(again), "--steps", "1", "--seed", "7"]) == 0
+    assert [r["step"] for r in log_lines(again)] == [2]  # the step count (and with it epsilon) goes on
+    assert load_settings(again) == load_settings(first)
+    assert json.loads((again / "continued_from.json").read_text()) == {
+        "weights": str(weights), "run_steps": 2, "train_steps": trained, "optimizer": False, "replay": "fresh"}
+    assert len(ReplayBuffer(again / "replay")) == 1
+    assert int(load_checkpoint(again / "checkpoint.pt")["train_steps"]) >= trained
+    capsys.readouterr()
+    assert main(["run", "--continue-from", str(weights), "--out", str(again), "--steps", "1"]) != 0
+    assert "already holds a run's log" in capsys.readouterr().err
+    assert main(["run", "--continue-from", str(weights), "--resume", str(again), "--steps", "1"]) != 0
+    assert "--continue-from excludes" in capsys.readouterr().err

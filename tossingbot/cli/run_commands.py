@@ -7,6 +7,7 @@ are declared there, beside its default and validation), plus the options of the 
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import Field
 from pathlib import Path
 
@@ -77,9 +78,21 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     settings = settings_from_args(args)
     out = Path(args.resume or args.out)
+    checkpoint = checkpoint_to_load(args, settings.method)
+    if args.continue_from:
+        if args.resume or args.checkpoint or args.from_scratch:
+            raise ConfigError("--continue-from excludes --resume, --checkpoint and --from-scratch")
+        from tossingbot.learning.checkpoint_file import load_checkpoint
+        from tossingbot.loop.settings import settings_of_checkpoint
+
+        checkpoint = args.continue_from
+        settings = settings_of_checkpoint(load_checkpoint(checkpoint), checkpoint)
+        print(f"continuing from {checkpoint} with the settings it records (its method {settings.method}, seed "
+              f"{settings.seed}, objects {' '.join(settings.objects)}); other setting options are not used",
+              file=sys.stderr)
     check_run_cell(load_settings(out) if args.resume else settings)
-    records = run(settings, args.steps, out, checkpoint=checkpoint_to_load(args, settings.method),
-                  resume=bool(args.resume), video=args.video)
+    records = run(settings, args.steps, out, checkpoint=checkpoint, resume=bool(args.resume), video=args.video,
+                  continue_run=bool(args.continue_from))
     summary = summarize([asdict(r) for r in records])
     print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
           f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
@@ -136,6 +149,10 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     add_json_option(p)
     p.add_argument("--out", default="runs/latest", help="run directory (default runs/latest)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    p.add_argument("--continue-from", metavar="WEIGHTS", dest="continue_from",
+                   help="continue a run whose directory is lost from its checkpoint.pt or exported weights, into "
+                        "--out: the settings, network, optimiser (if the file has it) and step count (the epsilon "
+                        "schedule goes on) from the file, a fresh replay buffer (--out/continued_from.json says so)")
     p.add_argument("--video", metavar="FILE.mp4", help="record the simulated cell to this MP4 (slows the run)")
 
 

@@ -57,6 +57,7 @@ def export_weights(checkpoint: str | Path, out: str | Path) -> dict:
     slim = {"version": CHECKPOINT_VERSION, "model": state["model"], "train_steps": int(state["train_steps"]),
             "trainer_config": state.get("trainer_config", {}), "model_config": asdict(cfg), "width": cfg.width,
             "settings": settings, "run_steps": int((state.get("run_state") or {}).get("step", 0)),
-            "parameters": state.get("parameters")}
+            "parameters": state.get("parameters"),
+            **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
     save_checkpoint(out, slim)
     return {k: v for k, v in slim.items() if k != "model"} | {"path": str(out), "bytes": Path(out).stat().st_size}

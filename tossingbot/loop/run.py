@@ -4,6 +4,10 @@ A run directory holds ``run.json`` (the settings), ``steps.jsonl`` (one line per
 (model, optimiser and loop state, written atomically), ``replay/`` (the prioritised replay buffer, on disk)
 and ``plots/``. ``--resume DIR`` continues from the last checkpoint after any stop, ``kill -9`` included:
 the replay keeps every completed step; log lines after the checkpoint are dropped and re-run.
+``--continue-from WEIGHTS`` (``continue_run``) continues a run whose directory is lost from its checkpoint or
+exported weights, in a new directory: the settings, the network, the optimiser (where the file has it) and the
+step count (so the epsilon schedule goes on) come from the file; the replay buffer starts empty; the new
+directory's ``continued_from.json`` says so.
 """
 
 from __future__ import annotations
@@ -32,7 +36,14 @@ from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.log import read_log, truncate_log
 from tossingbot.loop.pick_and_throw import PickAndThrow, capture_heightmap
 from tossingbot.loop.run_loop import run_loop
-from tossingbot.loop.settings import RunSettings, fresh_model_config, load_settings, save_settings, trainer_config
+from tossingbot.loop.settings import (
+    RUN_FORMAT_VERSION,
+    RunSettings,
+    fresh_model_config,
+    load_settings,
+    save_settings,
+    trainer_config,
+)
 from tossingbot.perception.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.perception.landing import LandingTracker
 
@@ -63,8 +74,16 @@ def build_io(s: RunSettings, cell, seed: int) -> CellIO:
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
-        quiet: bool = False, video: str | None = None) -> list:
+        quiet: bool = False, video: str | None = None, continue_run: bool = False) -> list:
+    """Run ``steps`` steps of the loop into ``out_dir``: fresh (from ``checkpoint``'s weights, or a fresh network
+    without one), ``resume`` (from ``out_dir``'s own checkpoint and settings) or ``continue_run`` (from the
+    checkpoint or exported weights ``checkpoint`` of a run whose directory is lost: its step count and optimiser,
+    a fresh replay; ``settings`` should be that run's, ``settings_of_checkpoint``). Returns the step records."""
     out_dir = Path(out_dir)
+    if continue_run and (resume or not checkpoint):
+        raise ValueError("continue_run needs the weights to continue from (checkpoint) and excludes resume")
+    if continue_run and (out_dir / "steps.jsonl").exists() and (out_dir / "steps.jsonl").stat().st_size:
+        raise ValueError(f"{out_dir} already holds a run's log; continue into a new directory")
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
         settings = load_settings(out_dir)
@@ -102,6 +121,11 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                   f"steps, width {model.config.width})", file=sys.stderr)
         state = ck.get("run_state") if resume else None
         start = state["step"] if state else 0
+        if continue_run:
+            start = int(ck.get("run_steps", (ck.get("run_state") or {}).get("step", 0)))
+            (out_dir / "continued_from.json").write_text(json.dumps({
+                "weights": str(checkpoint), "run_steps": start, "train_steps": int(ck["train_steps"]),
+                "optimizer": "optimizer" in ck, "replay": "fresh"}, indent=1))
     if resume:
         truncate_log(out_dir / "steps.jsonl", start)
     cell_io = build_io(settings, cell, seed=settings.seed + start)
@@ -138,7 +162,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         loop.box_counts = list(state["box_counts"])
         loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
         loop.rng.bit_generator.state = state["rng"]
-    extra = {"settings": asdict(settings), "width": model.config.width, "precision": learner.precision,
+    extra = {"settings": asdict(settings), "run_format_version": RUN_FORMAT_VERSION, "width": model.config.width,
+             "precision": learner.precision,
              "model_config": asdict(model.config),
              "parameters": parameter_count(model)}
     if pretraining is not None or (ck is not None and "physics_pretraining" in ck):

@@ -268,22 +268,38 @@ def load_settings(out_dir: Path) -> RunSettings:
     except json.JSONDecodeError as e:
         raise ValueError(f"{path} is not JSON ({e.msg}, line {e.lineno})") from None
     version = saved.pop("format_version", 1)
+    return settings_from_saved(saved, version, str(path))
+
+
+def settings_of_checkpoint(state: dict, where: str) -> RunSettings:
+    """The settings a checkpoint's (or exported weights') run trained with (its ``settings`` and
+    ``run_format_version``, recorded since 2026-12-18; older files are read as of this format), for
+    ``run --continue-from``."""
+    saved = state.get("settings")
+    if not isinstance(saved, dict) or not saved:
+        raise ValueError(f"{where} records no run settings (not a run's checkpoint or exported weights?)")
+    return settings_from_saved(dict(saved), state.get("run_format_version", RUN_FORMAT_VERSION), where)
+
+
+def settings_from_saved(saved: dict, version, where: str) -> RunSettings:
+    """``RunSettings`` from a saved dict of run format ``version``: settings added since take the values that
+    run trained with (``SETTINGS_ADDED``); an unknown setting or a format newer than this one is an error."""
     if not isinstance(version, int) or not 1 <= version <= RUN_FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version {version!r} is not one this version reads (1..{RUN_FORMAT_VERSION})")
+        raise ValueError(f"{where}: format_version {version!r} is not one this version reads (1..{RUN_FORMAT_VERSION})")
     for k, v in SETTINGS_ADDED.items():
         saved.setdefault(k, v)
     if version < UPDATES_REDEFINED_IN:
         saved.setdefault("updates_per_step", 0)  # the default then
     n = saved.get("updates_per_step", 0)
     if version < UPDATES_REDEFINED_IN and n:
-        raise ValueError(f"{path}: updates_per_step {n!r} meant {n} synchronous updates after each step on top of "
+        raise ValueError(f"{where}: updates_per_step {n!r} meant {n} synchronous updates after each step on top of "
                          f"the background training (run format {version}); it now means {n} updates per step in "
                          f"all, which this run did not train with. To resume, set in run.json format_version "
                          f"{UPDATES_REDEFINED_IN} and updates_per_step 0 (as many as fit) or the run's mean updates "
                          f"per step (the last steps.jsonl line's learner.train_steps / steps)")
     unknown = sorted(set(saved) - {f.name for f in fields(RunSettings)})
     if unknown:
-        raise ValueError(f"{path}: unknown settings {unknown} (written by a newer version?)")
+        raise ValueError(f"{where}: unknown settings {unknown} (written by a newer version?)")
     return RunSettings(**saved)
 
 
