@@ -92,8 +92,8 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     check_run_cell(load_settings(out) if args.resume else settings)
     records = run(settings, args.steps, out, checkpoint=checkpoint, resume=bool(args.resume), video=args.video,
-                  continue_run=bool(args.continue_from))
-    summary = summarize([asdict(r) for r in records])
+                  continue_run=bool(args.continue_from), actors=args.actors)
+    summary = summarize([r if isinstance(r, dict) else asdict(r) for r in records])
     print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
           f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
           f"plots {out / 'plots'}")
@@ -153,6 +153,9 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="continue a run whose directory is lost from its checkpoint.pt or exported weights, into "
                         "--out: the settings, network, optimiser (if the file has it) and step count (the epsilon "
                         "schedule goes on) from the file, a fresh replay buffer (--out/continued_from.json says so)")
+    p.add_argument("--actors", type=int, metavar="N",
+                   help="simulated cells, each in its own process, feeding the one learner (default 1: the loop "
+                        "in this process; on --resume, as many as the run had; another N continues it)")
     p.add_argument("--video", metavar="FILE.mp4", help="record the simulated cell to this MP4 (slows the run)")
 
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 import itertools
 import pickle
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +47,7 @@ import torch
 import torch.multiprocessing as mp
 
 from tossingbot.learning.learner import Learner
-from tossingbot.learning.learner_server import BOARD, LOSSES, learner_main
+from tossingbot.learning.learner_server import BOARD, BOARD_SIZE, LOSSES, MAX_ACTORS, learner_main
 from tossingbot.learning.learner_server import BOARD_INDEX as _B
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, ModelOwner, check_owner_settings
 from tossingbot.learning.replay import ReplayBuffer, Sample
@@ -62,71 +63,53 @@ class LearnerProcessError(RuntimeError):
     """The learner process failed, or died; the message carries its traceback (or its exit code)."""
 
 
-class LearnerProcess:
-    """The ``ModelOwner`` interface (``infer``, ``store``, ``stats``, ``checkpoint``, ``train_now``, ``close``) with
-    the learner in a child process; see the module docstring.
+@dataclass
+class ActorLink:
+    """What an actor process needs to reach the learner (``LearnerProcess.attach``; picklable when the actor is
+    spawned): its own pipe, the shared weights, board and lock, its ``slot`` on the board (0..MAX_ACTORS-1), and
+    the learner's pacing (``start_steps``: the learner's updates when it started; the rest as ``LearnerProcess``)."""
 
-    ``learner`` and ``replay`` are sent to the child by value (``learner.prepare`` must be picklable: a
-    module-level function or a ``functools.partial``); the actor keeps ``learner`` only as its inference copy
-    and must not use ``replay`` any more. ``train``: train in the background at all; ``max_train_steps``: stop
-    training at this many updates (tests); ``infer_threads`` / ``train_threads``: torch threads of the actor's
-    inference and of the learner process (None: torch's default); ``updates_per_step``: N > 0 updates per stored
-    sample, 0 as many as fit; ``publish_every``: updates between weight publications (>= 1); ``slack_steps``:
-    how many steps' updates the learner may owe before a ``store`` waits; ``nice``: the learner process lowers its
-    CPU priority by this much (``os.nice``, 0..19) when it starts, so that it trains on the CPU time the robot's
-    process leaves (on a 2-core machine the simulator and the inference come first; with ``updates_per_step`` N
-    the robot waits for it only past the slack).
-    """
+    conn: object
+    weights: dict
+    board: torch.Tensor
+    lock: object
+    slot: int
+    start_steps: int
+    train: bool
+    updates_per_step: int
+    slack_steps: int
+    max_train_steps: int | None
 
-    def __init__(self, learner: Learner, replay: ReplayBuffer, train: bool = True, max_train_steps: int | None = None,
-                 infer_threads: int | None = None, train_threads: int | None = None, updates_per_step: int = 0,
-                 publish_every: int = DEFAULT_PUBLISH_EVERY, slack_steps: int = UPDATE_SLACK_STEPS,
-                 start_timeout: float = START_TIMEOUT_S, nice: int = 0):
-        check_owner_settings(infer_threads=infer_threads, train_threads=train_threads,
-                             updates_per_step=updates_per_step, slack_steps=slack_steps,
-                             max_train_steps=max_train_steps)
-        if isinstance(publish_every, bool) or not isinstance(publish_every, int) or publish_every < 1:
-            raise ValueError(f"publish_every must be an integer >= 1 (updates), got {publish_every!r}")
-        check_nice(nice)
-        self.learner, self.train = learner, train
-        self.max_train_steps, self.infer_threads, self.train_threads = max_train_steps, infer_threads, train_threads
-        self.updates_per_step, self.publish_every, self.slack_steps = updates_per_step, publish_every, slack_steps
-        self._start_steps, self._stored = learner.steps, 0
+
+class LearnerClient:
+    """The ``ModelOwner`` interface (``infer``, ``store``, ``stats``, ``checkpoint``, ``train_now``) over a pipe to
+    the learner process, inferring with ``learner`` as its copy of the published weights. ``LearnerProcess`` is the
+    client of the process that starts the learner; an actor of ``run --actors N`` makes one from its ``ActorLink``
+    (``from_link``). ``slot``: None for the owner, else the actor's board slot."""
+
+    def __init__(self, learner: Learner, conn, weights: dict, board: torch.Tensor, lock, *, slot: int | None = None,
+                 start_steps: int = 0, train: bool = True, infer_threads: int | None = None,
+                 updates_per_step: int = 0, slack_steps: int = UPDATE_SLACK_STEPS, max_train_steps: int | None = None):
+        self.learner, self.train, self.infer_threads = learner, train, infer_threads
+        self.updates_per_step, self.slack_steps, self.max_train_steps = updates_per_step, slack_steps, max_train_steps
+        self._conn, self._weights, self._board, self._lock = conn, weights, board, lock
+        self._inferring = _B["inferring"] if slot is None else len(BOARD) + slot
+        self._start_steps = start_steps
         self._closed, self._error, self._error_raised = False, None, False
         self._ids = itertools.count(1)
-        try:
-            blob = pickle.dumps((learner, replay))  # by value: the child's tensors are its own, not the actor's
-        except (pickle.PicklingError, AttributeError, TypeError) as e:
-            raise ValueError(f"the learner process needs a picklable learner and replay (learner.prepare: a "
-                             f"module-level function or functools.partial, got {learner.prepare!r}): {e}") from e
-        ctx = mp.get_context(CONTEXT)
-        self._lock = ctx.Lock()
-        self._weights = {k: torch.empty_like(v, device="cpu").copy_(v).share_memory_()
-                         for k, v in learner.model.state_dict().items()}
-        self._board = torch.full((len(BOARD),), float("nan"), dtype=torch.float64).share_memory_()
-        self._board[_B["version"]] = 0.0
-        self._board[_B["train_steps"]] = float(learner.steps)
-        self._board[_B["inferring"]] = 0.0
-        self._version = 0  # of the actor's copy
-        self._conn, child_conn = ctx.Pipe(duplex=True)
-        cfg = {"train": train, "max_train_steps": max_train_steps, "threads": train_threads,
-               "updates_per_step": updates_per_step, "publish_every": publish_every, "nice": nice}
-        self._proc = ctx.Process(target=learner_main, name="learner",
-                                 args=(child_conn, blob, self._weights, self._board, self._lock, cfg), daemon=True)
-        self._proc.start()
-        child_conn.close()
-        try:
-            self._wait_reply(0, "start", timeout=start_timeout)
-        except BaseException:
-            self._closed = True
-            self._proc.terminate()
-            self._proc.join(timeout=STOP_TIMEOUT_S)
-            self._conn.close()
-            raise
+        self._version = -1  # of this copy: copied at the first inference
+        self.weights_steps = learner.steps  # the updates the copy's weights have had (sample staleness)
+
+    @classmethod
+    def from_link(cls, learner: Learner, link: ActorLink, infer_threads: int | None = None) -> LearnerClient:
+        return cls(learner, link.conn, link.weights, link.board, link.lock, slot=link.slot,
+                   start_steps=link.start_steps, train=link.train, infer_threads=infer_threads,
+                   updates_per_step=link.updates_per_step, slack_steps=link.slack_steps,
+                   max_train_steps=link.max_train_steps)
 
     # ---------------------------------------------------------------- the ModelOwner interface
     def infer(self, color, height, condition) -> tuple[np.ndarray, np.ndarray]:
-        """(grasp probability (R, H, W), throwing output (R, H, W)) from the actor's copy of the latest published
+        """(grasp probability (R, H, W), throwing output (R, H, W)) from this copy of the latest published
         weights, with ``infer_threads`` torch threads; waits for no update. Meanwhile the learner starts no update
         (``inferring`` on the board): the inference has the cores (its threads wait for each other at every layer,
         so a core taken by the learner slows all of them)."""
@@ -135,25 +118,25 @@ class LearnerProcess:
         before = torch.get_num_threads()
         if self.infer_threads is not None and before != self.infer_threads:
             torch.set_num_threads(self.infer_threads)
-        self._board[_B["inferring"]] = 1.0
+        self._board[self._inferring] = 1.0
         try:
             return self.learner.infer(color, height, condition)
         finally:
-            self._board[_B["inferring"]] = 0.0
+            self._board[self._inferring] = 0.0
             if torch.get_num_threads() != before:
                 torch.set_num_threads(before)
 
     def store(self, sample: Sample) -> int:
         """Store ``sample`` in the replay; returns its id once it is on disk (a kill -9 after this keeps it). With
-        ``updates_per_step`` N > 0, then waits while the learner owes more than ``slack_steps`` x N updates."""
+        ``updates_per_step`` N > 0, then waits while the learner owes more than ``slack_steps`` x N updates (N per
+        sample stored by anyone since it started)."""
         sid = self._request("store", sample)
-        self._stored += 1
         self._wait_for_learner()
         return sid
 
     def stats(self) -> dict:
         """Updates so far (``train_steps``), the replay's size and grasp successes, the learner's torch threads,
-        the last update's losses and ``weights_version`` (publications so far; the actor's copy is the one its
+        the last update's losses and ``weights_version`` (publications so far; this copy is the one its
         last inference used). Read from shared memory: no message, no wait."""
         self._check()
         b = self._board.tolist()
@@ -174,30 +157,14 @@ class LearnerProcess:
         return self._request("train", int(n))
 
     def close(self) -> None:
-        """Stop the learner (after its update in progress) and wait for it to exit; raises the learner's error if
-        it failed and no call has raised it yet."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            if self._error is None and self._proc.is_alive():
-                try:
-                    self._request("stop", timeout=STOP_TIMEOUT_S, closing=True)
-                except LearnerProcessError:
-                    pass  # it failed meanwhile: raised below unless already raised
-        finally:
-            self._proc.join(timeout=STOP_TIMEOUT_S)
-            if self._proc.is_alive():
-                self._proc.terminate()
-                self._proc.join(timeout=STOP_TIMEOUT_S)
+        """Close this client's pipe (the learner drops it; an actor's closing does not stop the learner)."""
+        if not self._closed:
+            self._closed = True
             self._conn.close()
-        if self._error is not None and not self._error_raised:
-            self._error_raised = True
-            raise self._error
 
-    # ---------------------------------------------------------------- actor side
+    # ---------------------------------------------------------------- the pipe, the weights
     def _refresh_weights(self) -> None:
-        """Copy the published weights into the actor's model if their version changed since the last copy."""
+        """Copy the published weights into this copy's model if their version changed since the last copy."""
         if int(self._board[_B["version"]]) == self._version:
             return
         self._acquire()
@@ -207,6 +174,9 @@ class LearnerProcess:
                 for k, t in self._weights.items():
                     dst[k].copy_(t)
             self._version = int(self._board[_B["version"]])
+            published = self._board[_B["published_steps"]].item()
+            if np.isfinite(published):
+                self.weights_steps = int(published)
         finally:
             self._lock.release()
 
@@ -219,10 +189,12 @@ class LearnerProcess:
         n = self.updates_per_step
         if not (self.train and n):
             return
-        budget = self._start_steps + n * self._stored
-        if self.max_train_steps is not None:
-            budget = min(budget, self.max_train_steps)
-        while budget - int(self._board[_B["train_steps"]]) > self.slack_steps * n:
+        while True:
+            budget = self._start_steps + n * int(self._board[_B["stored"]])
+            if self.max_train_steps is not None:
+                budget = min(budget, self.max_train_steps)
+            if budget - int(self._board[_B["train_steps"]]) <= self.slack_steps * n:
+                return
             self._check()
             time.sleep(0.01)
 
@@ -274,18 +246,14 @@ class LearnerProcess:
         try:
             return self._conn.recv()
         except (EOFError, OSError):
-            self._proc.join(timeout=LOCK_TIMEOUT_S)  # it closed its end: it is exiting
-            self._error = LearnerProcessError(f"the learner process closed its pipe (exit code {self._proc.exitcode})")
+            self._error = LearnerProcessError(f"the learner process closed its pipe{self._exit_note()}")
             self._error_raised = True
             raise self._error from None
 
+    def _exit_note(self) -> str:
+        return ""
+
     def _check_alive(self) -> None:
-        if self._error is None and not self._proc.is_alive():
-            while self._conn.poll(0):  # its last words, if it said any
-                status, _, payload = self._recv()
-                if status == "fatal":
-                    self._fail(payload)
-            self._error = LearnerProcessError(f"the learner process exited (exit code {self._proc.exitcode})")
         if self._error is not None:
             self._error_raised = True
             raise self._error
@@ -296,6 +264,117 @@ class LearnerProcess:
         self._error = LearnerProcessError(f"the learner process failed: {last}\n{tb}")
         self._error_raised = True
         raise self._error
+
+
+class LearnerProcess(LearnerClient):
+    """The ``ModelOwner`` interface (``infer``, ``store``, ``stats``, ``checkpoint``, ``train_now``, ``close``) with
+    the learner in a child process; see the module docstring.
+
+    ``learner`` and ``replay`` are sent to the child by value (``learner.prepare`` must be picklable: a
+    module-level function or a ``functools.partial``); the actor keeps ``learner`` only as its inference copy
+    and must not use ``replay`` any more. ``train``: train in the background at all; ``max_train_steps``: stop
+    training at this many updates (tests); ``infer_threads`` / ``train_threads``: torch threads of the actor's
+    inference and of the learner process (None: torch's default); ``updates_per_step``: N > 0 updates per stored
+    sample, 0 as many as fit; ``publish_every``: updates between weight publications (>= 1); ``slack_steps``:
+    how many steps' updates the learner may owe before a ``store`` waits; ``nice``: the learner process lowers its
+    CPU priority by this much (``os.nice``, 0..19) when it starts, so that it trains on the CPU time the robot's
+    process leaves (on a 2-core machine the simulator and the inference come first; with ``updates_per_step`` N
+    the robot waits for it only past the slack). ``attach(slot)`` links one more actor (``run --actors N``).
+    """
+
+    def __init__(self, learner: Learner, replay: ReplayBuffer, train: bool = True, max_train_steps: int | None = None,
+                 infer_threads: int | None = None, train_threads: int | None = None, updates_per_step: int = 0,
+                 publish_every: int = DEFAULT_PUBLISH_EVERY, slack_steps: int = UPDATE_SLACK_STEPS,
+                 start_timeout: float = START_TIMEOUT_S, nice: int = 0):
+        check_owner_settings(infer_threads=infer_threads, train_threads=train_threads,
+                             updates_per_step=updates_per_step, slack_steps=slack_steps,
+                             max_train_steps=max_train_steps)
+        if isinstance(publish_every, bool) or not isinstance(publish_every, int) or publish_every < 1:
+            raise ValueError(f"publish_every must be an integer >= 1 (updates), got {publish_every!r}")
+        check_nice(nice)
+        self.train_threads, self.publish_every = train_threads, publish_every
+        try:
+            blob = pickle.dumps((learner, replay))  # by value: the child's tensors are its own, not the actor's
+        except (pickle.PicklingError, AttributeError, TypeError) as e:
+            raise ValueError(f"the learner process needs a picklable learner and replay (learner.prepare: a "
+                             f"module-level function or functools.partial, got {learner.prepare!r}): {e}") from e
+        ctx = mp.get_context(CONTEXT)
+        self._ctx = ctx
+        lock = ctx.Lock()
+        weights = {k: torch.empty_like(v, device="cpu").copy_(v).share_memory_()
+                   for k, v in learner.model.state_dict().items()}
+        board = torch.full((BOARD_SIZE,), float("nan"), dtype=torch.float64).share_memory_()
+        board[_B["version"]] = 0.0
+        board[_B["train_steps"]] = float(learner.steps)
+        board[_B["published_steps"]] = float(learner.steps)
+        board[_B["stored"]] = 0.0
+        board[_B["inferring"]:] = 0.0
+        conn, child_conn = ctx.Pipe(duplex=True)
+        super().__init__(learner, conn, weights, board, lock, start_steps=learner.steps, train=train,
+                         infer_threads=infer_threads, updates_per_step=updates_per_step, slack_steps=slack_steps,
+                         max_train_steps=max_train_steps)
+        self._version = 0  # the copy is the weights published at the start
+        cfg = {"train": train, "max_train_steps": max_train_steps, "threads": train_threads,
+               "updates_per_step": updates_per_step, "publish_every": publish_every, "nice": nice}
+        self._proc = ctx.Process(target=learner_main, name="learner",
+                                 args=(child_conn, blob, weights, board, lock, cfg), daemon=True)
+        self._proc.start()
+        child_conn.close()
+        try:
+            self._wait_reply(0, "start", timeout=start_timeout)
+        except BaseException:
+            self._closed = True
+            self._proc.terminate()
+            self._proc.join(timeout=STOP_TIMEOUT_S)
+            self._conn.close()
+            raise
+
+    def attach(self, slot: int) -> ActorLink:
+        """A pipe to the learner for one more actor (board slot ``slot``, 0..MAX_ACTORS-1): the learner serves it
+        beside this one until it closes. The link is handed to the actor's process when it is spawned."""
+        if not 0 <= slot < MAX_ACTORS:
+            raise ValueError(f"actor slot {slot} is outside 0..{MAX_ACTORS - 1}")
+        mine, theirs = self._ctx.Pipe(duplex=True)
+        self._request("attach", mine)
+        mine.close()  # the learner holds its own duplicate now
+        self._board[len(BOARD) + slot] = 0.0
+        return ActorLink(theirs, self._weights, self._board, self._lock, slot, self._start_steps, self.train,
+                         self.updates_per_step, self.slack_steps, self.max_train_steps)
+
+    def close(self) -> None:
+        """Stop the learner (after its update in progress) and wait for it to exit; raises the learner's error if
+        it failed and no call has raised it yet."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._error is None and self._proc.is_alive():
+                try:
+                    self._request("stop", timeout=STOP_TIMEOUT_S, closing=True)
+                except LearnerProcessError:
+                    pass  # it failed meanwhile: raised below unless already raised
+        finally:
+            self._proc.join(timeout=STOP_TIMEOUT_S)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=STOP_TIMEOUT_S)
+            self._conn.close()
+        if self._error is not None and not self._error_raised:
+            self._error_raised = True
+            raise self._error
+
+    def _exit_note(self) -> str:
+        self._proc.join(timeout=LOCK_TIMEOUT_S)  # it closed its end: it is exiting
+        return f" (exit code {self._proc.exitcode})"
+
+    def _check_alive(self) -> None:
+        if self._error is None and not self._proc.is_alive():
+            while self._conn.poll(0):  # its last words, if it said any
+                status, _, payload = self._recv()
+                if status == "fatal":
+                    self._fail(payload)
+            self._error = LearnerProcessError(f"the learner process exited (exit code {self._proc.exitcode})")
+        super()._check_alive()
 
 
 def check_nice(nice: int) -> None:

@@ -1,6 +1,11 @@
 """The learner's side of ``tossingbot.learning.learner_process.LearnerProcess`` (whose docstring describes the
 protocol): ``learner_main``, the spawned process's entry point, and ``LearnerServer``, its state (the ``Learner``,
 the replay, the weights it publishes to shared memory) and request loop; the shared board's layout (``BOARD``).
+
+The server reads the pipe of the process that started it (the owner) and, for ``run --actors N``, the pipes of
+the actors it is handed (``attach``: each actor a client of its own, ``tossingbot.learning.learner_process.
+LearnerClient``). Each request is answered on the pipe it came on. The owner's pipe closing stops the learner; an
+actor's closing (the actor died or finished) only drops that pipe.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import queue
 import threading
 import time
 import traceback
+from multiprocessing.connection import wait as wait_for_pipes
 
 import torch
 
@@ -19,9 +25,12 @@ from tossingbot.learning.checkpoint_file import save_checkpoint
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.replay import ReplayBuffer, Sample
 
-# Slots of the shared board (float64): NaN = no value yet.
+# Slots of the shared board (float64): NaN = no value yet. stored: samples stored since the learner started;
+# published_steps: the updates the published weights have had.
 BOARD = ("version", "train_steps", "loss", "loss_grasp", "loss_throw", "replay_size", "grasp_successes", "threads",
-         "inferring")  # inferring: 1 while the actor infers (the learner starts no update then)
+         "stored", "published_steps", "inferring")  # inferring: 1 while the owner infers (no update starts then)
+MAX_ACTORS = 64  # slots after BOARD, one per actor: actor a's "inferring" is board[len(BOARD) + a]
+BOARD_SIZE = len(BOARD) + MAX_ACTORS
 YIELD_POLL_S = 0.005  # s between the learner's looks at "inferring" while the actor infers
 BOARD_INDEX = {name: k for k, name in enumerate(BOARD)}
 LOSSES = ("loss", "loss_grasp", "loss_throw")
@@ -30,12 +39,8 @@ LOSSES = ("loss", "loss_grasp", "loss_throw")
 
 def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
     """The child's entry point: unpickle the learner and replay, serve requests, train until told to stop."""
-    send_lock = threading.Lock()
-
-    def send(msg) -> None:
-        with send_lock:
-            conn.send(msg)
-
+    send = Sender()
+    send.add(conn)
     try:
         if cfg.get("nice"):
             os.nice(cfg["nice"])
@@ -44,9 +49,40 @@ def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cf
         learner, replay = pickle.loads(blob)
         server = LearnerServer(learner, replay, weights, board, lock, send, cfg)
     except BaseException as e:
-        send(("fatal", 0, exc_payload(e)))
+        send.all(("fatal", 0, exc_payload(e)))
         raise SystemExit(1) from None
     server.run(conn)
+
+
+class Sender:
+    """Sends on the pipes the server serves, one message at a time per pipe (the reader and the trainer both
+    answer)."""
+
+    def __init__(self):
+        self.locks: dict = {}
+        self._lock = threading.Lock()
+
+    def add(self, conn) -> None:
+        with self._lock:
+            self.locks[conn] = threading.Lock()
+
+    def drop(self, conn) -> None:
+        with self._lock:
+            self.locks.pop(conn, None)
+
+    def __call__(self, conn, msg) -> None:
+        lock = self.locks.get(conn)
+        if lock is None:
+            return  # that actor is gone
+        with lock:
+            try:
+                conn.send(msg)
+            except (BrokenPipeError, ConnectionResetError, EOFError, OSError):
+                pass  # it is gone: its pipe is dropped when the reader sees it close
+
+    def all(self, msg) -> None:
+        for conn in list(self.locks):
+            self(conn, msg)
 
 
 def exc_payload(e: BaseException) -> tuple[BaseException | None, str]:
@@ -70,7 +106,7 @@ class LearnerServer:
         self.updates_per_step, self.publish_every = cfg["updates_per_step"], cfg["publish_every"]
         self.start_steps, self.stored, self.unpublished = learner.steps, 0, 0
         self.replay_lock = threading.Lock()  # the reader thread's stores against the trainer's sample/priority
-        self.control: queue.Queue = queue.Queue()  # requests for the training thread, in arrival order
+        self.control: queue.Queue = queue.Queue()  # (pipe, request) for the training thread, in arrival order
         with self.lock:
             self.board[BOARD_INDEX["threads"]] = float(torch.get_num_threads())
             self._board_replay()
@@ -79,34 +115,47 @@ class LearnerServer:
     def run(self, conn) -> None:
         reader = threading.Thread(target=self._read, args=(conn,), name="learner-requests", daemon=True)
         reader.start()
-        self.send(("ok", 0, None))  # started
+        self.send(conn, ("ok", 0, None))  # started
         try:
             self._train_loop()
         except BaseException as e:
             self._fatal(e)
             raise SystemExit(1) from None
 
-    def _read(self, conn) -> None:
-        """Read requests; stores are served here at once, the rest queued for the training thread."""
+    def _read(self, owner) -> None:
+        """Read requests from the owner's pipe and the actors'; stores are served here at once, the rest queued for
+        the training thread; ``attach`` (the owner's) adds an actor's pipe."""
+        pipes = [owner]
         try:
             while True:
-                try:
-                    kind, rid, args = conn.recv()
-                except (EOFError, OSError):  # the actor is gone: stop
-                    self.control.put(("stop", None, ()))
-                    return
-                if kind == "store":
+                for conn in wait_for_pipes(pipes):
                     try:
-                        self.send(("ok", rid, self._store(*args)))
-                    except Exception as e:  # answer the caller, keep serving
-                        self.send(("err", rid, exc_payload(e)))
-                else:
-                    self.control.put((kind, rid, args))
-                    if kind == "stop":
-                        return
+                        kind, rid, args = conn.recv()
+                    except (EOFError, OSError):
+                        if conn is owner:  # the owner is gone: stop
+                            self.control.put((owner, ("stop", None, ())))
+                            return
+                        pipes.remove(conn)  # an actor is gone
+                        self.send.drop(conn)
+                        continue
+                    if kind == "store":
+                        try:
+                            self.send(conn, ("ok", rid, self._store(*args)))
+                        except Exception as e:  # answer the caller, keep serving
+                            self.send(conn, ("err", rid, exc_payload(e)))
+                    elif kind == "attach" and conn is owner:
+                        pipes.append(args[0])
+                        self.send.add(args[0])
+                        self.send(conn, ("ok", rid, None))
+                    elif kind == "stop" and conn is not owner:
+                        self.send(conn, ("err", rid, exc_payload(ValueError("only the owner stops the learner"))))
+                    else:
+                        self.control.put((conn, (kind, rid, args)))
+                        if kind == "stop":
+                            return
         except BaseException as e:
             self._fatal(e)
-            self.control.put(("stop", None, ()))
+            self.control.put((owner, ("stop", None, ())))
 
     def _train_loop(self) -> None:
         pending: collections.deque = collections.deque()
@@ -116,22 +165,22 @@ class LearnerServer:
                     pending.append(self.control.get_nowait())
             except queue.Empty:
                 pass
-            if pending and not (pending[0][0] == "checkpoint" and self.updates_per_step and self._can_train()):
-                kind, rid, args = pending.popleft()
+            if pending and not (pending[0][1][0] == "checkpoint" and self.updates_per_step and self._can_train()):
+                conn, (kind, rid, args) = pending.popleft()
                 if kind == "stop":
                     self._publish_if_needed()
                     if rid is not None:
-                        self.send(("ok", rid, None))
+                        self.send(conn, ("ok", rid, None))
                     return
                 try:
                     value = self._handle(kind, args)
                 except Exception as e:  # answer the caller, keep serving
-                    self.send(("err", rid, exc_payload(e)))
+                    self.send(conn, ("err", rid, exc_payload(e)))
                 else:
-                    self.send(("ok", rid, value))
+                    self.send(conn, ("ok", rid, value))
                 continue
             if self._can_train():
-                if self.board[BOARD_INDEX["inferring"]] > 0:  # the actor infers: leave it the cores (the update waits)
+                if (self.board[BOARD_INDEX["inferring"]:] > 0).any():  # an actor infers: leave it the cores
                     time.sleep(YIELD_POLL_S)
                     continue
                 self._train_once()
@@ -145,9 +194,9 @@ class LearnerServer:
 
     def _fatal(self, e: BaseException) -> None:
         try:
-            self.send(("fatal", 0, exc_payload(e)))
+            self.send.all(("fatal", 0, exc_payload(e)))
         except Exception:
-            pass  # the actor is gone
+            pass  # the actors are gone
 
     # ---------------------------------------------------------------- work
     def _store(self, sample: Sample) -> int:
@@ -156,6 +205,7 @@ class LearnerServer:
             self.stored += 1
             with self.lock:
                 self._board_replay()
+                self.board[BOARD_INDEX["stored"]] = float(self.stored)
         return sid
 
     def _board_replay(self) -> None:
@@ -195,6 +245,7 @@ class LearnerServer:
             for k, t in self.weights.items():
                 t.copy_(state[k])
             self.board[BOARD_INDEX["version"]] += 1.0
+            self.board[BOARD_INDEX["published_steps"]] = float(self.learner.steps)
         self.unpublished = 0
 
     def _publish_if_needed(self) -> None:

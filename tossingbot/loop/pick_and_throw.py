@@ -112,13 +112,15 @@ class PickAndThrow:
         """The side camera's heightmap of the bin, now."""
         return capture_heightmap(self.cell_io, self.spec)
 
-    def decide(self, k: int) -> Decision:
+    def decide(self, k: int, epsilon_step: int | None = None) -> Decision:
         """Algorithm 1's choices for step ``k``, before anything moves: refill the bin if it is empty, capture the
-        heightmap, choose the target box and its physics condition, infer the maps and choose a grasp."""
+        heightmap, choose the target box and its physics condition, infer the maps and choose a grasp.
+        ``epsilon_step``: the step of the exploration schedule (default ``k``; an actor of ``run --actors N``
+        passes the run's steps so far)."""
         w0 = time.perf_counter()
         cfg, cell_io = self.cfg, self.cell_io
         state = {"rng": self.rng.bit_generator.state, "failures_in_a_row": self.failures_in_a_row}
-        eps = cfg.exploration.epsilon(k)
+        eps = cfg.exploration.epsilon(k if epsilon_step is None else epsilon_step)
         waited = [0.0]  # robot time finishing an earlier landing before a refill removes its object
 
         def finish_landing() -> None:

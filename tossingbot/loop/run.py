@@ -52,12 +52,13 @@ def _progress(total: int, t0: float):
     seen = {"n": 0, "g": 0, "t": 0}
 
     def show(rec) -> None:
+        rec = rec if isinstance(rec, dict) else asdict(rec)  # an actor's records arrive as dicts
         seen["n"] += 1
-        seen["g"] += rec.grasp_success
-        seen["t"] += rec.throw_success
+        seen["g"] += rec["grasp_success"]
+        seen["t"] += rec["throw_success"]
         n = seen["n"]
         bar = "#" * int(30 * n / total)
-        loss = rec.learner.get("loss")
+        loss = rec["learner"].get("loss")
         ls = f" loss {loss:.3f}" if loss is not None else ""
         print(f"\r[{bar:<30}] {n}/{total} grasp {seen['g'] / n:.0%} throw {seen['t'] / n:.0%}"
               f" ({time.perf_counter() - t0:.0f} s){ls}   ", end="", file=sys.stderr, flush=True)
@@ -74,12 +75,16 @@ def build_io(s: RunSettings, cell, seed: int) -> CellIO:
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
-        quiet: bool = False, video: str | None = None, continue_run: bool = False) -> list:
+        quiet: bool = False, video: str | None = None, continue_run: bool = False, actors: int | None = None) -> list:
     """Run ``steps`` steps of the loop into ``out_dir``: fresh (from ``checkpoint``'s weights, or a fresh network
     without one), ``resume`` (from ``out_dir``'s own checkpoint and settings) or ``continue_run`` (from the
     checkpoint or exported weights ``checkpoint`` of a run whose directory is lost: its step count and optimiser,
-    a fresh replay; ``settings`` should be that run's, ``settings_of_checkpoint``). Returns the step records."""
+    a fresh replay; ``settings`` should be that run's, ``settings_of_checkpoint``). ``actors``: N > 1 simulated
+    cells in their own processes feeding the one learner (``tossingbot.loop.actors``); None: 1, or on resume as
+    many as the run had. Returns the step records (``StepRecord``s; dicts with ``actors``)."""
     out_dir = Path(out_dir)
+    if actors is not None and (isinstance(actors, bool) or not isinstance(actors, int) or actors < 1):
+        raise ValueError(f"actors must be an integer >= 1, got {actors!r}")
     if continue_run and (resume or not checkpoint):
         raise ValueError("continue_run needs the weights to continue from (checkpoint) and excludes resume")
     if continue_run and (out_dir / "steps.jsonl").exists() and (out_dir / "steps.jsonl").stat().st_size:
@@ -120,12 +125,25 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
             print(f"starting from {checkpoint} ({ck.get('run_steps', (ck.get('run_state') or {}).get('step', '?'))} "
                   f"steps, width {model.config.width})", file=sys.stderr)
         state = ck.get("run_state") if resume else None
-        start = state["step"] if state else 0
+        start = (state["logged"] if "actors" in state else state["step"]) if state else 0  # actors: lines logged
         if continue_run:
             start = int(ck.get("run_steps", (ck.get("run_state") or {}).get("step", 0)))
             (out_dir / "continued_from.json").write_text(json.dumps({
                 "weights": str(checkpoint), "run_steps": start, "train_steps": int(ck["train_steps"]),
                 "optimizer": "optimizer" in ck, "replay": "fresh"}, indent=1))
+    saved_actors = (state or {}).get("n_actors")
+    n_actors = actors if actors is not None else (saved_actors or 1)
+    multi = n_actors > 1 or saved_actors is not None
+    if multi:
+        if video:
+            raise ValueError(f"--video {video} records one cell: run it with one actor")
+        if settings.learner != "process":
+            raise ValueError(f"--actors {n_actors} needs the learner in its own process (--learner process), "
+                             f"not {settings.learner!r}")
+        from tossingbot.loop.actors import actors_state
+
+        multi_state = actors_state(state, n_actors, logged_if_fresh=start)
+        start = multi_state["logged"]
     if resume:
         truncate_log(out_dir / "steps.jsonl", start)
     cell_io = build_io(settings, cell, seed=settings.seed + start)
@@ -138,39 +156,38 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     except BaseException:
         cell_io.close()
         raise
+    if multi:  # the actors have cells of their own
+        cell_io.close()
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
     owner = build_owner(settings.learner, learner, replay, train=settings.train, infer_threads=settings.infer_threads,
                         train_threads=settings.threads, updates_per_step=settings.updates_per_step,
                         publish_every=settings.publish_every, nice=settings.learner_nice)
+    extra = {"settings": asdict(settings), "run_format_version": RUN_FORMAT_VERSION, "width": model.config.width,
+             "precision": learner.precision, "model_config": asdict(model.config),
+             "parameters": parameter_count(model)}
+    if pretraining is not None or (ck is not None and "physics_pretraining" in ck):
+        extra["physics_pretraining"] = pretraining if pretraining is not None else ck["physics_pretraining"]
+    progress = None if quiet else _progress(steps, time.perf_counter())
+    if multi:
+        from tossingbot.loop.actors import run_actors
+
+        try:
+            records = run_actors(settings, learner, owner, out_dir, steps, n_actors, multi_state, extra, progress)
+        finally:
+            owner.close()
+        write_plots(out_dir)
+        return records
     recorder = None
     if video:
         from tossingbot.analysis.video import VideoRecorder
         from tossingbot.cell.sim_io import sim_cell_of
 
         recorder = VideoRecorder(sim_cell_of(cell_io, f"--video {video}"), video)
-    tracker = LandingTracker.from_cell(cell, cell_io.overhead)
-    expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
-    cfg = LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
-                     explored_miss_label=settings.explored_miss_label, exploration=expl,
-                     landing_estimate=settings.landing_estimate, off_box_label=settings.off_box_label,
-                     grasp_condition=settings.grasp_condition, train=settings.train, landing=settings.landing,
-                     fall_frames=settings.fall_frames, decide=settings.decide)
-    loop = PickAndThrow(cell_io, cell, owner, tracker, cfg, seed=settings.seed + start,
-                        theta_of_rotation=model.config.angle, n_rotations=model.config.num_rotations,
-                        paired_rotations=learner.cfg.pair_rotations)
+    loop = build_loop(settings, cell, cell_io, owner, learner, seed=settings.seed + start)
     if state:
-        loop.box_counts = list(state["box_counts"])
-        loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
-        loop.rng.bit_generator.state = state["rng"]
-    extra = {"settings": asdict(settings), "run_format_version": RUN_FORMAT_VERSION, "width": model.config.width,
-             "precision": learner.precision,
-             "model_config": asdict(model.config),
-             "parameters": parameter_count(model)}
-    if pretraining is not None or (ck is not None and "physics_pretraining" in ck):
-        extra["physics_pretraining"] = pretraining if pretraining is not None else ck["physics_pretraining"]
+        restore_loop_state(loop, state)
     try:
-        records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every,
-                           progress=None if quiet else _progress(steps, time.perf_counter()), run_extra=extra)
+        records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every, progress=progress, run_extra=extra)
     finally:
         owner.close()
         if recorder is not None:
@@ -178,6 +195,31 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         cell_io.close()
     write_plots(out_dir)
     return records
+
+
+def loop_config(settings: RunSettings) -> LoopConfig:
+    """The ``LoopConfig`` of a run's settings."""
+    expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
+    return LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
+                      explored_miss_label=settings.explored_miss_label, exploration=expl,
+                      landing_estimate=settings.landing_estimate, off_box_label=settings.off_box_label,
+                      grasp_condition=settings.grasp_condition, train=settings.train, landing=settings.landing,
+                      fall_frames=settings.fall_frames, decide=settings.decide)
+
+
+def build_loop(settings: RunSettings, cell, cell_io: CellIO, owner, learner: Learner, seed: int) -> PickAndThrow:
+    """The loop of a run on ``cell_io``, with the model owner ``owner`` and the rotations of ``learner``'s model."""
+    cfg = learner.model.config
+    return PickAndThrow(cell_io, cell, owner, LandingTracker.from_cell(cell, cell_io.overhead), loop_config(settings),
+                        seed=seed, theta_of_rotation=cfg.angle, n_rotations=cfg.num_rotations,
+                        paired_rotations=learner.cfg.pair_rotations)
+
+
+def restore_loop_state(loop: PickAndThrow, state: dict) -> None:
+    """Put back the loop state a checkpoint recorded (``PickAndThrow.resume_state``)."""
+    loop.box_counts = list(state["box_counts"])
+    loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
+    loop.rng.bit_generator.state = state["rng"]
 
 
 def pretrain(method: Method, learner: Learner, cell_io: CellIO, cell, settings: RunSettings,

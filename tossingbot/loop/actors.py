@@ -1,0 +1,236 @@
+"""``run --actors N``: N simulated cells (actors) feeding one learner, each in its own process.
+
+The Ape-X pattern on one machine: the learner process (``tossingbot.learning.learner_process.LearnerProcess``)
+owns the weights, the prioritised replay (on disk, crash-safe) and the checkpoints; each actor process runs the
+loop (``PickAndThrow``) on its own simulated cell, with its own seed, bin, target choice and random draws,
+infers with its own copy of the published weights (``LearnerClient``), stores its samples straight into the
+learner's replay (acknowledged once on disk) and then sends the steps' records, with its loop state, to this
+process, which numbers them in the order they arrive, writes ``steps.jsonl`` (each line says its ``actor`` and
+that actor's own step, ``actor_step``) and has the learner checkpoint every ``checkpoint_every`` lines. A
+checkpoint holds, beside the learner's state, every actor's loop state as of its last logged step
+(``run_state = {"logged": lines, "actors": [...]}``), so a resumed run redoes exactly the steps whose lines were
+not written yet (their samples, if stored, stay in the replay, as on a resume of one cell).
+
+Exploration follows the run's steps: an actor's epsilon at a decision is the schedule's value at the number of
+lines logged so far, so N actors anneal over the same number of the run's steps as one cell does.
+
+Each record's ``learner.acted_with_train_steps`` is the number of updates of the weights the actor decided with;
+``learner.train_steps`` minus it is the sample's staleness in updates (``staleness`` in ``summarize_actors``).
+
+Faults: an actor that dies of a signal (``kill -9``, a crash of its simulator) is restarted from its last logged
+loop state, with a line on stderr; after ``MAX_RESTARTS`` deaths it is dropped and the others go on (its share
+of the steps is not run). An actor that raises an error stops the run with its traceback. ``--resume`` works with
+another N: actors that the checkpoint knows take up their state, new ones start a fresh loop (step 0 of their
+own).
+``out_dir/actors.json`` lists the actor processes' ids.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import time
+import traceback
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+import torch.multiprocessing as mp
+
+from drivers import profile
+from tossingbot.learning.learner import Learner
+from tossingbot.learning.learner_process import CONTEXT, MAX_ACTORS, ActorLink, LearnerClient, LearnerProcess
+from tossingbot.loop.settings import RunSettings
+
+ACTOR_SEED_STRIDE = 1_000_003  # actor a's cell and loop are seeded with seed + a * ACTOR_SEED_STRIDE + its step
+MAX_RESTARTS = 3  # deaths after which an actor is dropped
+POLL_S = 0.5  # s between looks at the actor processes while no record arrives
+
+
+def actor_seed(seed: int, actor: int) -> int:
+    return seed + actor * ACTOR_SEED_STRIDE
+
+
+def split_steps(steps: int, n: int) -> list[int]:
+    """``steps`` shared out over ``n`` actors as evenly as possible (the first ones take one more)."""
+    return [steps // n + (a < steps % n) for a in range(n)]
+
+
+def actors_state(state: dict | None, n: int, logged_if_fresh: int = 0) -> dict:
+    """The actors' run state for ``n`` actors from a checkpoint's ``run_state``: an actors run's (``logged``,
+    ``actors``), a single cell's (``step``, ``rng``, ...: actor 0's, with ``step`` lines logged) or None (a fresh
+    run, or one continued at ``logged_if_fresh``). Actors the state does not know start at their step 0."""
+    if state is None:
+        saved, logged = [{"step": logged_if_fresh}], logged_if_fresh
+    elif "actors" in state:
+        saved, logged = list(state["actors"]), int(state["logged"])
+    else:
+        saved, logged = [dict(state)], int(state["step"])
+    return {"logged": logged, "actors": [saved[a] if a < len(saved) else {"step": 0} for a in range(n)]}
+
+
+def actor_main(actor: int, settings: RunSettings, learner: Learner, state: dict, quota: int, link: ActorLink,
+               inbox, logged) -> None:
+    """An actor process: ``quota`` steps of the loop from ``state`` (its ``PickAndThrow.resume_state``, or just a
+    ``step``), storing samples through ``link`` and sending ``("step", actor, records, state)`` to ``inbox`` after
+    each step (records as dicts); ``("done", actor, None, None)`` at the end, ``("error", actor, traceback,
+    None)`` if it failed. ``logged``: the run's logged lines (a shared integer), the exploration schedule's step."""
+    from tossingbot.cell.config import load_cell
+    from tossingbot.loop.run import build_io, build_loop, restore_loop_state
+
+    cell_io = client = None
+    try:
+        torch.set_num_threads(settings.infer_threads)
+        client = LearnerClient.from_link(learner, link, infer_threads=settings.infer_threads)
+        cell = load_cell(settings.cell)
+        k = int(state["step"])
+        seed = actor_seed(settings.seed, actor) + k
+        cell_io = build_io(settings, cell, seed=seed)
+        loop = build_loop(settings, cell, cell_io, client, learner, seed=seed)
+        if "rng" in state:
+            restore_loop_state(loop, state)
+        acted: dict[int, int] = {}
+
+        def send(finished: list, next_step: int) -> None:
+            records = []
+            for rec, sample in finished:
+                if sample is not None:
+                    sample.meta.update(actor=actor, acted_with_train_steps=acted.get(rec.step))
+                    client.store(sample)
+                rec.learner = {**client.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
+                records.append(asdict(rec))
+            inbox.put(("step", actor, records, loop.resume_state(next_step)))
+
+        end = k + quota
+        while k < end:
+            dec = loop.decide(k, epsilon_step=int(logged.value))
+            acted[k] = client.weights_steps
+            send(loop.execute_step(dec, track_now=k == end - 1), k + 1)
+            k += 1
+        send(loop.finish(), k)
+        inbox.put(("done", actor, None, None))
+    except BaseException:
+        inbox.put(("error", actor, traceback.format_exc(), None))
+        raise SystemExit(1) from None
+    finally:
+        if cell_io is not None:
+            cell_io.close()
+        if client is not None:
+            client.close()
+
+
+def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, out_dir: Path, steps: int,
+               n_actors: int, state: dict, run_extra: dict, progress=None) -> list[dict]:
+    """Run ``steps`` more steps with ``n_actors`` actor processes feeding ``owner``'s learner, from ``state``
+    (``actors_state``); writes ``out_dir/steps.jsonl`` and checkpoints; returns the logged records (dicts)."""
+    if not 1 <= n_actors <= MAX_ACTORS:
+        raise ValueError(f"--actors {n_actors} is outside 1..{MAX_ACTORS}")
+    if not isinstance(owner, LearnerProcess):
+        raise ValueError("--actors needs the learner in its own process (--learner process)")
+    ctx = mp.get_context(CONTEXT)
+    inbox = ctx.Queue()
+    logged = ctx.Value("q", int(state["logged"]), lock=False)  # written here only
+    states = list(state["actors"])
+    quota = split_steps(steps, n_actors)
+    done_by = [0] * n_actors  # steps logged per actor in this call
+    procs: dict[int, mp.Process] = {}
+    restarts, finished, dropped = [0] * n_actors, set(), set()
+    log = out_dir / "steps.jsonl"
+    records: list[dict] = []
+
+    def spawn(a: int) -> None:
+        link = owner.attach(a)
+        p = ctx.Process(target=actor_main, name=f"actor-{a}", daemon=True,
+                        args=(a, settings, learner, states[a], quota[a] - done_by[a], link, inbox, logged))
+        p.start()
+        link.conn.close()  # the actor has its own end now
+        procs[a] = p
+        (out_dir / "actors.json").write_text(json.dumps({str(b): q.pid for b, q in procs.items()}))
+
+    def checkpoint() -> None:
+        with profile.section("checkpoint"):
+            owner.checkpoint(out_dir / "checkpoint.pt",
+                             {"run_state": {"logged": logged.value, "actors": states, "n_actors": n_actors},
+                              **run_extra})
+
+    try:
+        for a in range(n_actors):
+            if quota[a] > 0:
+                spawn(a)
+            else:
+                finished.add(a)
+        while len(finished | dropped) < n_actors:
+            for a, p in list(procs.items()):  # deaths first: a dead actor sends nothing more
+                # exit code 0: it finished ("done" is on its way); > 0: it failed (its "error" is on its way)
+                if a in finished or a in dropped or p.exitcode is None or p.exitcode >= 0:
+                    continue
+                p.join()
+                restarts[a] += 1
+                if restarts[a] > MAX_RESTARTS:
+                    dropped.add(a)
+                    print(f"actor {a} died (exit code {p.exitcode}) {restarts[a]} times: dropped; "
+                          f"{quota[a] - done_by[a]} of its steps are not run", file=sys.stderr)
+                else:
+                    print(f"actor {a} died (exit code {p.exitcode}): restarted at its step {states[a]['step']}",
+                          file=sys.stderr)
+                    spawn(a)
+            try:
+                kind, a, payload, new_state = inbox.get(timeout=POLL_S)
+            except queue.Empty:
+                continue
+            if kind == "error":
+                raise RuntimeError(f"actor {a} failed:\n{payload}")
+            if kind == "done":
+                finished.add(a)
+                procs[a].join()
+                continue
+            before = logged.value
+            with open(log, "a", encoding="utf-8") as f:
+                for rec in payload:
+                    rec["actor"], rec["actor_step"], rec["step"] = a, rec["step"], logged.value
+                    f.write(json.dumps(rec) + "\n")
+                    logged.value += 1
+                    records.append(rec)
+                    if progress:
+                        progress(rec)
+            done_by[a] += len(payload)
+            states[a] = new_state
+            every = settings.checkpoint_every
+            if logged.value // every > before // every:
+                checkpoint()
+        checkpoint()
+        if dropped == set(range(n_actors)):
+            raise RuntimeError("every actor died too often; the run stops (its checkpoint is kept)")
+    finally:
+        for p in procs.values():
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=10)
+    return records
+
+
+def summarize_actors(records: list[dict]) -> dict:
+    """Per actor: steps, and the mean staleness (updates between the weights an actor decided with and the
+    learner's when the step was logged)."""
+    out: dict = {}
+    for rec in records:
+        a = rec.get("actor", 0)
+        acted, now = rec["learner"].get("acted_with_train_steps"), rec["learner"].get("train_steps")
+        d = out.setdefault(a, {"steps": 0, "staleness": []})
+        d["steps"] += 1
+        if acted is not None and now is not None:
+            d["staleness"].append(now - acted)
+    return {a: {"steps": d["steps"], "mean_staleness_updates": (sum(d["staleness"]) / len(d["staleness"])
+                                                                if d["staleness"] else None)}
+            for a, d in sorted(out.items())}
+
+
+def wait_for(path: Path, timeout: float) -> bool:
+    """Whether ``path`` appeared within ``timeout`` s (tests and benches watching a run)."""
+    t_end = time.monotonic() + timeout
+    while not Path(path).exists():
+        if time.monotonic() > t_end:
+            return False
+        time.sleep(0.1)
+    return True
