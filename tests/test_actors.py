@@ -1,0 +1,88 @@
+"""`run --actors N`: simulated cells in their own processes feeding one learner (tossingbot/loop/actors.py)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tossingbot.cli import main
+from tossingbot.learning.checkpoint_file import load_checkpoint
+from tossingbot.learning.replay import ReplayBuffer
+from tossingbot.loop.actors import actors_state, split_steps, summarize_actors
+
+FAST = ["--width", "0.0625", "--threads", "1", "--from-scratch", "--checkpoint-every", "2"]
+
+
+def log_lines(out):
+    p = out / "steps.jsonl"
+    return [json.loads(x) for x in p.read_text().splitlines() if x.strip()] if p.exists() else []
+
+
+def test_steps_are_shared_out_and_a_run_state_of_any_shape_becomes_the_actors():
+    assert split_steps(7, 3) == [3, 2, 2] and split_steps(1, 2) == [1, 0]
+    assert actors_state(None, 2) == {"logged": 0, "actors": [{"step": 0}, {"step": 0}]}
+    single = {"step": 12, "rng": {"x": 1}, "box_counts": [1, 2], "failures_in_a_row": 0}
+    assert actors_state(single, 2) == {"logged": 12, "actors": [single, {"step": 0}]}  # one cell's run, N grew
+    two = {"logged": 9, "actors": [{"step": 5}, {"step": 4}], "n_actors": 2}
+    assert actors_state(two, 1) == {"logged": 9, "actors": [{"step": 5}]}  # N shrank: actor 0 goes on
+    assert actors_state(None, 1, logged_if_fresh=30)["logged"] == 30  # a continued run's numbering
+    recs = [{"actor": 0, "learner": {"train_steps": 9, "acted_with_train_steps": 6}},
+            {"actor": 1, "learner": {"train_steps": 9, "acted_with_train_steps": 9}},
+            {"actor": 1, "learner": {"train_steps": 12, "acted_with_train_steps": 7}}]
+    assert summarize_actors(recs) == {0: {"steps": 1, "mean_staleness_updates": 3.0},
+                                      1: {"steps": 2, "mean_staleness_updates": 2.5}}
+
+
+def test_two_actors_fill_one_replay_and_the_run_resumes_with_one(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--actors", "2", "--steps", "4", "--out", str(out), "--seed", "2", *FAST]) == 0
+    lines = log_lines(out)
+    assert [r["step"] for r in lines] == [0, 1, 2, 3]  # numbered as they arrived
+    assert sorted(r["actor"] for r in lines) == [0, 0, 1, 1]
+    for a in (0, 1):
+        assert [r["actor_step"] for r in lines if r["actor"] == a] == [0, 1]
+    replay = ReplayBuffer(out / "replay")
+    assert {replay._meta[i]["meta"]["actor"] for i in replay.ids} == {0, 1}
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["run_state"]["logged"] == 4 and [s["step"] for s in ck["run_state"]["actors"]] == [2, 2]
+    assert ck["train_steps"] == 3 * 4  # --updates-per-step 3 over the samples of both
+    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1"]) == 0
+    lines = log_lines(out)
+    assert [r["step"] for r in lines] == [0, 1, 2, 3, 4]
+    assert (lines[-1]["actor"], lines[-1]["actor_step"]) == (0, 2)  # actor 0 took up where it stopped
+
+
+def test_an_actor_killed_mid_run_is_restarted_and_the_run_completes(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--actors", "2", "--steps", "6", "--out", str(out),
+           "--seed", "3", *FAST]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t_end = time.monotonic() + 300
+        while not log_lines(out) and time.monotonic() < t_end and proc.poll() is None:
+            time.sleep(0.2)
+        assert log_lines(out), "the run logged no step in time"
+        pid = json.loads((out / "actors.json").read_text())["1"]
+        os.kill(pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err[-2000:]
+    assert "actor 1 died (exit code -9): restarted" in err
+    lines = log_lines(out)
+    assert [r["step"] for r in lines] == list(range(6))
+    assert sorted(r["actor"] for r in lines) == [0, 0, 0, 1, 1, 1]  # the restarted actor did its share
+    assert [r["actor_step"] for r in lines if r["actor"] == 1] == [0, 1, 2]  # redone from its last logged state
+
+
+@pytest.mark.parametrize("bad", ["0", "-1"])
+def test_a_bad_actor_count_is_refused(tmp_path, bad, capsys):
+    assert main(["run", "--actors", bad, "--steps", "1", "--out", str(tmp_path / "r"), *FAST]) != 0
+    assert f"actors must be an integer >= 1, got {bad}" in capsys.readouterr().err
