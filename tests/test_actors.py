@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -86,3 +87,32 @@ def test_an_actor_killed_mid_run_is_restarted_and_the_run_completes(tmp_path):
 def test_a_bad_actor_count_is_refused(tmp_path, bad, capsys):
     assert main(["run", "--actors", bad, "--steps", "1", "--out", str(tmp_path / "r"), *FAST]) != 0
     assert f"actors must be an integer >= 1, got {bad}" in capsys.readouterr().err
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    """A real Ray cluster on this machine: `ray start --head`, stopped afterwards."""
+    pytest.importorskip("ray")
+    ray_bin = Path(sys.executable).with_name("ray")
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    start = [str(ray_bin), "start", "--head", "--num-cpus", "3", "--include-dashboard=false",
+             "--disable-usage-stats", "--object-store-memory", str(200 * 1024 * 1024)]
+    subprocess.run(start, check=True, env=env, capture_output=True, timeout=300)
+    try:
+        yield
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=300)
+
+
+def test_two_actors_on_a_ray_cluster_fill_one_replay(tmp_path, ray_cluster):
+    out = tmp_path / "run"
+    assert main(["run", "--actors", "2", "--ray", "auto", "--steps", "4", "--out", str(out), "--seed", "4",
+                 *FAST]) == 0
+    lines = log_lines(out)
+    assert [r["step"] for r in lines] == [0, 1, 2, 3] and sorted(r["actor"] for r in lines) == [0, 0, 1, 1]
+    replay = ReplayBuffer(out / "replay")
+    assert {replay._meta[i]["meta"]["actor"] for i in replay.ids} == {0, 1}
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["run_state"]["logged"] == 4 and ck["train_steps"] == 3 * len(replay)
+    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1"]) == 0  # and on without Ray
+    assert [r["step"] for r in log_lines(out)] == [0, 1, 2, 3, 4]

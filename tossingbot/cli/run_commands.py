@@ -92,7 +92,7 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     check_run_cell(load_settings(out) if args.resume else settings)
     records = run(settings, args.steps, out, checkpoint=checkpoint, resume=bool(args.resume), video=args.video,
-                  continue_run=bool(args.continue_from), actors=args.actors)
+                  continue_run=bool(args.continue_from), actors=args.actors, ray_address=args.ray)
     summary = summarize([r if isinstance(r, dict) else asdict(r) for r in records])
     print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
           f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
@@ -156,6 +156,10 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--actors", type=int, metavar="N",
                    help="simulated cells, each in its own process, feeding the one learner (default 1: the loop "
                         "in this process; on --resume, as many as the run had; another N continues it)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="place the actors and the learner on a Ray cluster (pip install '.[distributed]'): auto "
+                        "(the cluster `ray start` began here), HOST:PORT of its head, or local (one started for the "
+                        "run); the learner on this node, on its GPU with --device cuda")
     p.add_argument("--video", metavar="FILE.mp4", help="record the simulated cell to this MP4 (slows the run)")
 
 

@@ -75,13 +75,15 @@ def build_io(s: RunSettings, cell, seed: int) -> CellIO:
 
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
-        quiet: bool = False, video: str | None = None, continue_run: bool = False, actors: int | None = None) -> list:
+        quiet: bool = False, video: str | None = None, continue_run: bool = False, actors: int | None = None,
+        ray_address: str | None = None) -> list:
     """Run ``steps`` steps of the loop into ``out_dir``: fresh (from ``checkpoint``'s weights, or a fresh network
     without one), ``resume`` (from ``out_dir``'s own checkpoint and settings) or ``continue_run`` (from the
     checkpoint or exported weights ``checkpoint`` of a run whose directory is lost: its step count and optimiser,
     a fresh replay; ``settings`` should be that run's, ``settings_of_checkpoint``). ``actors``: N > 1 simulated
     cells in their own processes feeding the one learner (``tossingbot.loop.actors``); None: 1, or on resume as
-    many as the run had. Returns the step records (``StepRecord``s; dicts with ``actors``)."""
+    many as the run had; ``ray_address``: the actors and the learner on that Ray cluster
+    (``tossingbot.loop.ray_actors``). Returns the step records (``StepRecord``s; dicts with actors)."""
     out_dir = Path(out_dir)
     if actors is not None and (isinstance(actors, bool) or not isinstance(actors, int) or actors < 1):
         raise ValueError(f"actors must be an integer >= 1, got {actors!r}")
@@ -133,7 +135,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                 "optimizer": "optimizer" in ck, "replay": "fresh"}, indent=1))
     saved_actors = (state or {}).get("n_actors")
     n_actors = actors if actors is not None else (saved_actors or 1)
-    multi = n_actors > 1 or saved_actors is not None
+    multi = n_actors > 1 or saved_actors is not None or ray_address is not None
     if multi:
         if video:
             raise ValueError(f"--video {video} records one cell: run it with one actor")
@@ -159,15 +161,22 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     if multi:  # the actors have cells of their own
         cell_io.close()
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
-    owner = build_owner(settings.learner, learner, replay, train=settings.train, infer_threads=settings.infer_threads,
-                        train_threads=settings.threads, updates_per_step=settings.updates_per_step,
-                        publish_every=settings.publish_every, nice=settings.learner_nice)
     extra = {"settings": asdict(settings), "run_format_version": RUN_FORMAT_VERSION, "width": model.config.width,
              "precision": learner.precision, "model_config": asdict(model.config),
              "parameters": parameter_count(model)}
     if pretraining is not None or (ck is not None and "physics_pretraining" in ck):
         extra["physics_pretraining"] = pretraining if pretraining is not None else ck["physics_pretraining"]
     progress = None if quiet else _progress(steps, time.perf_counter())
+    if ray_address is not None:
+        from tossingbot.loop.ray_actors import run_ray
+
+        records = run_ray(settings, learner, replay, out_dir, steps, n_actors, multi_state, extra, ray_address,
+                          progress)
+        write_plots(out_dir)
+        return records
+    owner = build_owner(settings.learner, learner, replay, train=settings.train, infer_threads=settings.infer_threads,
+                        train_threads=settings.threads, updates_per_step=settings.updates_per_step,
+                        publish_every=settings.publish_every, nice=settings.learner_nice)
     if multi:
         from tossingbot.loop.actors import run_actors
 
