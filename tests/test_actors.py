@@ -116,3 +116,15 @@ def test_two_actors_on_a_ray_cluster_fill_one_replay(tmp_path, ray_cluster):
     assert ck["run_state"]["logged"] == 4 and ck["train_steps"] == 3 * len(replay)
     assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1"]) == 0  # and on without Ray
     assert [r["step"] for r in log_lines(out)] == [0, 1, 2, 3, 4]
+
+
+def test_bench_actors_reports_each_count_side_by_side(tmp_path):
+    out = tmp_path / "b.json"
+    assert main(["bench", "actors", "--actors", "1", "2", "--steps", "3", "--warmup", "0", "--from-scratch",
+                 "--width", "0.0625", "--work", str(tmp_path / "w"), "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert [r["actors"] for r in rep["rows"]] == [1, 2] and rep["rows"][0]["speedup"] == 1.0
+    for r in rep["rows"]:
+        assert r["steps"] == 3 and r["updates_per_step"] == 3.0 and r["steps_per_hour"] > 0
+        assert r["mean_staleness_updates"] >= 0 and r["cpu_s_per_step"]["children"] > 0
+    assert set(rep["rows"][1]["per_actor"]) == {"0", "1"}

@@ -83,7 +83,8 @@ def test_every_bench_of_the_registry_is_a_subcommand_with_its_shared_options():
     from tossingbot.bench.registry import BENCHES
     from tossingbot.cell.config import DEFAULT_CELL
 
-    assert list(BENCHES) == ["planners", "grasps", "mpph", "inference", "throws", "landing", "control", "loop"]
+    assert list(BENCHES) == ["planners", "grasps", "mpph", "inference", "throws", "landing", "control", "loop",
+                             "actors"]
     for name, bench in BENCHES.items():
         module = importlib.import_module(bench.module)
         for fn in ("add_arguments", "run_from_args", "print_report"):

@@ -74,4 +74,6 @@ BENCHES: dict[str, Bench] = {b.name: b for b in (
           "tossingbot.bench.control", shared=("cell",)),
     Bench("loop", "the training loop's wall time per step and where it goes, against a baseline in the same run",
           "tossingbot.bench.loop"),
+    Bench("actors", "training steps per hour, updates per step and sample staleness against the number of actors",
+          "tossingbot.bench.actors"),
 )}

@@ -23,6 +23,7 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
     out_dir.mkdir(parents=True, exist_ok=True)
     log = out_dir / "steps.jsonl"
     records = []
+    acted: dict[int, int | None] = {}  # the updates of the weights each step decided with (a learner process's copy)
 
     def finished(done: list) -> None:
         for rec, sample in done:
@@ -30,7 +31,7 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
                 with profile.section("store"):
                     loop.owner.store(sample)  # with --updates-per-step N, waits while the learner is too far behind
             with profile.section("stats"):
-                rec.learner = loop.owner.stats()
+                rec.learner = {**loop.owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
             with profile.section("log"), open(log, "a", encoding="utf-8") as f:
                 f.write(json.dumps(asdict(rec)) + "\n")
             records.append(rec)
@@ -43,7 +44,9 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
     end = start_step + steps
     for k in range(start_step, end):
         w0, c0 = time.perf_counter(), time.process_time()
-        finished(loop.execute_step(loop.decide(k), track_now=k == end - 1, decide_next=k + 1 if k + 1 < end else None))
+        dec = loop.decide(k)
+        acted[k] = getattr(loop.owner, "weights_steps", None)
+        finished(loop.execute_step(dec, track_now=k == end - 1, decide_next=k + 1 if k + 1 < end else None))
         if (k + 1 - start_step) % checkpoint_every == 0 or k == end - 1:
             with profile.section("checkpoint"):
                 loop.owner.checkpoint(out_dir / "checkpoint.pt",
