@@ -128,3 +128,31 @@ def test_bench_actors_reports_each_count_side_by_side(tmp_path):
         assert r["steps"] == 3 and r["updates_per_step"] == 3.0 and r["steps_per_hour"] > 0
         assert r["mean_staleness_updates"] >= 0 and r["cpu_s_per_step"]["children"] > 0
     assert set(rep["rows"][1]["per_actor"]) == {"0", "1"}
+
+
+def test_a_run_whose_learner_dies_stops_and_resumes_with_every_acknowledged_sample(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--actors", "2", "--steps", "12", "--out", str(out),
+           "--seed", "5", *FAST]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t_end = time.monotonic() + 300
+        while len(log_lines(out)) < 2 and time.monotonic() < t_end and proc.poll() is None:
+            time.sleep(0.2)
+        assert len(log_lines(out)) >= 2, "the run logged no two steps in time"
+        os.kill(json.loads((out / "actors.json").read_text())["learner"], signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode != 0 and "learner process" in err
+    logged = log_lines(out)
+    stored = len(ReplayBuffer(out / "replay"))
+    # a line is written only after its sample's store was acknowledged: every logged sample is on disk
+    assert stored >= sum(r["error"] is None for r in logged)
+    assert main(["run", "--resume", str(out), "--steps", "2"]) == 0  # as many actors as it had
+    assert len(ReplayBuffer(out / "replay")) >= stored + 1
+    steps = [r["step"] for r in log_lines(out)]
+    assert steps == list(range(len(steps)))

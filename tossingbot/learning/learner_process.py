@@ -329,6 +329,11 @@ class LearnerProcess(LearnerClient):
             self._conn.close()
             raise
 
+    @property
+    def pid(self) -> int | None:
+        """The learner process's id."""
+        return self._proc.pid
+
     def attach(self, slot: int) -> ActorLink:
         """A pipe to the learner for one more actor (board slot ``slot``, 0..MAX_ACTORS-1): the learner serves it
         beside this one until it closes. The link is handed to the actor's process when it is spawned."""

@@ -22,7 +22,9 @@ loop state, with a line on stderr; after ``MAX_RESTARTS`` deaths it is dropped a
 of the steps is not run). An actor that raises an error stops the run with its traceback. ``--resume`` works with
 another N: actors that the checkpoint knows take up their state, new ones start a fresh loop (step 0 of their
 own).
-``out_dir/actors.json`` lists the actor processes' ids.
+A learner that dies stops the run (the actors' next request fails); ``--resume`` continues it from its directory
+with every sample whose store was acknowledged. ``out_dir/actors.json`` lists the actor processes' ids (and the
+learner's, under "learner").
 """
 
 from __future__ import annotations
@@ -146,7 +148,8 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
         p.start()
         link.conn.close()  # the actor has its own end now
         procs[a] = p
-        (out_dir / "actors.json").write_text(json.dumps({str(b): q.pid for b, q in procs.items()}))
+        (out_dir / "actors.json").write_text(json.dumps({**{str(b): q.pid for b, q in procs.items()},
+                                                         "learner": owner.pid}))
 
     def checkpoint() -> None:
         with profile.section("checkpoint"):
