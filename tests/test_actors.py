@@ -118,6 +118,29 @@ def test_two_actors_on_a_ray_cluster_fill_one_replay(tmp_path, ray_cluster):
     assert [r["step"] for r in log_lines(out)] == [0, 1, 2, 3, 4]
 
 
+def test_a_cell_killed_on_the_ray_cluster_is_restarted(tmp_path, ray_cluster):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--actors", "2", "--ray", "auto", "--steps", "6", "--out",
+           str(out), "--seed", "6", *FAST]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t_end = time.monotonic() + 300
+        while not log_lines(out) and time.monotonic() < t_end and proc.poll() is None:
+            time.sleep(0.2)
+        assert log_lines(out), "the run logged no step in time"
+        os.kill(json.loads((out / "actors.json").read_text())["1"], signal.SIGKILL)
+        _, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err[-2000:]
+    assert "actor 1 died" in err and "restarted" in err
+    lines = log_lines(out)
+    assert [r["step"] for r in lines] == list(range(6)) and sorted(r["actor"] for r in lines) == [0] * 3 + [1] * 3
+
+
 def test_bench_actors_reports_each_count_side_by_side(tmp_path):
     out = tmp_path / "b.json"
     assert main(["bench", "actors", "--actors", "1", "2", "--steps", "3", "--warmup", "0", "--from-scratch",

@@ -11,7 +11,8 @@ weights travel as a state dict fetched by a cell when their version changed.
 Placement: the learner runs on the driver's node (its run directory, replay and checkpoints are there), on a GPU
 when the settings' device is CUDA (``num_gpus=1``); the cells go wherever the cluster has a CPU for them
 (``CELL_CPUS`` each). A cell actor that dies (its process killed, its node lost) is restarted from its last
-logged state up to ``MAX_RESTARTS`` times, with a line on stderr, as locally.
+logged state up to ``MAX_RESTARTS`` times, with a line on stderr, as locally; ``out_dir/actors.json`` lists the
+cells' process ids.
 
 Ray is an optional dependency (``pip install .[distributed]``), imported only here, only for ``--ray``.
 ``ADDRESS``: ``auto`` (the cluster ``ray start`` began on this machine), ``HOST:PORT`` of a head node, or
@@ -187,6 +188,12 @@ class RayCell:
             restore_loop_state(self.loop, state)
         self.acted: dict[int, int] = {}
 
+    def pid(self) -> int:
+        """This cell actor's process id."""
+        import os
+
+        return os.getpid()
+
     def step(self, epsilon_step: int) -> tuple[list, dict, bool]:
         loop, k = self.loop, self.k
         if k < self.end:
@@ -234,13 +241,18 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
         quota = split_steps(steps, n_actors)
         done_by, restarts = [0] * n_actors, [0] * n_actors
         logged = int(state["logged"])
-        cells, pending = {}, {}
+        cells, pending, pids = {}, {}, {}
         log = out_dir / "steps.jsonl"
         records: list[dict] = []
 
         def start(a: int) -> None:
             cells[a] = cell_cls.remote(a, settings, learner, states[a], quota[a] - done_by[a], learner_actor)
+            pids[a] = cells[a].pid.remote()  # answered once the cell is built, before its first step
             pending[cells[a].step.remote(logged)] = a
+
+        def write_pids() -> None:  # the cells' process ids, as the local actors' (tests kill one)
+            known = {str(b): ray.get(ref) for b, ref in pids.items()}
+            (out_dir / "actors.json").write_text(json.dumps(known))
 
         def checkpoint() -> None:
             ray.get(learner_actor.checkpoint.remote(
@@ -250,6 +262,7 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
         for a in range(n_actors):
             if quota[a] > 0:
                 start(a)
+        write_pids()
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             a = pending.pop(ready[0])
@@ -264,6 +277,7 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
                 print(f"actor {a} died ({type(e).__name__}): restarted at its step {states[a]['step']}",
                       file=sys.stderr)
                 start(a)
+                write_pids()
                 continue
             before = logged
             with open(log, "a", encoding="utf-8") as f:
