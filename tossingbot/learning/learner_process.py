@@ -30,6 +30,11 @@ the learner owes more than ``slack_steps`` x N updates (``UPDATE_SLACK_STEPS`` s
 ``checkpoint`` first lets the learner catch up, so a checkpoint holds exactly N updates per stored sample.
 N = 0: as many updates as fit.
 
+``run --actors N`` links more actors to the same learner (``LearnerProcess.attach``): each actor process gets an
+``ActorLink`` (its own pipe, the shared weights, board and lock, its board slot for ``inferring``) and makes a
+``LearnerClient`` from it, which has the same interface as this process's; the learner serves every pipe, and
+``updates_per_step`` counts the samples stored by all of them (``stored`` on the board).
+
 The process is started with the 'spawn' context (the actor holds a PyBullet client, which must not be forked)
 and is a daemon; ``close`` stops it.
 """

@@ -148,17 +148,18 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         start = multi_state["logged"]
     if resume:
         truncate_log(out_dir / "steps.jsonl", start)
-    cell_io = build_io(settings, cell, seed=settings.seed + start)
     pretraining = None
     method = get_method(settings.method)
+    pretrains = method.pretrains and ck is None  # a fresh model of a method that pre-trains (Regression-PoP)
+    cell_io = build_io(settings, cell, seed=settings.seed + start) if pretrains or not multi else None
     try:
-        if method.pretrains and ck is None:  # a fresh model of a method that pre-trains (Regression-PoP)
+        if pretrains:
             pretraining = pretrain(method, learner, cell_io, cell, settings, quiet)
             (out_dir / "pretraining.json").write_text(json.dumps(pretraining, indent=1))
     except BaseException:
         cell_io.close()
         raise
-    if multi:  # the actors have cells of their own
+    if multi and cell_io is not None:  # the actors have cells of their own
         cell_io.close()
     replay = ReplayBuffer(out_dir / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
     extra = {"settings": asdict(settings), "run_format_version": RUN_FORMAT_VERSION, "width": model.config.width,
