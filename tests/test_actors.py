@@ -39,8 +39,10 @@ def test_steps_are_shared_out_and_a_run_state_of_any_shape_becomes_the_actors():
 
 
 def test_two_actors_fill_one_replay_and_the_run_resumes_with_one(tmp_path):
-    out = tmp_path / "run"
-    assert main(["run", "--actors", "2", "--steps", "4", "--out", str(out), "--seed", "2", *FAST]) == 0
+    out, summary = tmp_path / "run", tmp_path / "summary.json"
+    assert main(["run", "--actors", "2", "--steps", "4", "--out", str(out), "--seed", "2", *FAST,
+                 "--json", str(summary)]) == 0
+    assert {a: d["steps"] for a, d in json.loads(summary.read_text())["actors"].items()} == {"0": 2, "1": 2}
     lines = log_lines(out)
     assert [r["step"] for r in lines] == [0, 1, 2, 3]  # numbered as they arrived
     assert sorted(r["actor"] for r in lines) == [0, 0, 1, 1]

@@ -100,6 +100,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     if summary["throw_success_truth"] is not None:
         for line in success_lines(summary):
             print(f"  {line}")
+    as_dicts = [r for r in records if isinstance(r, dict) and "actor" in r]
+    if as_dicts:
+        from tossingbot.loop.actors import summarize_actors
+
+        summary["actors"] = summarize_actors(as_dicts)
+        for a, d in summary["actors"].items():
+            stale = d["mean_staleness_updates"]
+            print(f"  actor {a}: {d['steps']} steps, samples {'-' if stale is None else f'{stale:.1f}'} updates stale "
+                  f"on average")
     write_json(args.json, summary)
     return 0
 
