@@ -48,7 +48,7 @@ def import_ray():
     try:
         import ray
     except ImportError:
-        raise ImportError("--ray needs Ray: pip install '.[distributed]' (or pip install ray)") from None
+        raise ValueError("--ray needs Ray: pip install '.[distributed]' (or pip install ray)") from None
     return ray
 
 
@@ -224,8 +224,12 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
 
     ray = import_ray()
     local = address == "local"
-    ray.init(address=None if local else address, include_dashboard=False, log_to_driver=False,
-             **({"num_cpus": max(n_actors + 1, 2)} if local else {}))
+    try:
+        ray.init(address=None if local else address, include_dashboard=False, log_to_driver=False,
+                 **({"num_cpus": max(n_actors + 1, 2)} if local else {}))
+    except ConnectionError as e:
+        raise ValueError(f"--ray {address}: no Ray cluster to connect to ({e}); start one with `ray start --head`, "
+                         f"or use --ray local") from None
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     try:
