@@ -110,3 +110,28 @@ def test_the_decision_begun_on_the_way_home_is_the_one_made_at_home(runs):
     # the robot waited only for what the motion after the capture did not cover
     assert dec1.perception_wall <= home_dec1.perception_wall + 0.5 and dec1.perception_wall >= 0
     assert second[1][0].robot_time["perception_ahead_wall"] == pytest.approx(dec1.ahead_wall)
+
+
+def test_a_throw_whose_next_decision_began_during_it_goes_straight_to_the_next_grasp():
+    torch.set_num_threads(1)
+    cell = load_cell()
+    cell_io = cell_with_balls(cell, [(0.05, -0.5), (-0.2, -0.65)])
+    loop, owner = make_loop(cell, cell_io, decide="direct")
+    loop.box_counts = [1] * len(cell.boxes.targets)
+    loop.box_counts[9] = 0  # the target: a box whose throw leaves the side camera's view before it ends
+    try:
+        dec0 = loop.decide(0)
+        assert dec0.target_box == 9
+        assert loop.execute_step(dec0, decide_next=1) == []  # its landing is tracked during step 1
+        at_throw_end = np.array(cell_io.robot.getTargetQ())
+        assert np.abs(at_throw_end - np.asarray(cell.home)).max() > 0.1  # the arm did not go home
+        dec1 = loop.decide(1)
+        assert dec1.ahead_wall is not None  # the decision begun during the throw was taken up
+        done = loop.execute_step(dec1, track_now=True)
+    finally:
+        owner.close()
+        cell_io.close()
+    (rec0, _), (rec1, _) = done
+    assert rec0.robot_time["return"] == 0.0 and rec0.error is None
+    assert rec0.landing["box"] == rec0.truth["box"] == 9  # the fall was filmed during the next grasp
+    assert rec1.error is None and rec1.grasp_success  # planned and grasped from where the throw ended

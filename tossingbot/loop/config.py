@@ -10,7 +10,7 @@ from tossingbot.learning.methods import get_method
 
 LANDINGS = ("overlap", "wait")  # LoopConfig.landing
 FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
-DECIDES = ("ahead", "home")  # LoopConfig.decide
+DECIDES = ("ahead", "direct", "home")  # LoopConfig.decide
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,10 @@ class LoopConfig:
     #                           the step ends (the fall frames, then the object's rest: cell_io.settle())
     fall_frames: str = "snapshot"  # "snapshot": fall frames rendered only if the tracker looks at them (a camera
     #                                with snapshot(), the simulator's); "read": every one as it is taken
-    decide: str = "home"  # "home": the next heightmap captured with the arm home; "ahead": run_loop captures it once
-    #                       the arm is out of the side camera's view (throwing, or on its way home) and infers meanwhile
+    # decide: "home": the next heightmap captured with the arm home; "ahead": run_loop captures it once the arm is out
+    # of the side camera's view (throwing, or on its way home) and infers meanwhile; "direct": as "ahead", and when
+    # that began during the throw the arm goes from the throw's end straight to the next grasp, not home
+    decide: str = "home"
 
     def __post_init__(self) -> None:
         get_method(self.method)

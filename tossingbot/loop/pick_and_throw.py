@@ -137,6 +137,8 @@ class PickAndThrow:
         w_perc = time.perf_counter()
         ahead = self.ahead.take(k, reset)
         rng, ahead_wall = self.rng, None
+        if ahead is None and cfg.decide == "direct" and not self.view.clear(np.array(cell_io.robot.getTargetQ())):
+            self._go_home({})  # the arm stayed where a throw ended, in the side camera's view
         if ahead is None:
             with profile.section("capture"):
                 hm = self.capture()
@@ -198,7 +200,7 @@ class PickAndThrow:
         Returns the steps this call finished (their records and samples), oldest first."""
         in_loop = self.cell_io.frames_in_control_loop
         overlap = self.cfg.landing == "overlap" and not track_now and in_loop
-        ahead = decide_next if self.cfg.decide == "ahead" and in_loop else None
+        ahead = decide_next if self.cfg.decide in ("ahead", "direct") and in_loop else None
         run = self._step(dec, overlap, ahead)
         try:
             watch = next(run)
@@ -371,6 +373,11 @@ class PickAndThrow:
             watch = LandingWatch(cell_io, before, t_rel[0] + during_times(
                 plan.release.position, plan.release.velocity, float(p[2]), self.cell.release.gravity), self._fall_frame)
             t1 = cell_io.now()
+            if overlap and self.cfg.decide == "direct" and self.ahead.pending is not None:
+                # the next decision began during the throw: its grasp starts from here (the fall frames and the rest
+                # are taken during it)
+                t_phase["return"] = 0.0
+                return watch, plan.release.position
             with profile.section("planning"):
                 back = plan_transfer(np.array(cell_io.robot.getTargetQ()), self.cell.home, self.cell.limits,
                                      self.cell.dt)

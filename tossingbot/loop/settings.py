@@ -184,8 +184,10 @@ class RunSettings:
                 "then inferred on) or ahead (captured as soon as the arm, throwing or on its way home, is out of the "
                 "side camera's view of the bin, and inferred on while the arm goes on: the robot waits only for what "
                 "that motion does not cover; the same draws in the same order; slower on a 2-core CPU, where the "
-                "inference then competes with the simulator: docs/BENCHMARKS.md). A cell whose cameras are not read "
-                "inside the servo loop (a real UR) decides at home"})
+                "inference then competes with the simulator: docs/BENCHMARKS.md) or direct (as ahead, and when the "
+                "decision began during the throw the arm goes from the throw's end straight to the next grasp, not "
+                "home: less robot time per throw). A cell whose cameras are not read inside the servo loop (a real "
+                "UR) decides at home"})
     threads: int = field(default=1, metadata={  # torch intra-op threads for background training
         "flag": "--threads", "help": "torch threads for training (default {default}, beside the simulator)"})
     infer_threads: int = field(default=2, metadata={  # torch threads for inference: the simulator is idle then
