@@ -4,7 +4,9 @@ heightmap is captured, its target drawn (on a copy of the loop's generator) and 
 thread while the arm goes on. ``PickAndThrow.decide`` takes the result up when it is the decision it would make
 now (no refill since, the same target draw) and makes the rest of its draws in the same order as when it
 captures at home; otherwise the result is dropped. On a 2-core CPU the inference then competes with the
-simulator, and deciding at home, the default, is faster (docs/BENCHMARKS.md, "The training loop")."""
+simulator, and deciding at home, the default, is faster (docs/BENCHMARKS.md, "The training loop"). With
+``LoopConfig.decide`` "direct", a decision begun during the throw also spares the way home: ``PickAndThrow``
+plans the next grasp from where the throw ended."""
 
 from __future__ import annotations
 
