@@ -36,7 +36,6 @@ BOARD_INDEX = {name: k for k, name in enumerate(BOARD)}
 LOSSES = ("loss", "loss_grasp", "loss_throw")
 
 
-
 def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
     """The child's entry point: unpickle the learner and replay, serve requests, train until told to stop."""
     send = Sender()

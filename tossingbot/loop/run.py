@@ -261,10 +261,6 @@ def pretrain(method: Method, learner: Learner, cell_io: CellIO, cell, settings: 
         torch.set_num_threads(threads)
 
 
-
-
-
-
 def write_plots(out_dir: Path) -> None:
     from tossingbot.analysis.plots import plot_success
 
@@ -273,7 +269,5 @@ def write_plots(out_dir: Path) -> None:
         (out_dir / "plots").mkdir(exist_ok=True)
         plot_success(records, out_dir / "plots" / "success.png", window=min(100, max(5, len(records) // 5)),
                      title=f"{records[0]['method']}: {len(records)} steps")
-
-
 
 
