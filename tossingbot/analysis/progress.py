@@ -23,7 +23,9 @@ class Window:
     greedy_grasps: grasps the network chose (not explored); greedy_grasp_success: their success rate.
     greedy_throws: throws after a successful greedy grasp whose release speed was not explored either;
     greedy_throw_success: the rate of those landing in the target box (the paper's throwing success: of
-    grasps). grasp_success / throw_success: over every step, exploration included. None where the count is 0.
+    grasps, as the tracker judged it); greedy_throw_success_truth: the same by the simulator's truth (the box the
+    object came to rest in; None without truth). grasp_success / throw_success: over every step, exploration
+    included. None where the count is 0.
     """
 
     first: int
@@ -34,6 +36,7 @@ class Window:
     greedy_grasp_success: float | None
     greedy_throws: int
     greedy_throw_success: float | None
+    greedy_throw_success_truth: float | None
     grasp_success: float | None
     throw_success: float | None
 
@@ -57,14 +60,19 @@ def windows(records: list[dict], window: int = 200) -> list[Window]:
             failed=sum(bool(r.get("error")) for r in chunk),
             greedy_grasps=len(greedy), greedy_grasp_success=_rate([bool(r["grasp_success"]) for r in greedy]),
             greedy_throws=len(throws), greedy_throw_success=_rate([bool(r["throw_success"]) for r in throws]),
+            greedy_throw_success_truth=_rate([r["truth"].get("box") == r["target_box"] for r in throws
+                                              if r.get("truth")]) if all(r.get("truth") for r in throws) else None,
             grasp_success=_rate([bool(r["grasp_success"]) for r in chunk]),
             throw_success=_rate([bool(r["throw_success"]) for r in chunk])))
     return out
 
 
-def progress(records: list[dict], window: int = 200, j: int = 1000) -> dict:
+def progress(records: list[dict], window: int = 200, j: int = 1000, until: int | None = None) -> dict:
     """The windows, plus the paper's Fig. 8 measure (throw successes over the last ``j`` attempts / ``j``) at
-    the last step, and the run's method and length. JSON-ready."""
+    the last step, and the run's method and length. ``until``: only the steps before it (runs compared at the
+    same step count). JSON-ready."""
+    if until is not None:
+        records = [r for r in records if r["step"] < until]
     if not records:
         raise ValueError("the run's log has no steps")
     fig8 = paper_success_rate(np.array([bool(r["throw_success"]) for r in records], dtype=float), j)
@@ -81,9 +89,10 @@ def format_progress(name: str, rep: dict) -> str:
 
     lines = [f"{name}: {rep['method']}, {rep['steps']} steps, {rep['updates']} updates; Fig. 8 measure "
              f"(j = {rep['fig8_j']}) at the last step {rep['fig8_throw_success']:.3f}",
-             "  steps        greedy grasp %   greedy throw % (of grasps)   all grasp %  all throw %  errors"]
+             "  steps        greedy grasp %   greedy throw % (of grasps; truth)   all grasp %  all throw %  errors"]
     for w in rep["windows"]:
         lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {pct(w['greedy_grasp_success'])} (n={w['greedy_grasps']:4d})"
-                     f"   {pct(w['greedy_throw_success'])} (n={w['greedy_throws']:4d})              "
+                     f"   {pct(w['greedy_throw_success'])} (n={w['greedy_throws']:4d}; "
+                     f"{pct(w.get('greedy_throw_success_truth'))})          "
                      f"{pct(w['grasp_success'])}         {pct(w['throw_success'])}      {w['failed']}")
     return "\n".join(lines)

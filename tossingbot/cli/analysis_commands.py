@@ -30,7 +30,7 @@ def cmd_progress(args: argparse.Namespace) -> int:
     reps = {}
     for d in args.runs:
         try:
-            reps[d] = progress(read_log(Path(d)), args.window, args.j)
+            reps[d] = progress(read_log(Path(d)), args.window, args.j, until=args.until)
         except (FileNotFoundError, ValueError) as e:
             raise ConfigError(f"{d}: {e}") from e
         print(format_progress(d, reps[d]))
@@ -85,6 +85,8 @@ def add_analysis_commands(sub) -> None:
     p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
     p.add_argument("--window", type=int, default=200, help="steps per window (default 200)")
     p.add_argument("--j", type=int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
+    p.add_argument("--until", type=int, metavar="STEP",
+                   help="only the steps before STEP (to compare runs at the same step count)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_progress)
 
