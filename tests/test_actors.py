@@ -23,6 +23,25 @@ def log_lines(out):
     return [json.loads(x) for x in p.read_text().splitlines() if x.strip()] if p.exists() else []
 
 
+def run_and_kill(args: list[str], out, victim: str, lines: int = 1) -> tuple[int, str]:
+    """Start ``tossingbot run ARGS``, wait until it logged ``lines`` steps, SIGKILL the process that
+    ``out/actors.json`` names ``victim``, and wait for the run to end: (its exit code, its stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "tossingbot.cli", "run", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        t_end = time.monotonic() + 300
+        while len(log_lines(out)) < lines and time.monotonic() < t_end and proc.poll() is None:
+            time.sleep(0.2)
+        assert len(log_lines(out)) >= lines, f"the run logged fewer than {lines} steps in time"
+        os.kill(json.loads((out / "actors.json").read_text())[victim], signal.SIGKILL)
+        _, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode, err
+
+
 def test_steps_are_shared_out_and_a_run_state_of_any_shape_becomes_the_actors():
     assert split_steps(7, 3) == [3, 2, 2] and split_steps(1, 2) == [1, 0]
     assert actors_state(None, 2) == {"logged": 0, "actors": [{"step": 0}, {"step": 0}]}
@@ -61,23 +80,9 @@ def test_two_actors_fill_one_replay_and_the_run_resumes_with_one(tmp_path):
 
 def test_an_actor_killed_mid_run_is_restarted_and_the_run_completes(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--actors", "2", "--steps", "6", "--out", str(out),
-           "--seed", "3", *FAST]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        t_end = time.monotonic() + 300
-        while not log_lines(out) and time.monotonic() < t_end and proc.poll() is None:
-            time.sleep(0.2)
-        assert log_lines(out), "the run logged no step in time"
-        pid = json.loads((out / "actors.json").read_text())["1"]
-        os.kill(pid, signal.SIGKILL)
-        _, err = proc.communicate(timeout=600)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, err[-2000:]
+    code, err = run_and_kill(["--actors", "2", "--steps", "6", "--out", str(out),
+                              "--seed", "3", *FAST], out, "1")
+    assert code == 0, err[-2000:]
     assert "actor 1 died (exit code -9): restarted" in err
     lines = log_lines(out)
     assert [r["step"] for r in lines] == list(range(6))
@@ -122,22 +127,9 @@ def test_two_actors_on_a_ray_cluster_fill_one_replay(tmp_path, ray_cluster):
 
 def test_a_cell_killed_on_the_ray_cluster_is_restarted(tmp_path, ray_cluster):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--actors", "2", "--ray", "auto", "--steps", "6", "--out",
-           str(out), "--seed", "6", *FAST]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        t_end = time.monotonic() + 300
-        while not log_lines(out) and time.monotonic() < t_end and proc.poll() is None:
-            time.sleep(0.2)
-        assert log_lines(out), "the run logged no step in time"
-        os.kill(json.loads((out / "actors.json").read_text())["1"], signal.SIGKILL)
-        _, err = proc.communicate(timeout=600)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, err[-2000:]
+    code, err = run_and_kill(["--actors", "2", "--ray", "auto", "--steps", "6", "--out",
+                              str(out), "--seed", "6", *FAST], out, "1")
+    assert code == 0, err[-2000:]
     assert "actor 1 died" in err and "restarted" in err
     lines = log_lines(out)
     assert [r["step"] for r in lines] == list(range(6)) and sorted(r["actor"] for r in lines) == [0] * 3 + [1] * 3
@@ -157,22 +149,9 @@ def test_bench_actors_reports_each_count_side_by_side(tmp_path):
 
 def test_a_run_whose_learner_dies_stops_and_resumes_with_every_acknowledged_sample(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tossingbot.cli", "run", "--actors", "2", "--steps", "12", "--out", str(out),
-           "--seed", "5", *FAST]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        t_end = time.monotonic() + 300
-        while len(log_lines(out)) < 2 and time.monotonic() < t_end and proc.poll() is None:
-            time.sleep(0.2)
-        assert len(log_lines(out)) >= 2, "the run logged no two steps in time"
-        os.kill(json.loads((out / "actors.json").read_text())["learner"], signal.SIGKILL)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode != 0 and "learner process" in err
+    code, err = run_and_kill(["--actors", "2", "--steps", "12", "--out", str(out),
+                              "--seed", "5", *FAST], out, "learner", lines=2)
+    assert code != 0 and "learner process" in err
     logged = log_lines(out)
     stored = len(ReplayBuffer(out / "replay"))
     # a line is written only after its sample's store was acknowledged: every logged sample is on disk
