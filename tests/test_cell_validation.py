@@ -3,7 +3,6 @@
 
 import json
 import re
-import tempfile
 
 import numpy as np
 import pytest
@@ -206,43 +205,17 @@ def test_a_short_loop_runs_on_generated_cells(generated, n, tmp_path):
     """Two steps of the loop (a 0.0625-width network, physics throws, a grasp steered to the ball) in a generated
     cell: the throws are aimed at its boxes, a hit moves the next target to another box, and the tracker's box
     is the simulator's truth."""
+    from tests.test_app_throw import make_loop
     from tossingbot.cell.sim_io import SimCellIO
-    from tossingbot.learning.exploration import NO_EXPLORATION
-    from tossingbot.learning.learner import Learner, TrainerConfig
-    from tossingbot.learning.model import build_model
-    from tossingbot.learning.owner import ModelOwner
-    from tossingbot.learning.replay import ReplayBuffer
-    from tossingbot.learning.rotations import rotation_angle
-    from tossingbot.loop.config import LoopConfig
     from tossingbot.loop.log import read_log
-    from tossingbot.loop.pick_and_throw import PickAndThrow
     from tossingbot.loop.run_loop import run_loop
-    from tossingbot.perception.landing import LandingTracker
-
-    class SteeredOwner(ModelOwner):
-        def infer(self, color, height, condition):
-            grasp, throw = super().infer(color, height, condition)
-            inner = height[10:-10, 10:-10]  # the wall tops show at the heightmap's edges
-            i, j = np.add(np.unravel_index(int(np.argmax(inner)), inner.shape), 10)
-            grasp = np.zeros_like(grasp)
-            grasp[0, i, j] = 1.0
-            return grasp, throw
 
     torch.set_num_threads(1)
     cell = generated[n][0]
     io = SimCellIO(cell, seed=3, objects=["ball"], n_objects=1)
     io.sim_cell.clear_objects()
     io.sim_cell.place_object("ball", (0.05, -0.5))
-    model = build_model("cpu", width=0.0625, seed=0)
-    learner = Learner(model, lambda c, h: np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32),
-                      TrainerConfig())
-    owner = SteeredOwner(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
-    n_rot = model.config.num_rotations
-    loop = PickAndThrow(io, cell, owner, LandingTracker.from_cell(cell, io.overhead),
-                        LoopConfig(method="physics", exploration=NO_EXPLORATION), seed=0,
-                        theta_of_rotation=lambda r: rotation_angle(r, n_rot, getattr(model.config, "rotation_span",
-                                                                                     2 * np.pi)),
-                        n_rotations=n_rot)
+    loop, owner = make_loop(cell, io, method="physics")
     try:
         assert len(loop.box_counts) == n
         run_loop(loop, 2, 0, tmp_path, checkpoint_every=2)

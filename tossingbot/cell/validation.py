@@ -296,12 +296,19 @@ def _check_layout(cell: Cell, rep: CellReport, simulated: bool) -> None:
                                   f"{MIN_TABLE_EDGE_GAP * 100:.0f} cm)")
 
 
+def _camera_pose(cell: Cell, name: str, rep: CellReport) -> np.ndarray | None:
+    """The camera-to-base pose of the cell file's camera ``name``; None, with the error in ``rep``, if it has none."""
+    try:
+        return camera_to_base(cell.cameras[name])
+    except ValueError as e:
+        rep.errors.append(f"camera {name}: {e}")
+        return None
+
+
 def _check_overhead(cell: Cell, rep: CellReport) -> None:
     cam = cell.cameras["overhead"]
-    try:
-        pose = camera_to_base(cam)
-    except ValueError as e:
-        rep.errors.append(f"camera overhead: {e}")
+    pose = _camera_pose(cell, "overhead", rep)
+    if pose is None:
         return
     eye = pose[:3, 3]
     n = len(cell.boxes.targets)
@@ -361,10 +368,8 @@ def _check_side(cell: Cell, rep: CellReport, arm) -> None:
     from planning.grasp import top_down_reach
 
     cam = cell.cameras["side"]
-    try:
-        pose = camera_to_base(cam)
-    except ValueError as e:
-        rep.errors.append(f"camera side: {e}")
+    pose = _camera_pose(cell, "side", rep)
+    if pose is None:
         return
     eye = pose[:3, 3]
     ws = cell.workspace

@@ -52,7 +52,7 @@ import torch
 import torch.multiprocessing as mp
 
 from tossingbot.learning.learner import Learner
-from tossingbot.learning.learner_server import BOARD, BOARD_SIZE, LOSSES, MAX_ACTORS, learner_main
+from tossingbot.learning.learner_server import BOARD, BOARD_SIZE, MAX_ACTORS, board_stats, learner_main, update_budget
 from tossingbot.learning.learner_server import BOARD_INDEX as _B
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, ModelOwner, check_owner_settings
 from tossingbot.learning.replay import ReplayBuffer, Sample
@@ -144,12 +144,7 @@ class LearnerClient:
         the last update's losses and ``weights_version`` (publications so far; this copy is the one its
         last inference used). Read from shared memory: no message, no wait."""
         self._check()
-        b = self._board.tolist()
-        out = {"train_steps": int(b[_B["train_steps"]]),
-               "replay": {"size": int(b[_B["replay_size"]]), "grasp_successes": int(b[_B["grasp_successes"]])},
-               "torch_threads": int(b[_B["threads"]]), "weights_version": int(b[_B["version"]])}
-        out.update({k: b[_B[k]] for k in LOSSES if np.isfinite(b[_B[k]])})
-        return out
+        return board_stats(self._board)
 
     def checkpoint(self, path, extra: dict) -> None:
         """Write the learner's state and ``extra`` to ``path`` atomically (after the learner has caught up with
@@ -195,9 +190,7 @@ class LearnerClient:
         if not (self.train and n):
             return
         while True:
-            budget = self._start_steps + n * int(self._board[_B["stored"]])
-            if self.max_train_steps is not None:
-                budget = min(budget, self.max_train_steps)
+            budget = update_budget(self._start_steps, n, int(self._board[_B["stored"]]), self.max_train_steps)
             if budget - int(self._board[_B["train_steps"]]) <= self.slack_steps * n:
                 return
             self._check()

@@ -11,6 +11,7 @@ actor's closing (the actor died or finished) only drops that pipe.
 from __future__ import annotations
 
 import collections
+import math
 import os
 import pickle
 import queue
@@ -34,6 +35,25 @@ BOARD_SIZE = len(BOARD) + MAX_ACTORS
 YIELD_POLL_S = 0.005  # s between the learner's looks at "inferring" while the actor infers
 BOARD_INDEX = {name: k for k, name in enumerate(BOARD)}
 LOSSES = ("loss", "loss_grasp", "loss_throw")
+
+
+def board_stats(board: torch.Tensor) -> dict:
+    """What the board says (the ``ModelOwner.stats`` dict): updates so far (``train_steps``), the replay's size and
+    grasp successes, the learner's torch threads, ``weights_version`` and the last update's losses."""
+    b = board.tolist()
+    out = {"train_steps": int(b[BOARD_INDEX["train_steps"]]),
+           "replay": {"size": int(b[BOARD_INDEX["replay_size"]]),
+                      "grasp_successes": int(b[BOARD_INDEX["grasp_successes"]])},
+           "torch_threads": int(b[BOARD_INDEX["threads"]]), "weights_version": int(b[BOARD_INDEX["version"]])}
+    out.update({k: b[BOARD_INDEX[k]] for k in LOSSES if math.isfinite(b[BOARD_INDEX[k]])})
+    return out
+
+
+def update_budget(start_steps: int, updates_per_step: int, stored: int, max_train_steps: int | None = None) -> int:
+    """The updates the learner owes in all with ``updates_per_step`` N > 0: N per sample stored since it started
+    at ``start_steps`` updates, capped at ``max_train_steps``."""
+    budget = start_steps + updates_per_step * stored
+    return budget if max_train_steps is None else min(budget, max_train_steps)
 
 
 def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
@@ -216,7 +236,8 @@ class LearnerServer:
         steps = self.learner.steps
         return (self.train and len(self.replay) > 0
                 and (self.max_train_steps is None or steps < self.max_train_steps)
-                and (not self.updates_per_step or steps < self.start_steps + self.updates_per_step * self.stored))
+                and (not self.updates_per_step
+                     or steps < update_budget(self.start_steps, self.updates_per_step, self.stored)))
 
     def _train_once(self) -> dict | None:
         if not self.train or len(self.replay) == 0:

@@ -72,37 +72,86 @@ def actors_state(state: dict | None, n: int, logged_if_fresh: int = 0) -> dict:
     return {"logged": logged, "actors": [saved[a] if a < len(saved) else {"step": 0} for a in range(n)]}
 
 
+def build_actor_loop(settings: RunSettings, actor: int, state: dict, owner, learner: Learner):
+    """Actor ``actor``'s cell IO and loop (``PickAndThrow``) from its ``state`` (``PickAndThrow.resume_state``, or
+    just a ``step``), seeded ``actor_seed + step``, inferring through ``owner``: (cell_io, loop)."""
+    from tossingbot.cell.config import load_cell
+    from tossingbot.loop.run import build_io, build_loop, restore_loop_state
+
+    cell = load_cell(settings.cell)
+    seed = actor_seed(settings.seed, actor) + int(state["step"])
+    cell_io = build_io(settings, cell, seed=seed)
+    loop = build_loop(settings, cell, cell_io, owner, learner, seed=seed)
+    if "rng" in state:
+        restore_loop_state(loop, state)
+    return cell_io, loop
+
+
+def finished_records(finished: list, owner, actor: int, acted: dict[int, int]) -> list[dict]:
+    """The records (as dicts) of the steps an actor finished (``PickAndThrow.execute_step``'s (record, sample)
+    pairs), each sample stored through ``owner`` first; ``acted``: step -> the updates of the weights it decided
+    with (taken out as the steps finish), kept in the sample's meta and the record's ``learner``."""
+    records = []
+    for rec, sample in finished:
+        if sample is not None:
+            sample.meta.update(actor=actor, acted_with_train_steps=acted.get(rec.step))
+            owner.store(sample)
+        rec.learner = {**owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
+        records.append(asdict(rec))
+    return records
+
+
+class DriverLog:
+    """The driver's side of an actors run: the actors' records numbered as they arrive and appended to
+    ``out_dir/steps.jsonl`` (with ``actor`` and ``actor_step``), each actor's latest loop state and its share of
+    the ``steps`` (``split_steps``) still to run; from ``state`` (``actors_state``)."""
+
+    def __init__(self, out_dir: Path, state: dict, steps: int, n_actors: int, checkpoint_every: int, progress=None):
+        self.path, self.every, self.progress = out_dir / "steps.jsonl", checkpoint_every, progress
+        self.logged, self.states, self.n_actors = int(state["logged"]), list(state["actors"]), n_actors
+        self.quota, self.done_by = split_steps(steps, n_actors), [0] * n_actors
+        self.records: list[dict] = []
+
+    def left(self, actor: int) -> int:
+        """Steps of ``actor``'s share not logged yet."""
+        return self.quota[actor] - self.done_by[actor]
+
+    def add(self, actor: int, records: list[dict], state: dict) -> bool:
+        """Log ``actor``'s finished ``records`` and keep its loop ``state``; whether a checkpoint is due."""
+        before = self.logged
+        with open(self.path, "a", encoding="utf-8") as f:
+            for rec in records:
+                rec["actor"], rec["actor_step"], rec["step"] = actor, rec["step"], self.logged
+                f.write(json.dumps(rec) + "\n")
+                self.logged += 1
+                self.records.append(rec)
+                if self.progress:
+                    self.progress(rec)
+        self.done_by[actor] += len(records)
+        self.states[actor] = state
+        return self.logged // self.every > before // self.every
+
+    def run_state(self) -> dict:
+        """The checkpoint's ``run_state``: what a resumed run starts from."""
+        return {"logged": self.logged, "actors": self.states, "n_actors": self.n_actors}
+
+
 def actor_main(actor: int, settings: RunSettings, learner: Learner, state: dict, quota: int, link: ActorLink,
                inbox, logged) -> None:
     """An actor process: ``quota`` steps of the loop from ``state`` (its ``PickAndThrow.resume_state``, or just a
     ``step``), storing samples through ``link`` and sending ``("step", actor, records, state)`` to ``inbox`` after
     each step (records as dicts); ``("done", actor, None, None)`` at the end, ``("error", actor, traceback,
     None)`` if it failed. ``logged``: the run's logged lines (a shared integer), the exploration schedule's step."""
-    from tossingbot.cell.config import load_cell
-    from tossingbot.loop.run import build_io, build_loop, restore_loop_state
-
     cell_io = client = None
     try:
         torch.set_num_threads(settings.infer_threads)
         client = LearnerClient.from_link(learner, link, infer_threads=settings.infer_threads)
-        cell = load_cell(settings.cell)
+        cell_io, loop = build_actor_loop(settings, actor, state, client, learner)
         k = int(state["step"])
-        seed = actor_seed(settings.seed, actor) + k
-        cell_io = build_io(settings, cell, seed=seed)
-        loop = build_loop(settings, cell, cell_io, client, learner, seed=seed)
-        if "rng" in state:
-            restore_loop_state(loop, state)
         acted: dict[int, int] = {}
 
         def send(finished: list, next_step: int) -> None:
-            records = []
-            for rec, sample in finished:
-                if sample is not None:
-                    sample.meta.update(actor=actor, acted_with_train_steps=acted.get(rec.step))
-                    client.store(sample)
-                rec.learner = {**client.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
-                records.append(asdict(rec))
-            inbox.put(("step", actor, records, loop.resume_state(next_step)))
+            inbox.put(("step", actor, finished_records(finished, client, actor, acted), loop.resume_state(next_step)))
 
         end = k + quota
         while k < end:
@@ -132,19 +181,15 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
         raise ValueError("--actors needs the learner in its own process (--learner process)")
     ctx = mp.get_context(CONTEXT)
     inbox = ctx.Queue()
-    logged = ctx.Value("q", int(state["logged"]), lock=False)  # written here only
-    states = list(state["actors"])
-    quota = split_steps(steps, n_actors)
-    done_by = [0] * n_actors  # steps logged per actor in this call
+    log = DriverLog(out_dir, state, steps, n_actors, settings.checkpoint_every, progress)
+    logged = ctx.Value("q", log.logged, lock=False)  # the actors' exploration step: log.logged, shared
     procs: dict[int, mp.Process] = {}
     restarts, finished, dropped = [0] * n_actors, set(), set()
-    log = out_dir / "steps.jsonl"
-    records: list[dict] = []
 
     def spawn(a: int) -> None:
         link = owner.attach(a)
         p = ctx.Process(target=actor_main, name=f"actor-{a}", daemon=True,
-                        args=(a, settings, learner, states[a], quota[a] - done_by[a], link, inbox, logged))
+                        args=(a, settings, learner, log.states[a], log.left(a), link, inbox, logged))
         p.start()
         link.conn.close()  # the actor has its own end now
         procs[a] = p
@@ -153,13 +198,11 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
 
     def checkpoint() -> None:
         with profile.section("checkpoint"):
-            owner.checkpoint(out_dir / "checkpoint.pt",
-                             {"run_state": {"logged": logged.value, "actors": states, "n_actors": n_actors},
-                              **run_extra})
+            owner.checkpoint(out_dir / "checkpoint.pt", {"run_state": log.run_state(), **run_extra})
 
     try:
         for a in range(n_actors):
-            if quota[a] > 0:
+            if log.left(a) > 0:
                 spawn(a)
             else:
                 finished.add(a)
@@ -173,9 +216,9 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
                 if restarts[a] > MAX_RESTARTS:
                     dropped.add(a)
                     print(f"actor {a} died (exit code {p.exitcode}) {restarts[a]} times: dropped; "
-                          f"{quota[a] - done_by[a]} of its steps are not run", file=sys.stderr)
+                          f"{log.left(a)} of its steps are not run", file=sys.stderr)
                 else:
-                    print(f"actor {a} died (exit code {p.exitcode}): restarted at its step {states[a]['step']}",
+                    print(f"actor {a} died (exit code {p.exitcode}): restarted at its step {log.states[a]['step']}",
                           file=sys.stderr)
                     spawn(a)
             try:
@@ -188,19 +231,9 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
                 finished.add(a)
                 procs[a].join()
                 continue
-            before = logged.value
-            with open(log, "a", encoding="utf-8") as f:
-                for rec in payload:
-                    rec["actor"], rec["actor_step"], rec["step"] = a, rec["step"], logged.value
-                    f.write(json.dumps(rec) + "\n")
-                    logged.value += 1
-                    records.append(rec)
-                    if progress:
-                        progress(rec)
-            done_by[a] += len(payload)
-            states[a] = new_state
-            every = settings.checkpoint_every
-            if logged.value // every > before // every:
+            due = log.add(a, payload, new_state)
+            logged.value = log.logged
+            if due:
                 checkpoint()
         checkpoint()
         if dropped == set(range(n_actors)):
@@ -210,7 +243,7 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
-    return records
+    return log.records
 
 
 def summarize_actors(records: list[dict]) -> dict:

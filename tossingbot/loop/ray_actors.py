@@ -25,18 +25,16 @@ import pickle
 import sys
 import threading
 import time
-from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.learner_server import BOARD_INDEX as _B
-from tossingbot.learning.learner_server import BOARD_SIZE, LOSSES, LearnerServer
+from tossingbot.learning.learner_server import BOARD_SIZE, LearnerServer, board_stats, update_budget
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS
 from tossingbot.learning.replay import ReplayBuffer, Sample
-from tossingbot.loop.actors import MAX_RESTARTS, actor_seed, split_steps
+from tossingbot.loop.actors import MAX_RESTARTS, DriverLog, build_actor_loop, finished_records
 from tossingbot.loop.settings import RunSettings
 
 CELL_CPUS = 1  # CPUs a cell actor asks the cluster for (its simulator and inference)
@@ -111,13 +109,7 @@ class RayLearner:
     def stats(self) -> dict:
         if self.error:
             raise RuntimeError(self.error)
-        b = self.board.tolist()
-        out = {"train_steps": int(b[_B["train_steps"]]),
-               "replay": {"size": int(b[_B["replay_size"]]), "grasp_successes": int(b[_B["grasp_successes"]])},
-               "torch_threads": int(b[_B["threads"]]), "weights_version": int(b[_B["version"]]),
-               "stored": int(b[_B["stored"]]), "start_steps": self.start_steps}
-        out.update({k: b[_B[k]] for k in LOSSES if np.isfinite(b[_B[k]])})
-        return out
+        return {**board_stats(self.board), "stored": int(self.board[_B["stored"]]), "start_steps": self.start_steps}
 
     def weights_since(self, version: int):
         """None if ``version`` is the published one, else (version, the updates they had, the state dict)."""
@@ -157,7 +149,7 @@ class RayOwner:
         n = self.updates_per_step
         while self.train and n:
             st = self.stats()
-            if st["start_steps"] + n * st["stored"] - st["train_steps"] <= self.slack_steps * n:
+            if update_budget(st["start_steps"], n, st["stored"]) - st["train_steps"] <= self.slack_steps * n:
                 break
             time.sleep(PACE_POLL_S)
         return sid
@@ -173,19 +165,11 @@ class RayCell:
     def __init__(self, actor: int, settings: RunSettings, learner: Learner, state: dict, quota: int, learner_actor):
         import ray
 
-        from tossingbot.cell.config import load_cell
-        from tossingbot.loop.run import build_io, build_loop, restore_loop_state
-
         torch.set_num_threads(settings.infer_threads)
         self.actor, self.k, self.end = actor, int(state["step"]), int(state["step"]) + quota
         self.owner = RayOwner(ray, learner_actor, learner, settings.infer_threads, settings.updates_per_step,
                               settings.train)
-        cell = load_cell(settings.cell)
-        seed = actor_seed(settings.seed, actor) + self.k
-        self.cell_io = build_io(settings, cell, seed=seed)
-        self.loop = build_loop(settings, cell, self.cell_io, self.owner, learner, seed=seed)
-        if "rng" in state:
-            restore_loop_state(self.loop, state)
+        self.cell_io, self.loop = build_actor_loop(settings, actor, state, self.owner, learner)
         self.acted: dict[int, int] = {}
 
     def pid(self) -> int:
@@ -203,13 +187,7 @@ class RayCell:
             self.k = k = k + 1
         else:
             finished = loop.finish()
-        records = []
-        for rec, sample in finished:
-            if sample is not None:
-                sample.meta.update(actor=self.actor, acted_with_train_steps=self.acted.get(rec.step))
-                self.owner.store(sample)
-            rec.learner = {**self.owner.stats(), "acted_with_train_steps": self.acted.pop(rec.step, None)}
-            records.append(asdict(rec))
+        records = finished_records(finished, self.owner, self.actor, self.acted)
         done = k >= self.end and loop.resume_state(k)["step"] == k  # nothing pending
         if done:
             self.cell_io.close()
@@ -241,30 +219,25 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
             num_cpus=1, num_gpus=gpus, max_concurrency=LEARNER_CONCURRENCY, scheduling_strategy=here).remote(
             pickle.dumps((learner, replay)), cfg)
         cell_cls = ray.remote(RayCell).options(num_cpus=CELL_CPUS, max_concurrency=1)
-        states = list(state["actors"])
-        quota = split_steps(steps, n_actors)
-        done_by, restarts = [0] * n_actors, [0] * n_actors
-        logged = int(state["logged"])
+        log = DriverLog(out_dir, state, steps, n_actors, settings.checkpoint_every, progress)
+        restarts = [0] * n_actors
         cells, pending, pids = {}, {}, {}
-        log = out_dir / "steps.jsonl"
-        records: list[dict] = []
 
         def start(a: int) -> None:
-            cells[a] = cell_cls.remote(a, settings, learner, states[a], quota[a] - done_by[a], learner_actor)
+            cells[a] = cell_cls.remote(a, settings, learner, log.states[a], log.left(a), learner_actor)
             pids[a] = cells[a].pid.remote()  # answered once the cell is built, before its first step
-            pending[cells[a].step.remote(logged)] = a
+            pending[cells[a].step.remote(log.logged)] = a
 
         def write_pids() -> None:  # the cells' process ids, as the local actors' (tests kill one)
             known = {str(b): ray.get(ref) for b, ref in pids.items()}
             (out_dir / "actors.json").write_text(json.dumps(known))
 
         def checkpoint() -> None:
-            ray.get(learner_actor.checkpoint.remote(
-                str(out_dir / "checkpoint.pt"),
-                {"run_state": {"logged": logged, "actors": states, "n_actors": n_actors}, **run_extra}))
+            ray.get(learner_actor.checkpoint.remote(str(out_dir / "checkpoint.pt"),
+                                                    {"run_state": log.run_state(), **run_extra}))
 
         for a in range(n_actors):
-            if quota[a] > 0:
+            if log.left(a) > 0:
                 start(a)
         write_pids()
         while pending:
@@ -275,31 +248,20 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
             except ray.exceptions.RayActorError as e:
                 restarts[a] += 1
                 if restarts[a] > MAX_RESTARTS:
-                    print(f"actor {a} died {restarts[a]} times: dropped; {quota[a] - done_by[a]} of its steps are "
-                          f"not run ({type(e).__name__})", file=sys.stderr)
+                    print(f"actor {a} died {restarts[a]} times: dropped; {log.left(a)} of its steps are not run "
+                          f"({type(e).__name__})", file=sys.stderr)
                     continue
-                print(f"actor {a} died ({type(e).__name__}): restarted at its step {states[a]['step']}",
+                print(f"actor {a} died ({type(e).__name__}): restarted at its step {log.states[a]['step']}",
                       file=sys.stderr)
                 start(a)
                 write_pids()
                 continue
-            before = logged
-            with open(log, "a", encoding="utf-8") as f:
-                for rec in payload:
-                    rec["actor"], rec["actor_step"], rec["step"] = a, rec["step"], logged
-                    f.write(json.dumps(rec) + "\n")
-                    logged += 1
-                    records.append(rec)
-                    if progress:
-                        progress(rec)
-            done_by[a] += len(payload)
-            states[a] = new_state
-            if logged // settings.checkpoint_every > before // settings.checkpoint_every:
+            if log.add(a, payload, new_state):
                 checkpoint()
             if not done:
-                pending[cells[a].step.remote(logged)] = a
+                pending[cells[a].step.remote(log.logged)] = a
         checkpoint()
         ray.get(learner_actor.stop.remote())
-        return records
+        return log.records
     finally:
         ray.shutdown()
