@@ -1,5 +1,6 @@
 """The main job end to end, small: a few steps of `tossingbot run`, and resume after kill -9."""
 
+import argparse
 import json
 import os
 import signal
@@ -128,3 +129,20 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
     assert "already holds a run's log" in capsys.readouterr().err
     assert main(["run", "--continue-from", str(weights), "--resume", str(again), "--steps", "1"]) != 0
     assert "--continue-from excludes" in capsys.readouterr().err
+
+    # continued on another machine: a file the settings name moved; it is named, and given again it is used
+    import torch
+
+    from tossingbot.cli.run_commands import moved_files
+    from tossingbot.loop.settings import settings_of_checkpoint
+
+    moved = tmp_path / "moved.pt"
+    ck = torch.load(weights, weights_only=False)
+    cell = ck["settings"]["cell"]
+    ck["settings"]["cell"] = str(tmp_path / "gone" / "sim.toml")
+    torch.save(ck, moved)
+    assert main(["run", "--continue-from", str(moved), "--out", str(tmp_path / "third"), "--steps", "1"]) != 0
+    err = capsys.readouterr().err
+    assert "gone/sim.toml" in err and "--cell PATH" in err
+    settings = moved_files(settings_of_checkpoint(ck, str(moved)), argparse.Namespace(cell=cell), str(moved))
+    assert settings.cell == cell and settings.seed == 1

@@ -59,6 +59,25 @@ def checkpoint_to_load(args: argparse.Namespace, method: str) -> str | None:
     return str(path) if path else None
 
 
+MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibration"}
+
+
+def moved_files(settings, args: argparse.Namespace, where: str):
+    """``settings`` (a continued run's, from ``where``) with the files it names that were given again on the
+    command line (``MOVABLE_FILES``: a run continued on another machine finds its cell, statistics and calibration
+    elsewhere); a named file that is not there, and not given, is an error naming the option that replaces it."""
+    from dataclasses import replace
+
+    given = {name: getattr(args, name) for name in MOVABLE_FILES if hasattr(args, name)}
+    settings = replace(settings, **given)
+    for name, flag in MOVABLE_FILES.items():
+        path = getattr(settings, name)
+        if path is not None and not Path(path).exists():
+            raise ConfigError(f"{where} trained with {name} {path}, which is not there; give the same file's new "
+                              f"place with {flag} PATH")
+    return settings
+
+
 def check_run_cell(settings) -> None:
     """Refuse a cell that cannot work (``tossingbot.cell.validation.check_cell``: reach, overlaps, the cameras'
     views) before anything is built or moves; ``CellError`` names each problem."""
@@ -86,9 +105,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         from tossingbot.loop.settings import settings_of_checkpoint
 
         checkpoint = args.continue_from
-        settings = settings_of_checkpoint(load_checkpoint(checkpoint), checkpoint)
+        settings = moved_files(settings_of_checkpoint(load_checkpoint(checkpoint), checkpoint), args, checkpoint)
         print(f"continuing from {checkpoint} with the settings it records (its method {settings.method}, seed "
-              f"{settings.seed}, objects {' '.join(settings.objects)}); other setting options are not used",
+              f"{settings.seed}, objects {' '.join(settings.objects)}); setting options other than "
+              f"{', '.join(MOVABLE_FILES.values())} are not used",
               file=sys.stderr)
     check_run_cell(load_settings(out) if args.resume else settings)
     records = run(settings, args.steps, out, checkpoint=checkpoint, resume=bool(args.resume), video=args.video,
