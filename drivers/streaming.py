@@ -46,14 +46,17 @@ class StreamReport:
     deadline_misses: int = 0
     wall_time: float = 0.0
     robot_time: float = 0.0
+    handed_over_at: int | None = None  # the tick a hand_over ended the stream at, the arm moving
 
 
-def check_stream(q: np.ndarray, dt: float, limits: StreamLimits, q_actual) -> np.ndarray:
+def check_stream(q: np.ndarray, dt: float, limits: StreamLimits, q_actual, start_velocity=None) -> np.ndarray:
     """Validate a stream; raise ``CommandRejected`` naming the tick, joint, value and limit.
 
     ``q_actual`` is where the stream must start: the robot's *target* joints (what its servo holds), which a
     servo stream continues from; the measured joints lag them by the tracking error (a loaded arm sags by
-    up to ~0.01 rad, an arm pushing on an object by more)."""
+    up to ~0.01 rad, an arm pushing on an object by more). ``start_velocity`` (rad/s): a stream that continues
+    one handed over while moving (``stream_trajectory``'s ``hand_over``) starts one period on from there,
+    at ``q_actual + start_velocity * dt``."""
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != 6 or len(q) == 0:
         raise CommandRejected(f"trajectory must be N x 6 joint angles, got shape {q.shape}")
@@ -76,7 +79,10 @@ def check_stream(q: np.ndarray, dt: float, limits: StreamLimits, q_actual) -> np
             k, j = np.argwhere(bad)[0]
             raise CommandRejected(f"step {k}->{k + 1} of joint {j} is {q[k + 1, j] - q[k, j]:.5f} rad in {dt} s "
                                   f"= {speed[k, j]:.3f} rad/s, beyond {cap[j]:.3f} rad/s")
-    gap = np.abs(q[0] - np.asarray(q_actual, dtype=float))
+    start = np.asarray(q_actual, dtype=float)
+    if start_velocity is not None:
+        start = start + np.asarray(start_velocity, dtype=float) * dt
+    gap = np.abs(q[0] - start)
     if gap.max() > limits.start_tolerance:
         j = int(np.argmax(gap))
         raise CommandRejected(f"the trajectory starts {gap[j]:.4f} rad from the robot's joint {j} "
@@ -88,18 +94,27 @@ def stream_trajectory(robot, q, dt: float, limits: StreamLimits,
                       events: Mapping[int, list[tuple[str, Callable[[], None]]]] | None = None,
                       lookahead_time: float = 0.03, gain: float = 1000.0, realtime: bool = True,
                       stall_periods: int = 5, clock: Callable[[], float] = _time.perf_counter,
-                      after_tick: Callable[[int], None] | None = None) -> StreamReport:
+                      after_tick: Callable[[int], None] | None = None,
+                      hand_over: Callable[[int], bool] | None = None, start_velocity=None) -> StreamReport:
     """Stream ``q`` (N x 6, rad) at period ``dt`` through ``robot``; fire ``events[k]`` on tick k.
 
     ``events[k]`` are (name, callable) pairs called right after tick k's servoJ; ``after_tick(k)`` is
     called once the period of tick k has elapsed (e.g. to measure the state the tick produced).
+
+    ``hand_over(k)``, asked after ``after_tick(k)``: True ends the stream there with the arm still moving, not
+    stopped (``report.handed_over_at`` = k): the caller streams the motion that continues it, starting one period
+    on (``start_velocity``: the velocity of q[k], rad/s), before the robot's next period; only a robot whose
+    clock waits for its commands (a simulator, ``realtime`` False) can wait for that to be planned.
 
     ``realtime``: the robot keeps real time (ur_rtde, the emulator), so wall-clock periods are measured
     as deadlines; the simulator's ``waitPeriod`` runs faster than real time and is exempt.
     """
     if robot.isProtectiveStopped():
         raise ProtectiveStop("robot is in a protective stop; recover it before streaming")
-    q = check_stream(q, dt, limits, robot.getTargetQ())
+    if hand_over is not None and realtime:
+        raise CommandRejected("hand_over needs a robot whose clock waits for its commands (realtime False): a real "
+                              "controller would stop the arm between the two streams")
+    q = check_stream(q, dt, limits, robot.getTargetQ(), start_velocity)
     events = events or {}
     report = StreamReport(ticks=len(q), dt=dt)
     periods = []
@@ -127,10 +142,14 @@ def stream_trajectory(robot, q, dt: float, limits: StreamLimits,
                                          f"one ({stall_periods} periods of {dt * 1000:.1f} ms allowed)")
             if robot.isProtectiveStopped():
                 raise ProtectiveStop(f"protective stop at tick {k} of {len(q)}")
+            if hand_over is not None and k < len(q) - 1 and hand_over(k):
+                report.handed_over_at = k
+                break
     except (DriverError, KeyboardInterrupt):
         _stop(robot)
         raise
-    _stop(robot)
+    if report.handed_over_at is None:
+        _stop(robot)
     report.wall_time = clock() - w0
     report.robot_time = robot.getTimestamp() - t_robot0
     if periods:

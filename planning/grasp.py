@@ -1,7 +1,7 @@
 """The grasping primitive (Sec. III-B) and point-to-point transfers.
 
-A top-down parallel-jaw grasp at a 3D point x with angle theta about gravity: from a rest state the arm
-moves (jerk-limited, Ruckig) to a pre-grasp pose ``approach_height`` above x, descends along gravity in
+A top-down parallel-jaw grasp at a 3D point x with angle theta about gravity: from a rest state (or a moving one:
+the loop turning to the grasp on its way home) the arm moves (jerk-limited, Ruckig) to a pre-grasp pose ``approach_height`` above x, descends along gravity in
 a straight Cartesian line until the TCP (fingertip midpoint) meets x, holds while the fingers close,
 then lifts ``lift_height`` straight up. The straight segments follow IK waypoints 5 mm apart, timed by
 TOPP-RA under the joint limits and a TCP speed/acceleration cap.
@@ -55,11 +55,13 @@ def _pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def cartesian_line(arm: ArmModel, limits: JointLimits, q_start: np.ndarray, p_end: np.ndarray, dt: float,
-                   max_speed: float, max_acceleration: float) -> JointTrajectory:
-    """Rest-to-rest straight TCP line from FK(q_start) to ``p_end`` (m) at constant orientation.
+                   max_speed: float, max_acceleration: float, start_speed: float = 0.0) -> JointTrajectory:
+    """Straight TCP line from FK(q_start) to ``p_end`` (m) at constant orientation, ending at rest; it starts at
+    rest, or entering the line at TCP speed ``start_speed`` (m/s, <= ``max_speed``).
 
     Timed by TOPP-RA under the joint limits and |TCP velocity| <= ``max_speed`` (m/s), |TCP acceleration
-    along the line| <= ``max_acceleration`` (m/s^2).
+    along the line| <= ``max_acceleration`` (m/s^2). A moving start is sampled from t = 0 with the time stretched
+    by less than one period so that the rest at ``p_end`` falls on a tick (speeds scale down by that factor).
     """
     from planning.kinematics import fk  # local: keeps this module's import list about grasping
 
@@ -81,7 +83,7 @@ def cartesian_line(arm: ArmModel, limits: JointLimits, q_start: np.ndarray, p_en
     waypoints = np.column_stack([np.array(qs), s])  # 7th dimension: arclength, to cap the TCP speed
     path = toppra.SplineInterpolator(s, waypoints)
     q, qd, qdd, _ = toppra_path(path, limits, dt, sd_end=0.0, extra_velocity=np.array([max_speed]),
-                                extra_acceleration=np.array([max_acceleration]))
+                                extra_acceleration=np.array([max_acceleration]), sd_start=start_speed)
     q, qd, qdd = q[:, :6], qd[:, :6], qdd[:, :6]
     q[-1], qd[-1], qdd[-1] = qs[-1], 0.0, 0.0
     return JointTrajectory(dt, q, qd, qdd)
@@ -97,11 +99,17 @@ def plan_transfer(q_from, q_to, limits: JointLimits, dt: float = DEFAULT_DT) -> 
 def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: float,
                dt: float = DEFAULT_DT, approach_height: float = 0.15, lift_height: float = 0.10,
                close_time: float | None = None, max_tcp_speed: float = 0.5,
-               max_tcp_acceleration: float = 3.0, ik_seed=None) -> GraspPlan:
-    """Plan the top-down grasp at ``position`` (base frame, m) with angle ``theta`` (rad) from rest at ``q_start``.
+               max_tcp_acceleration: float = 3.0, ik_seed=None, start_qd=None, start_qdd=None,
+               approach_speed: float = 0.0) -> GraspPlan:
+    """Plan the top-down grasp at ``position`` (base frame, m) with angle ``theta`` (rad) from ``q_start``: at rest,
+    or moving with joint velocity ``start_qd`` (rad/s) and acceleration ``start_qdd`` (rad/s^2), the move to the
+    pre-grasp pose then starting from that state (jerk-limited, Ruckig).
 
     ``ik_seed`` (rad, default ``q_start``) picks the IK branch of the pre-grasp pose: pass a fixed
     configuration to keep every grasp (and so every throw after it) on the same branch.
+
+    ``approach_speed`` (m/s, <= ``max_tcp_speed``): the TCP speed, straight down, at which the move to the pre-grasp
+    pose runs into the descent (0: it stops there first).
 
     ``close_time`` (s) defaults to the gripper's ``close_time``. Raises ``Unreachable`` when a pose on the
     primitive has no IK solution, ``InvalidInput`` for non-finite or out-of-range arguments.
@@ -110,8 +118,11 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
     q_start = np.asarray(q_start, dtype=float)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
         raise InvalidInput(f"grasp position must be 3 finite numbers (m), got {np.asarray(position).tolist()}")
-    if q_start.shape != (6,) or not np.all(np.isfinite(q_start)):
-        raise InvalidInput(f"q_start must be 6 finite numbers, got {q_start.tolist()}")
+    qd0 = np.zeros(6) if start_qd is None else np.asarray(start_qd, dtype=float)
+    qdd0 = np.zeros(6) if start_qdd is None else np.asarray(start_qdd, dtype=float)
+    for name, a in (("q_start", q_start), ("start_qd", qd0), ("start_qdd", qdd0)):
+        if a.shape != (6,) or not np.all(np.isfinite(a)):
+            raise InvalidInput(f"{name} must be 6 finite numbers, got {a.tolist()}")
     for name, v in (("theta", theta), ("approach_height", approach_height), ("lift_height", lift_height),
                     ("max_tcp_speed", max_tcp_speed), ("max_tcp_acceleration", max_tcp_acceleration)):
         if not np.isfinite(v):
@@ -120,6 +131,8 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
                     ("max_tcp_speed", max_tcp_speed), ("max_tcp_acceleration", max_tcp_acceleration)):
         if v <= 0:
             raise InvalidInput(f"{name} must be > 0, got {v!r}")
+    if not (np.isfinite(approach_speed) and 0 <= approach_speed <= max_tcp_speed):
+        raise InvalidInput(f"approach_speed must be in [0, max_tcp_speed = {max_tcp_speed}] m/s, got {approach_speed!r}")
     close_time = arm.gripper.close_time if close_time is None else float(close_time)
     if not (np.isfinite(close_time) and close_time >= 0):
         raise InvalidInput(f"close_time must be finite and >= 0 s, got {close_time!r}")
@@ -140,8 +153,12 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
         raise Unreachable(f"pre-grasp pose above {np.round(x, 4).tolist()} is unreachable: {errors[0]}")
     th, q_pre = best
 
-    transfer = plan_transfer(q_start, q_pre, limits, dt)
-    approach = cartesian_line(arm, limits, q_pre, x, dt, max_tcp_speed, max_tcp_acceleration)
+    approach = cartesian_line(arm, limits, q_pre, x, dt, max_tcp_speed, max_tcp_acceleration, approach_speed)
+    if np.any(qd0 != 0) or np.any(qdd0 != 0) or approach_speed > 0:
+        transfer = ruckig_state_to_state(q_start, qd0, qdd0, q_pre, approach.qd[0], limits, dt)
+        transfer.validate(limits, check_jerk=True)
+    else:
+        transfer = plan_transfer(q_start, q_pre, limits, dt)
     q_grasp = approach.q[-1].copy()
     closing = hold(q_grasp, close_time, dt, event="gripper_close_command")
     lift = cartesian_line(arm, limits, q_grasp, x + np.array([0.0, 0.0, lift_height]), dt,

@@ -124,15 +124,18 @@ def ruckig_brake(q0, qd0, qdd0, limits: JointLimits, dt: float) -> JointTrajecto
 
 def toppra_path(path: toppra.interpolator.AbstractGeometricPath, limits: JointLimits, dt: float,
                 sd_end: float = 0.0, extra_velocity: np.ndarray | None = None,
-                extra_acceleration: np.ndarray | None = None, gridpoints: int = 100
+                extra_acceleration: np.ndarray | None = None, gridpoints: int = 100, sd_start: float = 0.0
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Time-optimally parametrise ``path`` (dimension 6, or 6 + extra) with TOPP-RA.
 
     ``extra_velocity``/``extra_acceleration`` bound path dimensions beyond the six joints (e.g. the
-    arclength of a Cartesian line, to cap the TCP speed). The path starts at rest; it ends with path
-    velocity ``sd_end``. Returns (q, qd, qdd, duration) sampled on an end-aligned grid
+    arclength of a Cartesian line, to cap the TCP speed). The path starts with path velocity ``sd_start`` and
+    ends with ``sd_end``. Starting at rest, it returns (q, qd, qdd, duration) sampled on an end-aligned grid
     t_k = T - (N - k) dt, so the path end falls exactly on the last tick; the sample before t = 0
-    (at most one period) holds the start at rest.
+    (at most one period) holds the start at rest. Starting moving, both ends must fall on a tick: the N + 1
+    samples are taken at t_k = k T / N, N = ceil(T / dt), and played at period dt, a motion stretched by
+    N dt / T < 1 + dt / T (velocities scaled by T / (N dt), accelerations by its square); the returned
+    duration is N dt.
     """
     vel = np.concatenate([limits.velocity * RUCKIG_VELOCITY_SCALE,
                           [] if extra_velocity is None else extra_velocity])
@@ -142,13 +145,17 @@ def toppra_path(path: toppra.interpolator.AbstractGeometricPath, limits: JointLi
                    toppra.constraint.JointAccelerationConstraint(np.stack([-acc, acc], axis=1))]
     grid = np.linspace(path.path_interval[0], path.path_interval[1], gridpoints + 1)
     instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
-    traj = instance.compute_trajectory(0.0, sd_end)
+    traj = instance.compute_trajectory(sd_start, sd_end)
     if traj is None:
         code = getattr(instance.problem_data, "return_code", "unknown")
         raise TrajectoryGenerationFailed(f"TOPP-RA found no parametrisation (return code {code}, "
                                          f"end path velocity {sd_end:.4g})")
     T = float(traj.duration)
     n = int(np.ceil(T / dt - 1e-9))
+    if sd_start > 0:
+        n = max(n, 1)
+        ts, scale = np.linspace(0.0, T, n + 1), T / (n * dt)
+        return traj(ts), traj(ts, 1) * scale, traj(ts, 2) * scale ** 2, n * dt
     ts = np.clip(T - (n - np.arange(n + 1)) * dt, 0.0, T)
     q, qd, qdd = traj(ts), traj(ts, 1), traj(ts, 2)
     before = T - (n - np.arange(n + 1)) * dt < 0

@@ -137,6 +137,15 @@ def concatenate(first: JointTrajectory, second: JointTrajectory) -> JointTraject
                            np.vstack([first.qdd[:-1], second.qdd]), events, first.joint_names)
 
 
+def from_second_sample(traj: JointTrajectory) -> JointTrajectory:
+    """``traj`` from its sample 1 on, its events one sample earlier (one at sample 0 stays at 0): what a stream
+    that continues a moving one sends, starting one period after the state ``traj`` was planned from."""
+    if len(traj.q) < 2:
+        raise InvalidInput("a trajectory of one sample has nothing after its first")
+    events = {k: max(0, i - 1) for k, i in traj.events.items()}
+    return JointTrajectory(traj.dt, traj.q[1:], traj.qd[1:], traj.qdd[1:], events, traj.joint_names)
+
+
 def hold(q: np.ndarray, duration: float, dt: float = DEFAULT_DT, event: str | None = None) -> JointTrajectory:
     """Stand still at ``q`` for ``duration`` seconds (rounded up to whole periods)."""
     n = max(1, int(np.ceil(duration / dt - 1e-9))) + 1

@@ -135,3 +135,34 @@ def test_a_throw_whose_next_decision_began_during_it_goes_straight_to_the_next_g
     assert rec0.robot_time["return"] == 0.0 and rec0.error is None
     assert rec0.landing["box"] == rec0.truth["box"] == 9  # the fall was filmed during the next grasp
     assert rec1.error is None and rec1.grasp_success  # planned and grasped from where the throw ended
+
+
+def test_a_throw_whose_way_home_starts_in_view_turns_from_it_to_the_next_grasp():
+    """Box 0: the arm comes back into the side camera's view only on its way home, so the next decision begins
+    there; ``decision_latency`` later the way home hands over, moving, to the next grasp."""
+    torch.set_num_threads(1)
+    cell = load_cell()
+    cell_io = cell_with_balls(cell, [(0.05, -0.5), (-0.2, -0.65)])
+    loop, owner = make_loop(cell, cell_io, decide="direct")
+    loop.box_counts = [1] * len(cell.boxes.targets)
+    loop.box_counts[0] = 0
+    try:
+        dec0 = loop.decide(0)
+        assert dec0.target_box == 0
+        assert loop.execute_step(dec0, decide_next=1) == []
+        assert loop.moving is not None  # handed over moving: the way home ended before home
+        q_turn, qd_turn, _ = loop.moving
+        assert np.abs(qd_turn).max() > 0.2 and np.abs(q_turn - np.asarray(cell.home)).max() > 0.05
+        assert cell_io.now() - loop.ahead.pending.robot_t0 == pytest.approx(loop.cfg.decision_latency, abs=0.003)
+        dec1 = loop.decide(1)
+        assert dec1.ahead_wall is not None
+        done = loop.execute_step(dec1, track_now=True)
+    finally:
+        owner.close()
+        cell_io.close()
+    (rec0, _), (rec1, _) = done
+    assert rec0.throw["next_grasp_from"] == "return" and rec0.error is None
+    assert 0 < rec0.robot_time["return"] < 1.0
+    assert rec0.landing["box"] == rec0.truth["box"] == 0  # the fall was filmed during the next grasp
+    assert rec1.error is None and rec1.grasp_success  # planned from the moving state and streamed on from it
+    assert loop.moving is None

@@ -51,3 +51,17 @@ def test_without_truth_a_real_cell_has_the_tracker_only():
 def test_standard_error():
     assert standard_error(0.5, 100) == pytest.approx(0.05)
     assert standard_error(None, 10) is None and standard_error(0.5, 0) is None
+
+
+def test_mpph_counts_where_the_next_grasp_went_from():
+    from tossingbot.bench.mpph import mpph_from_records
+
+    def rec(total, throw=None):
+        return {"robot_time": {"total": total, "perception_wall": 0.5, "grasp": 1.0}, "grasp_success": throw is not None,
+                "throw_success": bool(throw), "throw": throw, "wall_time": 2.0}
+
+    rep = mpph_from_records([rec(2.0), rec(5.0, {"next_grasp_from": "return"}), rec(4.0, {"next_grasp_from": "throw"}),
+                             rec(6.0, {})])
+    t = rep["throw_steps"]
+    assert t["count"] == 3 and t["next_grasp_from"] == {"home": 1, "throw": 1, "return": 1}
+    assert t["robot_median_s"] == 5.0 and t["robot_mean_s"] == 5.0 and rep["picks"] == 2

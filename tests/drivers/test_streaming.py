@@ -123,3 +123,27 @@ def test_a_stream_continues_from_the_servo_target_not_the_sagging_measurement(si
             stream_trajectory(robot, np.vstack([lagging] * 3), robot.dt, LIMITS, realtime=False)
     finally:
         robot.getActualQ = real_actual
+
+
+def test_a_stream_handed_over_moving_is_continued_by_the_next(sim, arm, cell):
+    """``hand_over`` ends a stream with the arm moving (no stop); the stream that continues it starts one period
+    on (``start_velocity``); one that does not start there is rejected, and a real-time robot may not hand over."""
+    from planning.grasp import plan_transfer
+    from planning.segments import ruckig_brake
+    from planning.trajectory import from_second_sample
+
+    q0 = np.array(sim.robot.getActualQ())
+    way = plan_transfer(q0, q0 + np.array([0.6, -0.3, 0.4, 0.0, 0.0, 0.0]), cell.limits, 0.002)
+    k = len(way.q) // 2
+    rep = stream_trajectory(sim.robot, way.q, 0.002, LIMITS, realtime=False, hand_over=lambda i: i == k)
+    assert rep.handed_over_at == k and rep.ticks == len(way.q)
+    np.testing.assert_allclose(sim.robot.getTargetQ(), way.q[k], atol=1e-12)
+    brake = ruckig_brake(way.q[k], way.qd[k], way.qdd[k], cell.limits, 0.002)
+    with pytest.raises(CommandRejected, match="starts"):  # planned from the moving state, sent from its first sample
+        stream_trajectory(sim.robot, brake.q, 0.002, LIMITS, realtime=False, start_velocity=way.qd[k])
+    stream_trajectory(sim.robot, from_second_sample(brake).q, 0.002, LIMITS, realtime=False,
+                      start_velocity=way.qd[k])
+    sim.robot.wait(0.3)
+    assert np.max(np.abs(sim.robot.getActualQd())) < 1e-2
+    with pytest.raises(CommandRejected, match="realtime False"):
+        stream_trajectory(sim.robot, way.q, 0.002, LIMITS, realtime=True, hand_over=lambda i: False)

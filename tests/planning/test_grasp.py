@@ -91,3 +91,42 @@ def test_gripper_geometry_matches_the_simulated_fingers():
     from planning.tool import RG2
 
     assert (RG2.finger_thickness, RG2.finger_depth) == (FINGER_THICKNESS, FINGER_DEPTH)
+
+
+def test_a_grasp_planned_from_a_moving_state_starts_in_it(arm, cell):
+    """The turn from the way home: the move to the pre-grasp pose starts at the given velocity and acceleration,
+    jerk-limited, and the rest of the primitive is the one planned from rest."""
+    way = plan_transfer(cell.home, cell.grasp_seed, cell.limits, cell.dt)
+    k = len(way.q) // 2
+    q0, qd0, qdd0 = way.q[k], way.qd[k], way.qdd[k]
+    assert np.abs(qd0).max() > 0.5
+    x = np.array([0.0, -0.5, -0.18])
+    g = plan_grasp(arm, cell.limits, q0, x, 0.3, ik_seed=cell.grasp_seed, start_qd=qd0, start_qdd=qdd0)
+    tr = g.trajectory
+    np.testing.assert_allclose(tr.q[0], q0, atol=1e-9)
+    np.testing.assert_allclose(tr.qd[0], qd0, atol=1e-6)
+    tr.validate(cell.limits)
+    at_rest = plan_grasp(arm, cell.limits, q0, x, 0.3, ik_seed=cell.grasp_seed)
+    np.testing.assert_allclose(g.q_grasp, at_rest.q_grasp, atol=1e-9)
+    assert g.theta == at_rest.theta
+    with pytest.raises(InvalidInput, match="start_qd"):
+        plan_grasp(arm, cell.limits, q0, x, 0.3, start_qd=[0, np.nan, 0, 0, 0, 0])
+
+
+def test_a_grasp_that_runs_into_its_descent_passes_the_pre_grasp_moving_down(arm, cell):
+    x = np.array([0.0, -0.5, -0.18])
+    stop = plan_grasp(arm, cell.limits, cell.home, x, 0.3, ik_seed=cell.grasp_seed)
+    run = plan_grasp(arm, cell.limits, cell.home, x, 0.3, ik_seed=cell.grasp_seed, approach_speed=0.5)
+    tr, ev = run.trajectory, run.trajectory.events
+    tr.validate(cell.limits)
+    k = ev["approach_start"]
+    np.testing.assert_allclose(fk(arm, tr.q[k])[:3, 3], x + np.array([0, 0, 0.15]), atol=1e-9)
+    v = (fk(arm, tr.q[k + 1])[:3, 3] - fk(arm, tr.q[k - 1])[:3, 3]) / (2 * tr.dt)  # TCP velocity there
+    np.testing.assert_allclose(v, [0, 0, -0.5], atol=0.02)
+    P = np.array([fk(arm, q)[:3, 3] for q in tr.q[k:ev["gripper_close_command"] + 1]])
+    assert line_deviation(P) < 1e-4 and np.max(np.linalg.norm(np.diff(P, axis=0), axis=1) / tr.dt) <= 0.5 + 1e-6
+    np.testing.assert_allclose(P[-1], x, atol=1e-9)  # the fingers close at x, at rest
+    np.testing.assert_array_equal(tr.qd[ev["gripper_close_command"]], 0.0)
+    assert tr.duration < stop.trajectory.duration - 0.05
+    with pytest.raises(InvalidInput, match="approach_speed"):
+        plan_grasp(arm, cell.limits, cell.home, x, 0.3, approach_speed=0.6)

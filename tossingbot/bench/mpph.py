@@ -36,6 +36,11 @@ def mpph_from_records(records: list[dict]) -> dict:
         throw_steps = {"count": len(thrown), "cycle_mean_s": float(cycle[thrown].mean()),
                        "cycle_median_s": float(np.median(cycle[thrown])),
                        "robot_mean_s": float(robot[thrown].mean()),
+                       "robot_median_s": float(np.median(robot[thrown])),
+                       # where the arm went on to the next grasp from (--decide direct): home, the throw's end, or
+                       # turning on its way home
+                       "next_grasp_from": {w: sum((records[k]["throw"].get("next_grasp_from") or "home") == w
+                                                  for k in thrown) for w in ("home", "throw", "return")},
                        "perception_and_inference_wall_mean_s": float(perception[thrown].mean()),
                        "phases_mean_s": {key: float(np.mean([records[k]["robot_time"].get(key, 0.0) for k in thrown]))
                                          for key in ("grasp", "throw", "return", "landing_wait")}}
@@ -64,7 +69,9 @@ def print_report(rep: dict) -> None:
         print(f"  steps with a throw ({t['count']}): cycle mean {t['cycle_mean_s']:.2f} s, median "
               f"{t['cycle_median_s']:.2f} s (robot {t['robot_mean_s']:.2f} s + perception and inference "
               f"{t['perception_and_inference_wall_mean_s']:.2f} s): "
-              + ", ".join(f"{k} {v:.2f} s" for k, v in t["phases_mean_s"].items()))
+              + ", ".join(f"{k} {v:.2f} s" for k, v in t["phases_mean_s"].items())
+              + f"; robot time median {t['robot_median_s']:.2f} s; the next grasp from "
+              + ", ".join(f"{k} {v}" for k, v in t["next_grasp_from"].items()))
     print(f"  wall clock on this machine: {rep['wall_steps_per_hour']:.0f} steps per hour")
 
 

@@ -21,6 +21,7 @@ from planning.trajectory import JointTrajectory
 from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell
 from tossingbot.cell.sim_spec import sim_spec
+from tossingbot.loop.config import LoopConfig
 
 GRASP_REGION = 0.10  # m: the object is placed within this of the workspace centre
 FLIGHT_TIMEOUT = 3.0  # s
@@ -74,16 +75,18 @@ def grasp_angle(sim: SimCell, body: int) -> float:
     return float(np.arctan2(x[1], x[0]) + np.pi / 2)
 
 
-def place_and_grasp(sim: SimCell, cell: Cell, arm, object_name: str) -> tuple[int, np.ndarray]:
+def place_and_grasp(sim: SimCell, cell: Cell, arm, object_name: str,
+                    approach_speed: float = LoopConfig.approach_speed) -> tuple[int, np.ndarray]:
     """Put one object near the workspace centre at a random yaw and grasp it top-down at its centre of mass
-    (simulator truth), across its long axis; returns (body, centre of mass before the grasp)."""
+    (simulator truth), across its long axis, entering the descent at ``approach_speed`` (m/s, the loop's);
+    returns (body, centre of mass before the grasp)."""
     ws = cell.workspace
     centre = np.array([(ws.x[0] + ws.x[1]) / 2, (ws.y[0] + ws.y[1]) / 2])
     body = sim.place_object(object_name, centre + sim.rng.uniform(-GRASP_REGION, GRASP_REGION, 2),
                             yaw=float(sim.rng.uniform(-np.pi, np.pi)))
     com, _ = sim.object_pose(body)
     grasp = plan_grasp(arm, cell.limits, np.array(sim.robot.getActualQ()), com, grasp_angle(sim, body), dt=cell.dt,
-                       close_time=arm.gripper.close_time, ik_seed=cell.grasp_seed)
+                       close_time=arm.gripper.close_time, ik_seed=cell.grasp_seed, approach_speed=approach_speed)
     execute(sim, cell, grasp.trajectory, {"gripper_close_command": lambda: sim.gripper.close(blocking=False)})
     return body, com
 

@@ -93,6 +93,10 @@ class CellIO(Protocol):
         loop finishes tracking a landing whose object a reset would remove); a cell that cannot tell beforehand
         whether it will reset calls it first."""
 
+    def will_reset(self, force: bool = False) -> bool | None:
+        """Whether ``reset_if_empty(force)`` would reset the bin now, where the cell can tell without looking and
+        without moving anything (the simulator); None where it cannot (a real cell looks)."""
+
     def note_grasp(self) -> None:
         """Called once the fingers hold something: remember what, for ``truth()`` (a no-op without truth)."""
 

@@ -73,6 +73,10 @@ class SimCellIO:
             before()
         return refill_bin(self.sim_cell, self.objects, self.n_objects, force)
 
+    def will_reset(self, force: bool = False) -> bool | None:
+        """Whether ``reset_if_empty(force)`` would refill the bin now: with ``force``, or no object left in it."""
+        return force or not self.sim_cell.objects_in_workspace()
+
     def note_grasp(self) -> None:
         """Remember which object is in the fingers (truth, for the evaluation log)."""
         self.held = held_object(self.sim_cell)

@@ -328,6 +328,10 @@ class URCellIO:
         """Sleep ``seconds`` (s) of wall time: the robot runs in real time, holding its target."""
         time.sleep(seconds)
 
+    def will_reset(self, force: bool = False) -> bool | None:
+        """Not known without looking (``reset_if_empty`` asks the bin's providers): None, unless ``force``."""
+        return True if force else None
+
     def reset_if_empty(self, force: bool = False, before: Callable[[], None] | None = None) -> bool:
         """The bin reset when it is empty (or, with ``force``, after a run of failed grasps); True if it was reset.
         ``before`` is called first (whether the bin is empty is known only by looking)."""

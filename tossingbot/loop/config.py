@@ -19,6 +19,8 @@ class LoopConfig:
 
     method: str = "residual"  # a registered method's name (tossingbot.learning.methods.METHODS)
     grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
+    approach_speed: float = 0.5  # m/s: the TCP runs into the grasp's descent at this speed, straight down, not
+    #                              stopping above it first (planning.grasp.plan_grasp; 0: stop, as before 2026-12-19)
     min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
@@ -39,9 +41,13 @@ class LoopConfig:
     fall_frames: str = "snapshot"  # "snapshot": fall frames rendered only if the tracker looks at them (a camera
     #                                with snapshot(), the simulator's); "read": every one as it is taken
     # decide: "home": the next heightmap captured with the arm home; "ahead": run_loop captures it once the arm is out
-    # of the side camera's view (throwing, or on its way home) and infers meanwhile; "direct": as "ahead", and when
-    # that began during the throw the arm goes from the throw's end straight to the next grasp, not home
+    # of the side camera's view (throwing, or on its way home) and infers meanwhile; "direct": as "ahead", and the arm
+    # goes on to the next grasp from where it is: from the throw's end when the decision began during the throw, else
+    # turning from its way home decision_latency after the capture (where the cell's clock waits for its commands)
     decide: str = "home"
+    decision_latency: float = 0.25  # s of robot time a "direct" turn allows the decision (capture, inference, choice):
+    #                                 a GPU's (docs/BENCHMARKS.md); the wall time a slower machine takes beyond it is
+    #                                 the cycle's (the step's perception_wall), as at home
 
     def __post_init__(self) -> None:
         get_method(self.method)
@@ -52,6 +58,11 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.fall_frames must be one of {FALL_FRAMES}, got {self.fall_frames!r}")
         if self.decide not in DECIDES:
             raise ValueError(f"LoopConfig.decide must be one of {DECIDES}, got {self.decide!r}")
+        if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):
+            raise ValueError(f"LoopConfig.approach_speed must be in [0, 0.5] m/s (the grasp's TCP speed cap), got "
+                             f"{self.approach_speed!r}")
+        if not (isinstance(self.decision_latency, (int, float)) and 0 <= self.decision_latency <= 10):
+            raise ValueError(f"LoopConfig.decision_latency must be a time in [0, 10] s, got {self.decision_latency!r}")
 
     @property
     def rules(self) -> LabelRules:

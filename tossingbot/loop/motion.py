@@ -20,9 +20,11 @@ BACK_OFF_SPEED = 0.1  # m/s and m/s^2 of that move
 BACK_OFF_ACCELERATION = 0.5
 
 
-def stream(cell_io: CellIO, traj: JointTrajectory, limits: StreamLimits, actions: dict, after_tick=None) -> float:
+def stream(cell_io: CellIO, traj: JointTrajectory, limits: StreamLimits, actions: dict, after_tick=None,
+           hand_over=None, start_velocity=None) -> float:
     """Stream ``traj`` to the cell's robot, firing ``actions[name]()`` at the trajectory's event ``name`` (those it
-    has) and ``after_tick(k)`` after each control period; returns the robot time it took (s)."""
+    has) and ``after_tick(k)`` after each control period; returns the robot time it took (s). ``hand_over`` and
+    ``start_velocity``: a stream that ends moving, and one that continues it (``stream_trajectory``)."""
     events: dict[int, list] = {}
     for name, fire in actions.items():
         if name in traj.events:
@@ -30,7 +32,8 @@ def stream(cell_io: CellIO, traj: JointTrajectory, limits: StreamLimits, actions
     t0 = cell_io.now()
     with profile.section("motion"):
         stream_trajectory(cell_io.robot, traj.q, traj.dt, limits, events, realtime=cell_io.realtime,
-                          after_tick=after_tick, stall_periods=cell_io.stall_periods)
+                          after_tick=after_tick, stall_periods=cell_io.stall_periods, hand_over=hand_over,
+                          start_velocity=start_velocity)
     return cell_io.now() - t0
 
 

@@ -16,7 +16,9 @@ As in Algorithm 1, the landing of a throw is tracked while the next step goes on
 object's rest awaited (``tossingbot.loop.landing_watch``), during the next step's decision and grasp (the simulator
 films inside the control loop), and the throw's record and sample are finished before that step throws or refills
 the bin. ``execute`` (and ``step``) still track a step's own landing before returning. With ``LoopConfig.decide``
-"ahead" the next step's decision begins during the motion (``tossingbot.loop.decide_ahead``).
+"ahead" the next step's decision begins during the motion (``tossingbot.loop.decide_ahead``); with "direct" the
+arm goes on to the next grasp from where it is once that decision is made: from the throw's end, or, turning, from
+its way home (the return's stream handed over moving to the grasp's, ``moving``).
 """
 
 from __future__ import annotations
@@ -32,8 +34,9 @@ from planning.ballistics import plan_release
 from planning.errors import PlanningError
 from planning.grasp import plan_grasp, plan_transfer
 from planning.release import optimal_release
+from planning.segments import ruckig_brake
 from planning.throw import plan_throw
-from planning.trajectory import JointTrajectory
+from planning.trajectory import JointTrajectory, from_second_sample
 from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell
 from tossingbot.cell.io import CellIO
@@ -89,10 +92,56 @@ class PickAndThrow:
         self.view = BinView(self.arm, cell_io.side_pose, cell_io.side.intrinsics, ws.x, ws.y, ws.z_bottom)
         self.ahead = DecideAhead(self)  # the next step's decision begun during this one's motion (execute_step)
         self._finished: list[tuple[StepRecord, Sample | None]] = []  # steps finished meanwhile, oldest first
+        # (q, qd, qdd) of the last target a stream handed over moving (the turn to the next grasp): the next motion
+        # is planned from it and streamed on from there (``_execute``), else the arm is braked (``_come_to_rest``)
+        self.moving: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def _execute(self, traj: JointTrajectory, actions: dict, after_tick=None) -> float:
-        """Stream a trajectory (``tossingbot.loop.motion.stream``); returns the robot time it took (s)."""
-        return stream(self.cell_io, traj, self.stream_limits, actions, after_tick)
+    def _execute(self, traj: JointTrajectory, actions: dict, after_tick=None, hand_over=None) -> float:
+        """Stream a trajectory (``tossingbot.loop.motion.stream``); returns the robot time it took (s). Where the
+        arm is ``moving``, ``traj`` must be planned from that state: it is streamed on from its second sample."""
+        start_velocity, moving, self.moving = None, self.moving, None
+        if moving is not None:
+            q, qd, _ = moving
+            gap = max(float(np.max(np.abs(traj.q[0] - q))), float(np.max(np.abs(traj.qd[0] - qd))))
+            if gap > 1e-6:
+                raise RuntimeError(f"the arm is moving, and the motion to stream was not planned from its state "
+                                   f"(off by {gap:.3g} rad or rad/s)")
+            traj, start_velocity = from_second_sample(traj), qd
+        return stream(self.cell_io, traj, self.stream_limits, actions, after_tick, hand_over, start_velocity)
+
+    def _start_state(self) -> tuple:
+        """Where the next motion is planned from: (q, qd, qdd) where the arm is ``moving``, else (the robot's
+        target joints, None, None): at rest."""
+        if self.moving is not None:
+            return self.moving
+        return np.array(self.cell_io.robot.getTargetQ()), None, None
+
+    def _come_to_rest(self) -> None:
+        """Brake the arm where it is ``moving`` (jerk-limited, Ruckig); nothing to do at rest."""
+        if self.moving is not None:
+            q, qd, qdd = self.moving
+            with profile.section("planning"):
+                brake = ruckig_brake(q, qd, qdd, self.cell.limits, self.cell.dt)
+            self._execute(brake, {})
+
+    def _turn(self, back: JointTrajectory, overlap: bool):
+        """The ``hand_over`` of the way home ``back`` that turns to the next grasp (``LoopConfig.decide``
+        "direct", a cell whose clock waits for its commands): at the first tick ``decision_latency`` after the next
+        decision's capture, unless the bin would be refilled first; None where the loop does not turn."""
+        cfg, cell_io = self.cfg, self.cell_io
+        if not overlap or cfg.decide != "direct" or cell_io.realtime:
+            return None
+
+        def hand_over(k: int) -> bool:
+            pending = self.ahead.pending
+            if pending is None or cell_io.now() - pending.robot_t0 < cfg.decision_latency - 1e-9:
+                return False
+            if cell_io.will_reset(self.failures_in_a_row >= cfg.reset_after_failures) is not False:
+                return False
+            self.moving = (back.q[k].copy(), back.qd[k].copy(), back.qdd[k].copy())
+            return True
+
+        return hand_over
 
     def _recover(self) -> None:
         recover(self.cell_io.robot)
@@ -136,6 +185,8 @@ class PickAndThrow:
         t_start = cell_io.now()
         w_perc = time.perf_counter()
         ahead = self.ahead.take(k, reset)
+        if ahead is None:
+            self._come_to_rest()  # turned toward a grasp this decision does not make
         rng, ahead_wall = self.rng, None
         if ahead is None and cfg.decide == "direct" and not self.view.clear(np.array(cell_io.robot.getTargetQ())):
             self._go_home({})  # the arm stayed where a throw ended, in the side camera's view
@@ -281,16 +332,18 @@ class PickAndThrow:
         holding = False
         not_the_grasps_fault = False  # a driver fault, not the chosen grasp, ended the attempt: no label
         try:
-            q0 = np.array(cell_io.robot.getTargetQ())
+            q0, qd0, qdd0 = self._start_state()
             with profile.section("planning"):
                 gp = plan_grasp(self.arm, self.cell.limits, q0, x, theta, dt=self.cell.dt,
-                                ik_seed=self.cell.grasp_seed)
+                                ik_seed=self.cell.grasp_seed, start_qd=qd0, start_qdd=qdd0,
+                                approach_speed=cfg.approach_speed)
             t_phase["grasp"] = self._execute(gp.trajectory, {
                 "gripper_close_command": lambda: cell_io.gripper.close(blocking=False)}, after_tick=self._poll_landing)
             self._wait(0.05)
             holding = bool(cell_io.gripper.is_holding())
         except PlanningError as e:
             rec.error = f"grasp not planned: {e}"
+            self._come_to_rest()
         except ProtectiveStop as e:
             why = cell_io.stop_reason()  # the simulator can say why; a UR cannot (None)
             rec.error = f"protective stop during the grasp: {e}" + (f" ({why})" if why else "")
@@ -377,15 +430,18 @@ class PickAndThrow:
                 # the next decision began during the throw: its grasp starts from here (the fall frames and the rest
                 # are taken during it)
                 t_phase["return"] = 0.0
+                rec.throw["next_grasp_from"] = "throw"
                 return watch, plan.release.position
             with profile.section("planning"):
                 back = plan_transfer(np.array(cell_io.robot.getTargetQ()), self.cell.home, self.cell.limits,
                                      self.cell.dt)
             if cell_io.frames_in_control_loop:  # the fall is filmed while the arm returns
                 poll = self.ahead.after_tick(back.q, ahead, lambda _k: watch.poll(rest=overlap))
-                self._execute(back, {}, after_tick=poll)
+                self._execute(back, {}, after_tick=poll, hand_over=self._turn(back, overlap))
                 if overlap:  # the rest of the fall, and the rest, during the next step
                     t_phase["return"] = cell_io.now() - t1
+                    if self.moving is not None:
+                        rec.throw["next_grasp_from"] = "return"
                     return watch, plan.release.position
                 watch.wait_for_frames()
             else:  # the arm holds after the brake while the fall is filmed, then returns

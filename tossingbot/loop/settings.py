@@ -30,7 +30,7 @@ from tossingbot.learning.methods import METHODS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
-from tossingbot.loop.config import DECIDES, FALL_FRAMES, LANDINGS
+from tossingbot.loop.config import DECIDES, FALL_FRAMES, LANDINGS, LoopConfig
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
@@ -184,10 +184,13 @@ class RunSettings:
                 "then inferred on) or ahead (captured as soon as the arm, throwing or on its way home, is out of the "
                 "side camera's view of the bin, and inferred on while the arm goes on: the robot waits only for what "
                 "that motion does not cover; the same draws in the same order; slower on a 2-core CPU, where the "
-                "inference then competes with the simulator: docs/BENCHMARKS.md) or direct (as ahead, and when the "
-                "decision began during the throw the arm goes from the throw's end straight to the next grasp, not "
-                "home: less robot time per throw). A cell whose cameras are not read inside the servo loop (a real "
-                "UR) decides at home"})
+                "inference then competes with the simulator: docs/BENCHMARKS.md) or direct (as ahead, and the arm goes "
+                "on to the next grasp from where it is, not home: from the throw's end when the decision began during "
+                f"the throw, else turning on its way home {LoopConfig.decision_latency} s of robot time after the capture "
+                "(since 2026-12-19; "
+                "the wall time beyond that is the cycle's), in a simulator, whose clock waits for the turn to be "
+                "planned: less robot time per throw). A cell whose cameras are not read inside the servo loop (a "
+                "real UR) decides at home"})
     threads: int = field(default=1, metadata={  # torch intra-op threads for background training
         "flag": "--threads", "help": "torch threads for training (default {default}, beside the simulator)"})
     infer_threads: int = field(default=2, metadata={  # torch threads for inference: the simulator is idle then
