@@ -25,8 +25,11 @@ from tossingbot.perception.landing import LandingTracker
 class SteeredOwner(ModelOwner):
     """The real model owner whose grasp map is replaced by a peak at the highest heightmap pixel (the ball's top)."""
 
+    throw_offset = 0.0  # m/s added to the throwing head's output (a residual method throws that much faster)
+
     def infer(self, color, height, condition):
         grasp, throw = super().infer(color, height, condition)
+        throw = throw + self.throw_offset
         inner = height[10:-10, 10:-10]  # the wall tops show at the heightmap's edges
         i, j = np.add(np.unravel_index(int(np.argmax(inner)), inner.shape), 10)
         grasp = np.zeros_like(grasp)
@@ -93,6 +96,34 @@ def test_the_stored_sample_carries_both_labels(step_result):
     # the physics speed teaches the residual it threw: 0
     np.testing.assert_allclose(rec.landing["label_point"], cell.boxes.targets[rec.target_box])
     assert sample.throw_label == pytest.approx(rec.throw["speed_xy"] - rec.throw["physics_speed_xy"], abs=1e-9)
+
+
+def test_a_throw_that_lands_off_the_boxes_is_labelled_where_the_fall_frames_saw_it_cross_the_target_height():
+    """``off_box_label`` "crossing": a ball thrown 0.5 m/s too fast flies past the boxes and rolls off the table
+    (the overhead camera never sees it come to rest); its label is computed where the fall frames saw it come
+    down through the target height, past the target, at that point's v_hat."""
+    torch.set_num_threads(1)
+    cell = load_cell()
+    cell_io = cell_with_one_ball(cell)
+    loop, owner = make_loop(cell, cell_io, off_box_label="crossing")
+    owner.throw_offset = 0.5
+    try:
+        rec, sample = loop.execute(loop.decide(0))
+    finally:
+        owner.close()
+        cell_io.close()
+    assert rec.grasp_success and rec.truth["box"] is None and rec.landing["box"] is None
+    assert rec.landing["p_hat"] is None  # not seen at rest
+    target, cross = cell.boxes.targets[rec.target_box], np.array(rec.landing["crossing"])
+    assert cross[2] == target[2]
+    along = target[:2] / np.linalg.norm(target[:2])  # outward, towards the target
+    assert along @ cross[:2] > along @ target[:2] + 0.15  # past the target box (0.25 m by 0.15 m)
+    np.testing.assert_allclose(rec.landing["label_point"], cross)
+    # the hindsight label: conditioned on the crossing's v_hat, far past the target's, and for a ball, whose flight
+    # the ballistic model predicts well, a residual near 0 (a rest-point estimate would be metres off)
+    assert sample.throw_condition > rec.throw["physics_speed_xy"] + 0.3
+    assert sample.throw_label == pytest.approx(rec.throw["speed_xy"] - sample.throw_condition)
+    assert abs(sample.throw_label) < 0.15
 
 
 def test_the_bin_is_reset_after_a_run_of_failed_grasps():

@@ -27,14 +27,14 @@ DEFAULT_RULES = LabelRules()
 
 
 def _label(cell, rules=DEFAULT_RULES, method="residual", target_box=7, landed_box=1, p_hat=None, speed=1.7,
-           explored=False, holding=True):
+           explored=False, holding=True, crossing=None):
     rel, c_target = _throw(cell, target_box)
     if p_hat is None and landed_box is not None:
         p_hat = cell.boxes.targets[landed_box] + [0.05, 0.02, 0.0]  # off the box's target point
     return label_step(get_method(method), rules, target_condition=c_target, holding=holding,
                       throw_success=landed_box == target_box, throw_explored=explored, executed_speed=speed,
                       landing_box=landed_box, p_hat=p_hat, targets=cell.boxes.targets,
-                      release_position=rel.position, gravity=cell.release.gravity), rel, c_target
+                      release_position=rel.position, gravity=cell.release.gravity, crossing=crossing), rel, c_target
 
 
 def test_a_throw_that_missed_into_another_box_is_labelled_at_that_box_and_its_condition(cell):
@@ -64,6 +64,25 @@ def test_a_throw_off_the_boxes_is_not_labelled_unless_asked_for(cell):
     rest, _, _ = _label(cell, LabelRules(off_box_label="rest"), landed_box=None, p_hat=table)
     v_hat_rest = horizontal_speed_for_landing(rel.position, table, cell.release.gravity)
     assert rest.throw_label == pytest.approx(1.7 - v_hat_rest) and rest.throw_condition == pytest.approx(v_hat_rest)
+
+
+def test_a_throw_off_the_boxes_can_be_labelled_where_the_fall_frames_saw_it_cross_the_target_height(cell):
+    table = np.array([0.8, -0.1, cell.table_height])
+    cross = np.array([0.7, -0.08, cell.boxes.targets[7, 2]])  # short of its rest point, as a sliding object is
+    rules = LabelRules(off_box_label="crossing")
+    labels, rel, _ = _label(cell, rules, landed_box=None, p_hat=table, crossing=cross)
+    v_hat_cross = horizontal_speed_for_landing(rel.position, cross, cell.release.gravity)
+    assert labels.throw_label == pytest.approx(1.7 - v_hat_cross) and labels.throw_condition == pytest.approx(v_hat_cross)
+    np.testing.assert_array_equal(labels.label_point, cross)
+    unseen, _, c_target = _label(cell, rules, landed_box=None, p_hat=table)  # the frames never saw it cross
+    assert unseen.throw_label is None and unseen.throw_condition == c_target
+    np.testing.assert_array_equal(unseen.label_point, table)
+    gone, _, _ = _label(cell, rules, landed_box=None, p_hat=None, crossing=cross)  # e.g. rolled off the table
+    assert gone.throw_label == pytest.approx(labels.throw_label)
+    assert _label(cell, rules, landed_box=None, p_hat=None)[0].label_point is None
+    in_box, _, _ = _label(cell, rules, crossing=cross)  # a landing in a box is labelled at that box, as always
+    np.testing.assert_array_equal(in_box.label_point, cell.boxes.targets[1])
+    assert _label(cell, landed_box=None, p_hat=table, crossing=cross)[0].throw_label is None  # the default ignores it
 
 
 def test_what_carries_no_throw_label(cell):

@@ -223,3 +223,33 @@ def test_the_label_point_is_the_landed_box_target_or_the_rest_point():
     assert targets[1, 0] == 1.2
     with pytest.raises(ValueError, match=r"landing_estimate must be one of \('box', 'rest'\), got 'crossing'"):
         label_point(in_box, targets, "crossing")
+
+
+def test_the_crossing_of_the_target_height_is_read_from_the_fall_frames(cell):
+    """``LandingTracker.crossing``: a ball moved along a 63-degree descent beside the boxes; the crossing of the box
+    tops' height is interpolated between the last frame that sees it above and the first below, from wherever the
+    planned flight time points into the frames."""
+    with build_sim_cell(seed=6) as sim:
+        cam = sim.cameras["overhead"]
+        tracker = LandingTracker.from_cell(cell, cam)
+        h = float(cell.boxes.targets[0, 2])
+        before = cam.read()
+        ball = sim.add_object("ball", [1.47, 0.0, h + 0.10])
+        dz = np.array([0.10, 0.05, 0.0, -0.05, -0.10, -0.15])  # the ball's centre relative to the height
+        start = np.array([1.52, 0.0, h])  # past box 7, off every box
+        path = start + np.c_[-0.5 * dz, np.zeros_like(dz), dz]  # 0.5 m out per metre down
+        assert all(sim.box_of(point) is None for point in path)
+        during = []
+        for point in path:
+            teleport(sim, ball, point)
+            during.append(cam.read())
+        times = 0.05 * np.arange(len(dz))
+        found = [tracker.crossing(before, during, times, h, t_flight) for t_flight in (0.0, 0.12, 0.25)]
+        for est in found:  # the visible top crosses about a radius before the centre does
+            assert est is not None and est[2] == h
+            assert np.linalg.norm(est[:2] - start[:2]) < 0.03, est
+            np.testing.assert_allclose(est, found[0])
+        assert tracker.crossing(before, during[:2], times[:2], h, 0.0) is None  # never seen below it
+        assert tracker.crossing(before, [], [], h, 0.3) is None
+        with pytest.raises(ValueError, match="6 frames during the fall but 5 times"):
+            tracker.crossing(before, during, times[:5], h, 0.1)

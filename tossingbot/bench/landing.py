@@ -28,7 +28,8 @@ def scripted_throw(sim, cell, arm, name: str, aim, rng, capture_during: bool = T
 
     Returns None if the grasp or the throw could not be executed (the cell is then unusable if the arm
     stopped), else a dict: ``body``, ``before``/``after`` frames, ``during`` frames, ``crossing`` (the true
-    crossing of the aim height, or None), ``rest`` (true rest position) and ``truth_box``.
+    crossing of the aim height, or None), ``times`` (s after the release of the during frames), ``flight_time``
+    (the planned flight's, s), ``aim``, ``rest`` (true rest position) and ``truth_box``.
     """
     from planning.grasp import plan_grasp
     from planning.throw import plan_throw
@@ -91,6 +92,9 @@ def scripted_throw(sim, cell, arm, name: str, aim, rng, capture_during: bool = T
     inside = sim.box_of(rest)
     truth = inside if (inside is not None and rest[2] < cell.boxes.targets[inside, 2]) else None
     return {"body": body, "before": before, "after": after, "during": during, "crossing": state["cross"],
+            "times": times[:len(during)], "aim": np.asarray(aim, dtype=float),
+            "flight_time": flight_time(plan.release.position, plan.release.velocity, float(aim[2]),
+                                       cell.release.gravity),
             "rest": rest, "truth_box": truth}
 
 
@@ -174,6 +178,14 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
                 row["p_hat_rest_error"] = float(np.linalg.norm(land.p_hat[:2] - rest[:2]))
                 if crossing is not None:
                     row["p_hat_crossing_error"] = float(np.linalg.norm(land.p_hat[:2] - crossing[:2]))
+                    if land.box is None and shot["during"]:  # off the boxes: the fall frames' crossing estimate
+                        t2 = time.perf_counter()
+                        est = tracker.crossing(shot["before"], shot["during"], shot["times"], float(shot["aim"][2]),
+                                               shot["flight_time"])
+                        row["crossing_s"] = time.perf_counter() - t2
+                        row["crossing_estimate"] = None if est is None else est.tolist()
+                        if est is not None:
+                            row["crossing_estimate_error"] = float(np.linalg.norm(est[:2] - crossing[:2]))
                     if land.box is not None:
                         row["target_crossing_error"] = float(np.linalg.norm(cell.boxes.targets[land.box, :2]
                                                                             - crossing[:2]))
@@ -215,6 +227,10 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
         "p_hat_vs_rest_elsewhere": stats("p_hat_rest_error", elsewhere),
         "p_hat_vs_crossing_in_box": stats("p_hat_crossing_error", in_box),
         "box_target_vs_crossing": stats("target_crossing_error", in_box),
+        "p_hat_vs_crossing_elsewhere": stats("p_hat_crossing_error", elsewhere),
+        "crossing_estimate_vs_crossing_elsewhere": stats("crossing_estimate_error", elsewhere),
+        "crossing_estimate_missing_elsewhere": int(sum(1 for r in rows if elsewhere(r)
+                                                       and r.get("crossing_estimate", 0) is None)),
         "observe_s_median": float(np.median([r["observe_s"] for r in rows])),
         "wall_s": time.perf_counter() - t0,
         "throws": rows,
@@ -236,6 +252,9 @@ def print_cell_report(rep: dict) -> None:
           f"elsewhere {cm(rep['p_hat_vs_rest_elsewhere'])}")
     print(f"  vs the true crossing of the target height (in a box): p_hat {cm(rep['p_hat_vs_crossing_in_box'])}; "
           f"box target {cm(rep['box_target_vs_crossing'])}")
+    print(f"  vs the true crossing (landed elsewhere): rest point {cm(rep['p_hat_vs_crossing_elsewhere'])}; "
+          f"the fall frames' crossing estimate {cm(rep['crossing_estimate_vs_crossing_elsewhere'])} "
+          f"(none found: {rep['crossing_estimate_missing_elsewhere']})")
     print(f"  observe() median {rep['observe_s_median'] * 1e3:.0f} ms; wall {rep['wall_s']:.0f} s")
     for r in rep["throws"]:
         if not r["correct"]:

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 GRASP_LABELS = ("throw", "gripper")
 EXPLORED_MISS_LABELS = ("throw", "gripper", "none")
 LANDING_ESTIMATES = ("box", "rest")
-OFF_BOX_LABELS = ("none", "rest")
+OFF_BOX_LABELS = ("none", "rest", "crossing")
 GRASP_CONDITIONS = ("target", "landing")
 
 
@@ -101,8 +101,9 @@ class LabelRules:
     grasp_label, explored_miss_label: ``label_grasp``'s ``mode`` and ``explored_miss_mode``.
     landing_estimate: ``label_point``'s ``estimate`` ("box" or "rest").
     off_box_label: a throw that landed off the boxes: "none" (no throw label: its rest point is a biased
-        estimate of where it came down, and no unbiased one is made) or "rest" (labelled at the rest point
-        p_hat, what runs begun before 2026-12-18 did).
+        estimate of where it came down), "rest" (labelled at the rest point p_hat, what runs begun before
+        2026-12-18 did) or "crossing" (labelled where the fall frames see it cross the target height,
+        ``LandingTracker.crossing``; no label where they do not).
     grasp_condition: the grasping head's conditioning scalar: "target" (the step's target, what inference
         sees: the grasp label is throw success at the target) or "landing" (that of a labelled throw's landing
         point, as the throw label; what runs begun before 2026-12-18 did).
@@ -141,7 +142,7 @@ class StepLabels:
 def label_step(method: Method, rules: LabelRules, *, target_condition: float, holding: bool,
                throw_success: bool = False, throw_explored: bool = False, executed_speed: float | None = None,
                landing_box: int | None = None, p_hat=None, targets=None, release_position=None,
-               gravity: float = 9.81) -> StepLabels:
+               gravity: float = 9.81, crossing=None) -> StepLabels:
     """The labels of one step of Algorithm 1, from what the step observed.
 
     ``method``: the run's ``Method``; ``target_condition``: ``method.condition`` at the step's target (what
@@ -149,23 +150,30 @@ def label_step(method: Method, rules: LabelRules, *, target_condition: float, ho
     the throw landed in the target box; ``throw_explored``: its speed was a random (explored) one;
     ``executed_speed``: the throw's |v_xy| (m/s), None without a throw; ``landing_box``, ``p_hat``: the
     observed landing (box index or None; (3,) m or None: not seen); ``targets``: (N, 3) the boxes' target
-    points (m); ``release_position``: (3,) m, the planned release; ``gravity``: m/s^2.
+    points (m); ``release_position``: (3,) m, the planned release; ``gravity``: m/s^2; ``crossing``: (3,) m,
+    where the fall frames saw the object cross the target height (``LandingTracker.crossing``), or None.
 
     The throw label is ``method.throw_label(executed_speed, v_hat(label point))`` at the landing estimate of
     ``rules.landing_estimate`` (a landing in any box at that box's target with "box"), conditioned on that
     point's ``method.condition``; none for a landing not seen, a landing off the boxes with
-    ``rules.off_box_label`` "none", a point no 45-degree flight from the release reaches, or a method that
+    ``rules.off_box_label`` "none" (or "crossing" without a ``crossing``; with one, the label is computed
+    there, also when the object was not seen after it, e.g. it rolled off the table), a point no 45-degree flight from the release reaches, or a method that
     learns no throw.
     """
     y = label_grasp(rules.grasp_label, holding, throw_success, throw_explored, rules.explored_miss_label)
     c_target = float(target_condition)
     no_throw = StepLabels(y, c_target, None, c_target)
-    if not holding or executed_speed is None or p_hat is None:
+    if not holding or executed_speed is None:
         return no_throw
-    p_label = landing_label_point(landing_box, p_hat, targets, rules.landing_estimate)
+    if landing_box is None and rules.off_box_label == "crossing" and crossing is not None:
+        p_label = np.asarray(crossing, dtype=float).copy()  # seen coming down, wherever it went after
+    elif p_hat is None:
+        return no_throw
+    else:
+        p_label = landing_label_point(landing_box, p_hat, targets, rules.landing_estimate)
+        if landing_box is None and rules.off_box_label != "rest":  # no unbiased estimate of where it came down
+            return StepLabels(y, c_target, None, c_target, p_label)
     point = StepLabels(y, c_target, None, c_target, p_label)
-    if landing_box is None and rules.off_box_label == "none":
-        return point
     r_pos = np.asarray(release_position, dtype=float)
     try:
         v_hat_landing = horizontal_speed_for_landing(r_pos, p_label, gravity)

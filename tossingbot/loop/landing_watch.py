@@ -15,15 +15,18 @@ class LandingWatch:
     """A throw's landing as the overhead camera films it: the frame ``before`` the throw, the fall frames due at
     robot times ``times`` (``tossingbot.perception.landing.during_times`` after the release; taken by ``grab``),
     then, once the object has come to rest, the frame ``after`` and the simulator's truth (``truth``: a dict, or
-    None on a real cell).
+    None on a real cell). ``released_at`` (robot time of the release, s) and ``flight_time`` (the planned flight's
+    time to the target height, s) say where in the fall frames the object should cross that height.
 
     ``poll()`` takes the frames that are due and, with ``rest``, the after frame once ``CellIO.at_rest`` says so
     (from the last fall frame on): called after every control period of whatever the arm does meanwhile.
     ``finish()`` waits (robot time, the arm holding) for what is left.
     """
 
-    def __init__(self, cell_io: CellIO, before, times: np.ndarray, grab):
+    def __init__(self, cell_io: CellIO, before, times: np.ndarray, grab, released_at: float = 0.0,
+                 flight_time: float = 0.0):
         self.cell_io, self.before, self.times, self._grab = cell_io, before, np.asarray(times, dtype=float), grab
+        self.released_at, self.flight_time = float(released_at), float(flight_time)
         self.during: list = []
         self.after = None
         self.truth: dict | None = None

@@ -54,7 +54,7 @@ from tossingbot.loop.motion import recover, stream
 from tossingbot.loop.records import Decision, StepRecord
 from tossingbot.perception.arm_view import BinView
 from tossingbot.perception.heightmap import Heightmap, HeightmapSpec, heightmap_from_rgbd
-from tossingbot.perception.landing import Landing, during_times
+from tossingbot.perception.landing import Landing, during_times, flight_time
 
 TABLE_CLEARANCE = 0.03  # m the TCP must keep above the table during a throw
 
@@ -359,7 +359,7 @@ class PickAndThrow:
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
         if not holding and not not_the_grasps_fault:
             self.grasps.note_failure(r, i, j, hm.height)
-        landing, release_position = None, None
+        landing, crossing, release_position = None, None, None
         t_end = w_end = None  # robot and wall clock where the step's own work ended (before its landing's tracking)
         if holding:
             cell_io.note_grasp()
@@ -370,7 +370,7 @@ class PickAndThrow:
                 if not watch.done:  # tracked while the next step goes on
                     t_end, w_end = cell_io.now(), time.perf_counter()
                     yield watch
-                landing = self._landed(rec, box, watch)
+                landing, crossing = self._landed(rec, box, dec.target, watch)
         else:
             cell_io.gripper.open(blocking=False)
             self._go_home(t_phase, ahead)  # out of the side camera's heightmap before the next capture
@@ -380,7 +380,8 @@ class PickAndThrow:
                             executed_speed=None if landing is None else rec.throw["speed_xy"],
                             landing_box=None if landing is None else landing.box,
                             p_hat=None if landing is None else landing.p_hat, targets=self.cell.boxes.targets,
-                            release_position=release_position, gravity=self.cell.release.gravity)
+                            release_position=release_position, gravity=self.cell.release.gravity,
+                            crossing=crossing)
         if labels.label_point is not None:
             rec.landing["label_point"] = labels.label_point.tolist()
         not_the_grasps_fault |= bool(rec.throw and rec.throw.get("driver_fault"))
@@ -423,8 +424,10 @@ class PickAndThrow:
                 after_tick=self.ahead.after_tick(plan.trajectory.q, ahead if cell_io.frames_in_control_loop else None,
                                             held_until=plan.trajectory.events["release"] + 1))
             # frames of the fall for the tracker, taken while the arm already returns home
+            g = self.cell.release.gravity
             watch = LandingWatch(cell_io, before, t_rel[0] + during_times(
-                plan.release.position, plan.release.velocity, float(p[2]), self.cell.release.gravity), self._fall_frame)
+                plan.release.position, plan.release.velocity, float(p[2]), g), self._fall_frame, released_at=t_rel[0],
+                flight_time=flight_time(plan.release.position, plan.release.velocity, float(p[2]), g))
             t1 = cell_io.now()
             if overlap and self.cfg.decide == "direct" and self.ahead.pending is not None:
                 # the next decision began during the throw: its grasp starts from here (the fall frames and the rest
@@ -459,18 +462,26 @@ class PickAndThrow:
         watch.take_after()
         return watch, plan.release.position
 
-    def _landed(self, rec: StepRecord, box: int, watch: LandingWatch) -> Landing:
+    def _landed(self, rec: StepRecord, box: int, p, watch: LandingWatch) -> tuple[Landing, np.ndarray | None]:
         """Track the landing ``watch`` filmed (``LandingTracker.observe``) into ``rec`` (landing, truth, success
-        at box ``box``); counts a hit for the target choice."""
+        at box ``box``); counts a hit for the target choice. Returns the landing and, for one in no box (off the
+        boxes, or not seen after the fall) when the label rules ask for it (``off_box_label`` "crossing"), where the fall frames saw the object cross
+        the target ``p``'s height ((3,) m, or None)."""
         with profile.section("track"):
             landing = self.tracker.observe(watch.before, watch.after, watch.during)
+            crossing = None
+            if self.cfg.rules.off_box_label == "crossing" and landing.box is None:
+                crossing = self.tracker.crossing(watch.before, watch.during, watch.times[:len(watch.during)]
+                                                 - watch.released_at, float(p[2]), watch.flight_time)
         rec.landing = {"box": landing.box, "p_hat": None if landing.p_hat is None else landing.p_hat.tolist(),
                        "source": landing.source}
+        if crossing is not None:
+            rec.landing["crossing"] = crossing.tolist()
         rec.truth = watch.truth
         rec.throw_success = landing.box == box
         if rec.throw_success:
             self.box_counts[box] += 1
-        return landing
+        return landing, crossing
 
 
 

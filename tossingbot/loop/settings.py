@@ -100,7 +100,8 @@ class RunSettings:
         "flag": "--off-box-label", "choices": OFF_BOX_LABELS,
         "help": "a throw that landed off the boxes: none (default: no throw label; its rest point lies past where "
                 "it came down by how far it slid, and no unbiased estimate is made) or rest (labelled at the rest "
-                "point the overhead camera sees: what runs begun before 2026-12-18 did, and resume with)"})
+                "point the overhead camera sees: what runs begun before 2026-12-18 did, and resume with) or crossing (labelled "
+                "where the fall frames see it cross the target height; left out where they do not)"})
     grasp_condition: str = field(default="target", metadata={  # the grasping head's conditioning scalar
         "flag": "--grasp-condition", "choices": GRASP_CONDITIONS,
         "help": "what the grasp loss is conditioned on: target (default: the step's target v_hat, what inference "

@@ -6,7 +6,7 @@ after the throw)." ``LandingTracker.observe(before, after, during)`` does that f
 simulator truth is used (``tossingbot.bench.landing``, ``tossingbot bench landing``, compares it with the
 simulator's truth).
 
-Why this module is longer than the others (~460 lines): it is one algorithm, its thresholds and the account of
+Why this module is longer than the others (~510 lines): it is one algorithm, its thresholds and the account of
 why each threshold has its value; about a third of it is this documentation. Splitting the steps below into
 modules would separate each rule from the reason it is written so.
 
@@ -58,6 +58,15 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
    ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median).
    ``tossingbot.learning.labels.label_point`` chooses which of the two a throw's label uses (the box's target
    by default; a run.json without the setting, from before 2026-12-13, uses the rest point).
+7. The crossing, for a throw that landed off the boxes (``LandingTracker.crossing``): where the object came
+   down through the target height, read from the fall frames instead of from where it slid to. From the frame
+   nearest the planned flight time, forward (at most ``CROSSING_SEARCH`` frames) to the first frame that sees
+   a new object (step 1-2's change, anywhere outside the picking workspace) with its visible top at or below
+   the height, back while the frame before also does; the (x, y) is interpolated linearly in z between that
+   frame's object and the previous frame's (above), or is that frame's when the previous one does not see it
+   (above the ceiling, or none). The visible top crosses a little before the centre of mass does (by about its
+   half-height over the descent's slope). ``tossingbot bench landing`` measures it against the simulator's
+   true crossing; ``LabelRules.off_box_label`` "crossing" labels off-box throws there.
 """
 
 from __future__ import annotations
@@ -438,6 +447,48 @@ class LandingTracker:
                 if land.box is not None:
                     return land
         return Landing(None, None, final.changed_pixels, moved_regions=n_moved)
+
+    def crossing(self, before, during: Sequence, times, height: float, flight_time: float) -> np.ndarray | None:
+        """Where the thrown object crossed ``height`` (m, base frame; the target box's top) descending, from the
+        frames ``during`` the fall (``times``: s after the release, one per frame), or None if no frame sees it
+        near that height outside the picking workspace (module docstring, step 7).
+
+        ``flight_time``: the planned flight's time to ``height`` (s, ``flight_time``); the search starts at the
+        frame nearest it and renders only the frames it looks at (the simulator's lazy frames)."""
+        t = np.asarray(times, dtype=float)
+        if len(t) != len(during):
+            raise ValueError(f"{len(during)} frames during the fall but {len(t)} times")
+        if len(t) == 0:
+            return None
+        seen: dict[int, np.ndarray | None] = {}
+
+        def at(k: int) -> np.ndarray | None:  # the object's visible top in frame k, or None (not in view)
+            if k not in seen:
+                d = self._detect(before, during[k], in_box_only=False)
+                seen[k] = d.new[0].median.astype(float) if d.new else None
+            return seen[k]
+
+        def low(k: int) -> bool:  # seen at or below the height
+            p = at(k)
+            return p is not None and p[2] <= height
+
+        k = int(np.argmin(np.abs(t - flight_time)))
+        last = min(len(t) - 1, k + CROSSING_SEARCH)
+        while k < last and not low(k):  # on to the first frame that sees it low
+            k += 1
+        if not low(k):
+            return None
+        while k > 0 and low(k - 1):  # back, if it came down earlier than planned
+            k -= 1
+        below, above = at(k), at(k - 1) if k > 0 else None
+        if above is None:  # the frame before saw it above the ceiling (or there is none): the first one low
+            xy = below[:2]
+        else:
+            a = (above[2] - height) / (above[2] - below[2])
+            xy = above[:2] + a * (below[:2] - above[:2])
+        return np.array([xy[0], xy[1], height])
+
+
 # ----------------------------------------------------------------------------------------------------
 # When to capture the ``during`` frames
 # ----------------------------------------------------------------------------------------------------
@@ -445,6 +496,7 @@ class LandingTracker:
 DURING_PERIOD = 0.05  # s between frames during the fall (the D415 streams at 30-90 fps; the simulator renders)
 DURING_WINDOW = 1.0  # s of frames, from DURING_LEAD x the planned flight time after the release
 DURING_LEAD = 0.8
+CROSSING_SEARCH = 8  # frames past the planned crossing that ``LandingTracker.crossing`` looks at, at most
 
 
 def flight_time(release_position, release_velocity, target_height: float, g: float = 9.81) -> float:
