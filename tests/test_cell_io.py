@@ -106,6 +106,35 @@ def test_a_simulated_cell_is_a_cell_io_with_the_planners_gripper_latency():
         io.close()
 
 
+def test_a_thrown_object_rolling_on_the_table_is_final_for_its_box_before_it_rests():
+    """``at_rest(since, box_only=True)``: a ball rolling on the table outside the boxes can enter no box (final
+    at once); one rolling inside a box, or asked for its rest point, is awaited as before."""
+    import pybullet as p
+
+    cell = load_cell()
+    io = SimCellIO(cell, seed=0, objects=["ball"], n_objects=1)
+    try:
+        sim = io.sim_cell
+        ball = sim.add_object("ball", [1.52, 0.0, cell.table_height + 0.04])
+        io.held = ball
+        since = io.now()
+        io.wait(0.3)
+        for xy, box_only, final in (((1.52, 0.0), True, True), ((1.52, 0.0), False, False),
+                                    (cell.boxes.targets[7, :2], True, False)):
+            z = cell.table_height + 0.04
+            p.resetBasePositionAndOrientation(ball, [*xy, z], [0, 0, 0, 1], physicsClientId=sim.client)
+            p.resetBaseVelocity(ball, [0.5, 0, 0], [0, 0, 0], physicsClientId=sim.client)
+            assert sim.box_of([*xy, z]) == (None if final or not box_only else 7)
+            assert io.at_rest(since, box_only) == final, (xy, box_only)
+        p.resetBasePositionAndOrientation(ball, [1.52, 0.0, cell.table_height - 3.0], [0, 0, 0, 1],
+                                          physicsClientId=sim.client)  # fell off the table
+        p.resetBaseVelocity(ball, [0, 0, -5.0], [0, 0, 0], physicsClientId=sim.client)
+        assert io.at_rest(since, box_only=True) and not io.at_rest(since)
+        assert not io.at_rest(io.now(), box_only=True)  # never before SETTLE_MIN
+    finally:
+        io.close()
+
+
 def test_only_the_simulated_cell_has_a_simulator():
     with pytest.raises(TypeError, match=r"--video x.mp4 needs the simulator \(driver 'sim'\); this cell is a "
                                         r"SimpleNamespace"):

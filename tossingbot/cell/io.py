@@ -104,9 +104,11 @@ class CellIO(Protocol):
         """Let a thrown object come to rest before the overhead camera's after-image (robot time passes; the
         arm holds)."""
 
-    def at_rest(self, since: float) -> bool:
+    def at_rest(self, since: float, box_only: bool = False) -> bool:
         """Whether a thrown object has come to rest, asked without waiting (the arm may be moving): what
-        ``settle()`` waits for had it been called at robot time ``since`` (s, ``now()``'s clock)."""
+        ``settle()`` waits for had it been called at robot time ``since`` (s, ``now()``'s clock). ``box_only``:
+        only the box it ends in is asked for, not its rest point; a cell that can tell (the simulator) then also
+        answers True once the object can no longer enter or leave a box; one that cannot answers as without."""
 
     def stop_reason(self) -> str | None:
         """Why the arm's last protective stop happened, where the cell can tell (the simulator names the contact

@@ -23,6 +23,7 @@ from tossingbot.cell.sim_spec import sim_spec
 SETTLE_SPEED = 0.02  # m/s: thrown objects slower than this have come to rest
 SETTLE_TIMEOUT = 2.5  # s
 SETTLE_MIN = 0.3  # s: the shortest settle
+ON_TABLE = 0.06  # m: a thrown object's centre this near the table top (or below it) lies on the table, or fell off
 
 
 class SimCellIO:
@@ -92,15 +93,23 @@ class SimCellIO:
                 break
             self.wait(0.05)
 
-    def at_rest(self, since: float) -> bool:
+    def at_rest(self, since: float, box_only: bool = False) -> bool:
         """What ``settle()`` called at ``since`` (s of simulated time) waits for, asked now: at least
         ``SETTLE_MIN`` s have passed and the object noted at the grasp moves slower than ``SETTLE_SPEED`` (or has
-        left the simulation), or ``SETTLE_TIMEOUT`` s have passed."""
+        left the simulation), or ``SETTLE_TIMEOUT`` s have passed. ``box_only``: also once its centre is outside
+        every box's footprint and within ``ON_TABLE`` of the table top or below it (rolling on the table, or
+        fallen off it: it can enter no box any more, and its box, none, is final)."""
         waited = self.now() - since
         if waited < SETTLE_MIN - 1e-9:
             return False
-        return (waited >= SETTLE_TIMEOUT - 1e-9 or self.held is None or self.held not in self.sim_cell.objects
-                or np.linalg.norm(self.sim_cell.object_velocity(self.held)) < SETTLE_SPEED)
+        if waited >= SETTLE_TIMEOUT - 1e-9 or self.held is None or self.held not in self.sim_cell.objects:
+            return True
+        if np.linalg.norm(self.sim_cell.object_velocity(self.held)) < SETTLE_SPEED:
+            return True
+        if box_only:
+            pos, _ = self.sim_cell.object_pose(self.held)
+            return pos[2] < self.cell.table_height + ON_TABLE and self.sim_cell.box_of(pos) is None
+        return False
 
     def stop_reason(self) -> str | None:
         """The simulator's account of the protective stop the arm is in (the contact that caused it), else None."""

@@ -347,8 +347,9 @@ class URCellIO:
         """Let a thrown object come to rest: ``[driver.ur] settle_time`` s (the arm holds)."""
         time.sleep(self.ur.settle_time)
 
-    def at_rest(self, since: float) -> bool:
-        """Whether ``[driver.ur] settle_time`` s have passed on the controller's clock since ``since`` (s)."""
+    def at_rest(self, since: float, box_only: bool = False) -> bool:
+        """Whether ``[driver.ur] settle_time`` s have passed on the controller's clock since ``since`` (s); a UR
+        cannot tell more with ``box_only``."""
         return self.now() - since >= self.ur.settle_time
 
     def stop_reason(self) -> str | None:

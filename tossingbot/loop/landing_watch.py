@@ -16,7 +16,8 @@ class LandingWatch:
     robot times ``times`` (``tossingbot.perception.landing.during_times`` after the release; taken by ``grab``),
     then, once the object has come to rest, the frame ``after`` and the simulator's truth (``truth``: a dict, or
     None on a real cell). ``released_at`` (robot time of the release, s) and ``flight_time`` (the planned flight's
-    time to the target height, s) say where in the fall frames the object should cross that height.
+    time to the target height, s) say where in the fall frames the object should cross that height. ``box_only``:
+    the after frame is needed for the box the object ends in only, not its rest point (``CellIO.at_rest``).
 
     ``poll()`` takes the frames that are due and, with ``rest``, the after frame once ``CellIO.at_rest`` says so
     (from the last fall frame on): called after every control period of whatever the arm does meanwhile.
@@ -24,9 +25,9 @@ class LandingWatch:
     """
 
     def __init__(self, cell_io: CellIO, before, times: np.ndarray, grab, released_at: float = 0.0,
-                 flight_time: float = 0.0):
+                 flight_time: float = 0.0, box_only: bool = False):
         self.cell_io, self.before, self.times, self._grab = cell_io, before, np.asarray(times, dtype=float), grab
-        self.released_at, self.flight_time = float(released_at), float(flight_time)
+        self.released_at, self.flight_time, self.box_only = float(released_at), float(flight_time), box_only
         self.during: list = []
         self.after = None
         self.truth: dict | None = None
@@ -44,7 +45,7 @@ class LandingWatch:
         if rest and self.after is None and len(during) == len(times):
             if self.filmed_at is None:
                 self.filmed_at = now
-            if cell_io.at_rest(self.filmed_at):
+            if cell_io.at_rest(self.filmed_at, self.box_only):
                 self.take_after()
 
     def wait_for_frames(self) -> None:
@@ -69,7 +70,7 @@ class LandingWatch:
         if self.filmed_at is None:
             self.filmed_at = cell_io.now()
         while not self.done:
-            if cell_io.at_rest(self.filmed_at):
+            if cell_io.at_rest(self.filmed_at, self.box_only):
                 self.take_after()
             else:
                 cell_io.wait(REST_POLL)

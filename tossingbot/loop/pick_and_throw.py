@@ -427,7 +427,8 @@ class PickAndThrow:
             g = self.cell.release.gravity
             watch = LandingWatch(cell_io, before, t_rel[0] + during_times(
                 plan.release.position, plan.release.velocity, float(p[2]), g), self._fall_frame, released_at=t_rel[0],
-                flight_time=flight_time(plan.release.position, plan.release.velocity, float(p[2]), g))
+                flight_time=flight_time(plan.release.position, plan.release.velocity, float(p[2]), g),
+                box_only=self.cfg.rules.off_box_label != "rest")  # only "rest" labels need an off-box rest point
             t1 = cell_io.now()
             if overlap and self.cfg.decide == "direct" and self.ahead.pending is not None:
                 # the next decision began during the throw: its grasp starts from here (the fall frames and the rest
