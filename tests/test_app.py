@@ -121,7 +121,8 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
     assert [r["step"] for r in log_lines(again)] == [2]  # the step count (and with it epsilon) goes on
     assert load_settings(again) == load_settings(first)
     assert json.loads((again / "continued_from.json").read_text()) == {
-        "weights": str(weights), "run_steps": 2, "train_steps": trained, "optimizer": False, "replay": "fresh"}
+        "weights": str(weights), "run_steps": 2, "train_steps": trained, "optimizer": False, "replay": "fresh",
+        "settings_changed": {}}
     assert len(ReplayBuffer(again / "replay")) == 1
     assert int(load_checkpoint(again / "checkpoint.pt")["train_steps"]) >= trained
     capsys.readouterr()
@@ -146,3 +147,11 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
     assert "gone/sim.toml" in err and "--cell PATH" in err
     settings = moved_files(settings_of_checkpoint(ck, str(moved)), argparse.Namespace(cell=cell), str(moved))
     assert settings.cell == cell and settings.seed == 1
+
+    # an ablation arm from the same weights: supervision options given at a non-default value change the recorded
+    # ones; the others (the seed here) do not
+    from tossingbot.cli.run_commands import relabelled
+
+    arm, changed = relabelled(settings, argparse.Namespace(off_box_label="crossing", throw_loss="all", seed=7))
+    assert (arm.off_box_label, arm.throw_loss, arm.seed) == ("crossing", settings.throw_loss, 1)
+    assert changed == {"off_box_label": [settings.off_box_label, "crossing"]}

@@ -60,6 +60,24 @@ def checkpoint_to_load(args: argparse.Namespace, method: str) -> str | None:
 
 
 MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibration"}
+# the supervision a continued run may change (an ablation arm from the same weights); the network, the method, the
+# objects and the seed stay the file's
+RELABEL_SETTINGS = ("grasp_label", "explored_miss_label", "throw_loss", "off_box_label", "grasp_condition",
+                    "landing_estimate", "huber_delta")
+
+
+def relabelled(settings, args: argparse.Namespace) -> tuple[object, dict]:
+    """``settings`` (a continued run's) with the supervision options (``RELABEL_SETTINGS``) given on the command
+    line at a value other than their default; returns (the settings, {name: [recorded, new]} of those changed)."""
+    from dataclasses import fields, replace
+
+    from tossingbot.loop.settings import RunSettings
+
+    defaults = {f.name: f.default for f in fields(RunSettings)}
+    given = {k: getattr(args, k) for k in RELABEL_SETTINGS
+             if hasattr(args, k) and getattr(args, k) != defaults[k] and getattr(args, k) != getattr(settings, k)}
+    changed = {k: [getattr(settings, k), v] for k, v in given.items()}
+    return replace(settings, **given), changed
 
 
 def moved_files(settings, args: argparse.Namespace, where: str):
@@ -106,13 +124,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         checkpoint = args.continue_from
         settings = moved_files(settings_of_checkpoint(load_checkpoint(checkpoint), checkpoint), args, checkpoint)
+        settings, changed = relabelled(settings, args)
         print(f"continuing from {checkpoint} with the settings it records (its method {settings.method}, seed "
-              f"{settings.seed}, objects {' '.join(settings.objects)}); setting options other than "
-              f"{', '.join(MOVABLE_FILES.values())} are not used",
-              file=sys.stderr)
+              f"{settings.seed}, objects {' '.join(settings.objects)})"
+              + "".join(f"; {k} {old} -> {new}" for k, (old, new) in changed.items())
+              + f"; setting options other than {', '.join(MOVABLE_FILES.values())} and the supervision options "
+              f"({', '.join(RELABEL_SETTINGS)}) are not used", file=sys.stderr)
     check_run_cell(load_settings(out) if args.resume else settings)
     records = run(settings, args.steps, out, checkpoint=checkpoint, resume=bool(args.resume), video=args.video,
-                  continue_run=bool(args.continue_from), actors=args.actors, ray_address=args.ray)
+                  continue_run=bool(args.continue_from), actors=args.actors, ray_address=args.ray,
+                  changed_settings=changed if args.continue_from else None)
     summary = summarize([r if isinstance(r, dict) else asdict(r) for r in records])
     print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
           f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
@@ -181,7 +202,9 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--continue-from", metavar="WEIGHTS", dest="continue_from",
                    help="continue a run whose directory is lost from its checkpoint.pt or exported weights, into "
                         "--out: the settings, network, optimiser (if the file has it) and step count (the epsilon "
-                        "schedule goes on) from the file, a fresh replay buffer (--out/continued_from.json says so)")
+                        "schedule goes on) from the file, a fresh replay buffer (--out/continued_from.json says so); "
+                        "supervision options given at a value other than their default (--off-box-label, "
+                        "--throw-loss, ...) change the recorded ones, for an ablation arm from the same weights")
     p.add_argument("--actors", type=int, metavar="N",
                    help="simulated cells, each in its own process, feeding the one learner (default 1: the loop "
                         "in this process; on --resume, as many as the run had; another N continues it)")

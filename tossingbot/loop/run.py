@@ -76,14 +76,16 @@ def build_io(s: RunSettings, cell, seed: int) -> CellIO:
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
         quiet: bool = False, video: str | None = None, continue_run: bool = False, actors: int | None = None,
-        ray_address: str | None = None) -> list:
+        ray_address: str | None = None, changed_settings: dict | None = None) -> list:
     """Run ``steps`` steps of the loop into ``out_dir``: fresh (from ``checkpoint``'s weights, or a fresh network
     without one), ``resume`` (from ``out_dir``'s own checkpoint and settings) or ``continue_run`` (from the
     checkpoint or exported weights ``checkpoint`` of a run whose directory is lost: its step count and optimiser,
     a fresh replay; ``settings`` should be that run's, ``settings_of_checkpoint``). ``actors``: N > 1 simulated
     cells in their own processes feeding the one learner (``tossingbot.loop.actors``); None: 1, or on resume as
     many as the run had; ``ray_address``: the actors and the learner on that Ray cluster
-    (``tossingbot.loop.ray_actors``). Returns the step records (``StepRecord``s; dicts with actors)."""
+    (``tossingbot.loop.ray_actors``); ``changed_settings``: {name: [recorded, new]} of a continued run's settings
+    changed on its command line, for continued_from.json. Returns the step records (``StepRecord``s; dicts with
+    actors)."""
     out_dir = Path(out_dir)
     if actors is not None and (isinstance(actors, bool) or not isinstance(actors, int) or actors < 1):
         raise ValueError(f"actors must be an integer >= 1, got {actors!r}")
@@ -132,7 +134,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
             start = int(ck.get("run_steps", (ck.get("run_state") or {}).get("step", 0)))
             (out_dir / "continued_from.json").write_text(json.dumps({
                 "weights": str(checkpoint), "run_steps": start, "train_steps": int(ck["train_steps"]),
-                "optimizer": "optimizer" in ck, "replay": "fresh"}, indent=1))
+                "optimizer": "optimizer" in ck, "replay": "fresh", "settings_changed": changed_settings or {}},
+                indent=1))
     saved_actors = (state or {}).get("n_actors")
     n_actors = actors if actors is not None else (saved_actors or 1)
     multi = n_actors > 1 or saved_actors is not None or ray_address is not None
