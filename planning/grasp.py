@@ -1,8 +1,9 @@
 """The grasping primitive (Sec. III-B) and point-to-point transfers.
 
 A top-down parallel-jaw grasp at a 3D point x with angle theta about gravity: from a rest state (or a moving one:
-the loop turning to the grasp on its way home) the arm moves (jerk-limited, Ruckig) to a pre-grasp pose ``approach_height`` above x, descends along gravity in
-a straight Cartesian line until the TCP (fingertip midpoint) meets x, holds while the fingers close,
+the loop turning to the grasp on its way home) the arm moves (jerk-limited, Ruckig) to a pre-grasp pose
+``approach_height`` above x, descends along gravity in a straight Cartesian line until the TCP (fingertip
+midpoint) meets x, holds while the fingers close,
 then lifts ``lift_height`` straight up. The straight segments follow IK waypoints 5 mm apart, timed by
 TOPP-RA under the joint limits and a TCP speed/acceleration cap.
 
@@ -132,7 +133,8 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
         if v <= 0:
             raise InvalidInput(f"{name} must be > 0, got {v!r}")
     if not (np.isfinite(approach_speed) and 0 <= approach_speed <= max_tcp_speed):
-        raise InvalidInput(f"approach_speed must be in [0, max_tcp_speed = {max_tcp_speed}] m/s, got {approach_speed!r}")
+        raise InvalidInput(f"approach_speed must be in [0, max_tcp_speed = {max_tcp_speed}] m/s, "
+                           f"got {approach_speed!r}")
     close_time = arm.gripper.close_time if close_time is None else float(close_time)
     if not (np.isfinite(close_time) and close_time >= 0):
         raise InvalidInput(f"close_time must be finite and >= 0 s, got {close_time!r}")

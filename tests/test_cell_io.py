@@ -62,8 +62,8 @@ def test_the_contract_states_what_the_loop_uses():
     data, props, methods = protocol_members(CellIO)
     assert data == {"robot", "gripper", "side", "overhead", "side_pose"}
     assert props == {"realtime", "frames_in_control_loop", "stall_periods"}
-    assert methods == {"now", "wait", "reset_if_empty", "note_grasp", "settle", "at_rest", "stop_reason", "truth",
-                       "close"}
+    assert methods == {"now", "wait", "reset_if_empty", "will_reset", "note_grasp", "settle", "at_rest",
+                       "stop_reason", "truth", "close"}
 
 
 @pytest.mark.parametrize("cls", [SimCellIO, URCellIO])

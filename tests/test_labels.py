@@ -72,7 +72,8 @@ def test_a_throw_off_the_boxes_can_be_labelled_where_the_fall_frames_saw_it_cros
     rules = LabelRules(off_box_label="crossing")
     labels, rel, _ = _label(cell, rules, landed_box=None, p_hat=table, crossing=cross)
     v_hat_cross = horizontal_speed_for_landing(rel.position, cross, cell.release.gravity)
-    assert labels.throw_label == pytest.approx(1.7 - v_hat_cross) and labels.throw_condition == pytest.approx(v_hat_cross)
+    assert labels.throw_label == pytest.approx(1.7 - v_hat_cross)
+    assert labels.throw_condition == pytest.approx(v_hat_cross)
     np.testing.assert_array_equal(labels.label_point, cross)
     unseen, _, c_target = _label(cell, rules, landed_box=None, p_hat=table)  # the frames never saw it cross
     assert unseen.throw_label is None and unseen.throw_condition == c_target

@@ -57,7 +57,8 @@ def test_mpph_counts_where_the_next_grasp_went_from():
     from tossingbot.bench.mpph import mpph_from_records
 
     def rec(total, throw=None):
-        return {"robot_time": {"total": total, "perception_wall": 0.5, "grasp": 1.0}, "grasp_success": throw is not None,
+        return {"robot_time": {"total": total, "perception_wall": 0.5, "grasp": 1.0},
+                "grasp_success": throw is not None,
                 "throw_success": bool(throw), "throw": throw, "wall_time": 2.0}
 
     rep = mpph_from_records([rec(2.0), rec(5.0, {"next_grasp_from": "return"}), rec(4.0, {"next_grasp_from": "throw"}),

@@ -11,8 +11,10 @@ import time
 
 import numpy as np
 
+from drivers.interface import DriverError
+from planning.errors import PlanningError
 from tossingbot.cell.config import load_cell
-from tossingbot.perception.landing import LandingThresholds, LandingTracker, during_times
+from tossingbot.perception.landing import LandingThresholds, LandingTracker, during_times, flight_time
 
 REST_SPEED = 5e-3  # m/s: every object slower than this = at rest
 REST_TIMEOUT = 4.0  # s of simulated time after the release to wait for rest
@@ -154,7 +156,7 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
             aim = cell.boxes.targets[box] + np.array([*rng.uniform(-aim_spread, aim_spread, 2), 0.0])
             try:
                 shot = scripted_throw(sim, cell, arm, name, aim, rng, capture_during)
-            except Exception:  # a protective stop or an unplannable aim: not a landing to score
+            except (PlanningError, DriverError):  # a protective stop or an unplannable aim: not a landing to score
                 shot = None
                 sim.close()
                 sim = None

@@ -129,7 +129,8 @@ class StepLabels:
     grasp_label: y (0/1), or None (no grasp loss). grasp_condition: the grasping head's scalar (m/s or m).
     throw_label: m/s, or None (no throw loss). throw_condition: the throwing head's scalar (that of the landing
     point for a labelled throw, else ``grasp_condition``). label_point: the landing estimate (3,) m per
-    ``landing_estimate`` (logged for every seen landing, labelled or not), or None (no landing seen).
+    ``landing_estimate``, or the crossing (``off_box_label`` "crossing"; logged for every seen landing, labelled or
+    not), or None (no landing seen).
     """
 
     grasp_label: int | None
@@ -157,7 +158,8 @@ def label_step(method: Method, rules: LabelRules, *, target_condition: float, ho
     ``rules.landing_estimate`` (a landing in any box at that box's target with "box"), conditioned on that
     point's ``method.condition``; none for a landing not seen, a landing off the boxes with
     ``rules.off_box_label`` "none" (or "crossing" without a ``crossing``; with one, the label is computed
-    there, also when the object was not seen after it, e.g. it rolled off the table), a point no 45-degree flight from the release reaches, or a method that
+    there, also when the object was not seen after it, e.g. it rolled off the table), a point no 45-degree flight
+    from the release reaches, or a method that
     learns no throw.
     """
     y = label_grasp(rules.grasp_label, holding, throw_success, throw_explored, rules.explored_miss_label)

@@ -466,8 +466,8 @@ class PickAndThrow:
     def _landed(self, rec: StepRecord, box: int, p, watch: LandingWatch) -> tuple[Landing, np.ndarray | None]:
         """Track the landing ``watch`` filmed (``LandingTracker.observe``) into ``rec`` (landing, truth, success
         at box ``box``); counts a hit for the target choice. Returns the landing and, for one in no box (off the
-        boxes, or not seen after the fall) when the label rules ask for it (``off_box_label`` "crossing"), where the fall frames saw the object cross
-        the target ``p``'s height ((3,) m, or None)."""
+        boxes, or not seen after the fall) when the label rules ask for it (``off_box_label`` "crossing"), where
+        the fall frames saw the object cross the target ``p``'s height ((3,) m, or None)."""
         with profile.section("track"):
             landing = self.tracker.observe(watch.before, watch.after, watch.during)
             crossing = None

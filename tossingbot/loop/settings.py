@@ -100,8 +100,8 @@ class RunSettings:
         "flag": "--off-box-label", "choices": OFF_BOX_LABELS,
         "help": "a throw that landed off the boxes: none (default: no throw label; its rest point lies past where "
                 "it came down by how far it slid, and no unbiased estimate is made) or rest (labelled at the rest "
-                "point the overhead camera sees: what runs begun before 2026-12-18 did, and resume with) or crossing (labelled "
-                "where the fall frames see it cross the target height; left out where they do not)"})
+                "point the overhead camera sees: what runs begun before 2026-12-18 did, and resume with) or crossing "
+                "(labelled where the fall frames see it cross the target height; left out where they do not)"})
     grasp_condition: str = field(default="target", metadata={  # the grasping head's conditioning scalar
         "flag": "--grasp-condition", "choices": GRASP_CONDITIONS,
         "help": "what the grasp loss is conditioned on: target (default: the step's target v_hat, what inference "
@@ -187,8 +187,8 @@ class RunSettings:
                 "that motion does not cover; the same draws in the same order; slower on a 2-core CPU, where the "
                 "inference then competes with the simulator: docs/BENCHMARKS.md) or direct (as ahead, and the arm goes "
                 "on to the next grasp from where it is, not home: from the throw's end when the decision began during "
-                f"the throw, else turning on its way home {LoopConfig.decision_latency} s of robot time after the capture "
-                "(since 2026-12-19; "
+                f"the throw, else turning on its way home {LoopConfig.decision_latency} s of robot time after the "
+                "capture (since 2026-12-19; "
                 "the wall time beyond that is the cycle's), in a simulator, whose clock waits for the turn to be "
                 "planned: less robot time per throw). A cell whose cameras are not read inside the servo loop (a "
                 "real UR) decides at home"})
