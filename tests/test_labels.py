@@ -84,6 +84,15 @@ def test_a_throw_off_the_boxes_can_be_labelled_where_the_fall_frames_saw_it_cros
     in_box, _, _ = _label(cell, rules, crossing=cross)  # a landing in a box is labelled at that box, as always
     np.testing.assert_array_equal(in_box.label_point, cell.boxes.targets[1])
     assert _label(cell, landed_box=None, p_hat=table, crossing=cross)[0].throw_label is None  # the default ignores it
+    # --landing-estimate crossing: a landing in a box is labelled at its crossing too (a hit's label is then not the
+    # residual it was thrown with), at the box's target where the frames saw none
+    everywhere = LabelRules(landing_estimate="crossing")
+    in_cross = cross + np.array([0.1, 0.3, 0.0])
+    hit, _, _ = _label(cell, everywhere, crossing=in_cross)
+    np.testing.assert_array_equal(hit.label_point, in_cross)
+    assert hit.throw_label == pytest.approx(1.7 - horizontal_speed_for_landing(rel.position, in_cross,
+                                                                               cell.release.gravity))
+    np.testing.assert_array_equal(_label(cell, everywhere)[0].label_point, cell.boxes.targets[1])
 
 
 def test_what_carries_no_throw_label(cell):

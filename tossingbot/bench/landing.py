@@ -180,17 +180,17 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
                 row["p_hat_rest_error"] = float(np.linalg.norm(land.p_hat[:2] - rest[:2]))
                 if crossing is not None:
                     row["p_hat_crossing_error"] = float(np.linalg.norm(land.p_hat[:2] - crossing[:2]))
-                    if land.box is None and shot["during"]:  # off the boxes: the fall frames' crossing estimate
-                        t2 = time.perf_counter()
-                        est = tracker.crossing(shot["before"], shot["during"], shot["times"], float(shot["aim"][2]),
-                                               shot["flight_time"])
-                        row["crossing_s"] = time.perf_counter() - t2
-                        row["crossing_estimate"] = None if est is None else est.tolist()
-                        if est is not None:
-                            row["crossing_estimate_error"] = float(np.linalg.norm(est[:2] - crossing[:2]))
                     if land.box is not None:
                         row["target_crossing_error"] = float(np.linalg.norm(cell.boxes.targets[land.box, :2]
                                                                             - crossing[:2]))
+            if crossing is not None and shot["during"]:  # the fall frames' crossing estimate (any landing)
+                t2 = time.perf_counter()
+                est = tracker.crossing(shot["before"], shot["during"], shot["times"], float(shot["aim"][2]),
+                                       shot["flight_time"])
+                row["crossing_s"] = time.perf_counter() - t2
+                row["crossing_estimate"] = None if est is None else est.tolist()
+                if est is not None:
+                    row["crossing_estimate_error"] = float(np.linalg.norm(est[:2] - crossing[:2]))
             rows.append(row)
             if progress is not None:
                 progress(len(rows), n_throws, row)
@@ -231,6 +231,9 @@ def landing_accuracy(cell, n_throws: int, seed: int = 0, noise: bool = False, ob
         "box_target_vs_crossing": stats("target_crossing_error", in_box),
         "p_hat_vs_crossing_elsewhere": stats("p_hat_crossing_error", elsewhere),
         "crossing_estimate_vs_crossing_elsewhere": stats("crossing_estimate_error", elsewhere),
+        "crossing_estimate_vs_crossing_in_box": stats("crossing_estimate_error", in_box),
+        "crossing_estimate_vs_crossing_not_seen": stats("crossing_estimate_error",
+                                                        lambda r: r["truth_box"] is None and r["p_hat"] is None),
         "crossing_estimate_missing_elsewhere": int(sum(1 for r in rows if elsewhere(r)
                                                        and r.get("crossing_estimate", 0) is None)),
         "observe_s_median": float(np.median([r["observe_s"] for r in rows])),
@@ -256,7 +259,9 @@ def print_cell_report(rep: dict) -> None:
           f"box target {cm(rep['box_target_vs_crossing'])}")
     print(f"  vs the true crossing (landed elsewhere): rest point {cm(rep['p_hat_vs_crossing_elsewhere'])}; "
           f"the fall frames' crossing estimate {cm(rep['crossing_estimate_vs_crossing_elsewhere'])} "
-          f"(none found: {rep['crossing_estimate_missing_elsewhere']})")
+          f"(none found: {rep['crossing_estimate_missing_elsewhere']}); in a box, the crossing estimate "
+          f"{cm(rep['crossing_estimate_vs_crossing_in_box'])}; not seen at rest (e.g. off the table) "
+          f"{cm(rep['crossing_estimate_vs_crossing_not_seen'])}")
     print(f"  observe() median {rep['observe_s_median'] * 1e3:.0f} ms; wall {rep['wall_s']:.0f} s")
     for r in rep["throws"]:
         if not r["correct"]:

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 
 GRASP_LABELS = ("throw", "gripper")
 EXPLORED_MISS_LABELS = ("throw", "gripper", "none")
-LANDING_ESTIMATES = ("box", "rest")
+LANDING_ESTIMATES = ("box", "rest", "crossing")
 OFF_BOX_LABELS = ("none", "rest", "crossing")
 GRASP_CONDITIONS = ("target", "landing")
 
@@ -74,7 +74,7 @@ def landing_label_point(box: int | None, p_hat, targets: np.ndarray, estimate: s
     check_landing_estimate(estimate)
     if p_hat is None:
         return None
-    if estimate == "box" and box is not None:
+    if estimate in ("box", "crossing") and box is not None:  # "crossing" without one: the box's target
         return np.asarray(targets, dtype=float)[box].copy()
     return np.asarray(p_hat, dtype=float).copy()
 
@@ -89,7 +89,9 @@ def label_point(landing: Landing, targets: np.ndarray, estimate: str = "box") ->
     it bounced and slid (biased outward along the throw, ``tossingbot.perception.landing.landing_accuracy``), so
     rest-point labels of hits ask for slower throws than the hits had: a residual trained on them drifts short
     (docs/RESULTS.md). Off the boxes the rest point is biased the same way, by more (an object on the table
-    slides and rolls): ``LabelRules.off_box_label`` decides whether such throws are labelled at all.
+    slides and rolls): ``LabelRules.off_box_label`` decides whether such throws are labelled at all. "crossing":
+    as "box" here; ``label_step`` places a landing where the fall frames saw it cross the target height when they
+    did (``LandingTracker.crossing``).
     """
     return landing_label_point(landing.box, landing.p_hat, targets, estimate)
 
@@ -99,7 +101,8 @@ class LabelRules:
     """How a step is labelled (the run settings of the same names, ``tossingbot.loop.settings.RunSettings``).
 
     grasp_label, explored_miss_label: ``label_grasp``'s ``mode`` and ``explored_miss_mode``.
-    landing_estimate: ``label_point``'s ``estimate`` ("box" or "rest").
+    landing_estimate: ``label_point``'s ``estimate`` ("box", "rest" or "crossing": every landing the fall frames
+        saw cross the target height is labelled there, in a box too; the others as "box").
     off_box_label: a throw that landed off the boxes: "none" (no throw label: its rest point is a biased
         estimate of where it came down), "rest" (labelled at the rest point p_hat, what runs begun before
         2026-12-18 did) or "crossing" (labelled where the fall frames see it cross the target height,
@@ -155,7 +158,8 @@ def label_step(method: Method, rules: LabelRules, *, target_condition: float, ho
     where the fall frames saw the object cross the target height (``LandingTracker.crossing``), or None.
 
     The throw label is ``method.throw_label(executed_speed, v_hat(label point))`` at the landing estimate of
-    ``rules.landing_estimate`` (a landing in any box at that box's target with "box"), conditioned on that
+    ``rules.landing_estimate`` (a landing in any box at that box's target with "box"; at ``crossing`` with
+    "crossing" when there is one), conditioned on that
     point's ``method.condition``; none for a landing not seen, a landing off the boxes with
     ``rules.off_box_label`` "none" (or "crossing" without a ``crossing``; with one, the label is computed
     there, also when the object was not seen after it, e.g. it rolled off the table), a point no 45-degree flight
@@ -167,7 +171,8 @@ def label_step(method: Method, rules: LabelRules, *, target_condition: float, ho
     no_throw = StepLabels(y, c_target, None, c_target)
     if not holding or executed_speed is None:
         return no_throw
-    if landing_box is None and rules.off_box_label == "crossing" and crossing is not None:
+    if crossing is not None and (rules.landing_estimate == "crossing"
+                                 or (landing_box is None and rules.off_box_label == "crossing")):
         p_label = np.asarray(crossing, dtype=float).copy()  # seen coming down, wherever it went after
     elif p_hat is None:
         return no_throw

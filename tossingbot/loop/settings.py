@@ -134,7 +134,8 @@ class RunSettings:
         "help": "where a throw's label places its landing: box (default: a landing in a box at that box's target, "
                 "the paper's \"which bin it landed in\") or rest (the object's rest point, seen by the overhead "
                 "camera: what runs begun before this option used, and resume with; past the landing by how far it "
-                "bounced)"})
+                "bounced) or crossing (where the fall frames saw it come down through the box tops' height, a box's "
+                "target where they did not)"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
