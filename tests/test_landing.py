@@ -189,7 +189,8 @@ def test_during_frame_schedule():
     z = 0.04 + 1.2 * t - 0.5 * 9.81 * t * t
     assert t > 0 and z == pytest.approx(0.0, abs=1e-9)
     times = during_times([0.7, 0.0, 0.04], [1.2, 0.0, 1.2], 0.0)
-    assert times[0] == pytest.approx(0.8 * t) and np.allclose(np.diff(times), 0.05) and len(times) == 21
+    assert times[0] == pytest.approx(0.5 * t) and np.allclose(np.diff(times), 0.05)
+    assert 0.8 * t + 1.0 - 0.05 < times[-1] <= 0.8 * t + 1.0 + 1e-9  # to 1 s after 0.8 x the flight time
     with pytest.raises(ValueError, match="never reaches"):
         flight_time([0, 0, 0.0], [1, 0, 0.1], 1.0)
 
@@ -250,6 +251,7 @@ def test_the_crossing_of_the_target_height_is_read_from_the_fall_frames(cell):
             assert np.linalg.norm(est[:2] - start[:2]) < 0.03, est
             np.testing.assert_allclose(est, found[0])
         assert tracker.crossing(before, during[:2], times[:2], h, 0.0) is None  # never seen below it
+        assert tracker.crossing(before, during[3:], times[3:], h, 0.2) is None  # low from the first frame on
         assert tracker.crossing(before, [], [], h, 0.3) is None
         with pytest.raises(ValueError, match="6 frames during the fall but 5 times"):
             tracker.crossing(before, during, times[:5], h, 0.1)

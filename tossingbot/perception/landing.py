@@ -42,7 +42,8 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
 5. Hidden landings. The 20 cm walls hide a strip of floor along the camera-side walls of boxes far from
    the camera's axis (up to ~8 cm for the simulated cell's boxes 0, 5, 6, 11), and a ball that rolls into it
    leaves no trace in the final image. If the final image shows no new object, the frames ``during`` the
-   fall (``during_times``: every 50 ms for 1 s from 0.8 x the planned flight time after the release) are
+   fall (``during_times``: every 50 ms from 0.5 x the planned flight time after the release to 1 s after 0.8 x
+   it) are
    searched from the last to the first for a new object inside a box opening below its rim (which excludes
    the arm and the object in flight; ``min_pixels_during``, as it is often half hidden); the last one seen
    gives the box (``Landing.source == "during"``). A region overlapping pixels where an older
@@ -64,7 +65,8 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
    a new object (step 1-2's change, anywhere outside the picking workspace) with its visible top at or below
    the height, back while the frame before also does; the (x, y) is interpolated linearly in z between that
    frame's object and the previous frame's (above), or is that frame's when the previous one does not see it
-   (above the ceiling, or none). The visible top crosses a little before the centre of mass does (by about its
+   (above the ceiling). None when the first frame already sees it low (it came down before any frame, and may
+   have slid since) or no frame sees it low. The visible top crosses a little before the centre of mass does (by about its
    half-height over the descent's slope). ``tossingbot bench landing`` measures it against the simulator's
    true crossing; ``LabelRules.off_box_label`` "crossing" labels off-box throws there.
 """
@@ -480,8 +482,10 @@ class LandingTracker:
             return None
         while k > 0 and low(k - 1):  # back, if it came down earlier than planned
             k -= 1
-        below, above = at(k), at(k - 1) if k > 0 else None
-        if above is None:  # the frame before saw it above the ceiling (or there is none): the first one low
+        if k == 0:  # low in the first frame: it came down before any frame saw it (it may have slid since)
+            return None
+        below, above = at(k), at(k - 1)
+        if above is None:  # the frame before did not see it (above the ceiling, 0.15 m over the box tops): this one
             xy = below[:2]
         else:
             a = (above[2] - height) / (above[2] - below[2])
@@ -494,8 +498,11 @@ class LandingTracker:
 # ----------------------------------------------------------------------------------------------------
 
 DURING_PERIOD = 0.05  # s between frames during the fall (the D415 streams at 30-90 fps; the simulator renders)
-DURING_WINDOW = 1.0  # s of frames, from DURING_LEAD x the planned flight time after the release
+DURING_WINDOW = 1.0  # s of frames after DURING_LEAD x the planned flight time after the release
 DURING_LEAD = 0.8
+# the first frame, at this fraction of the planned flight time: a throw that falls short crosses the target height
+# early, and ``LandingTracker.crossing`` needs a frame that sees it above that height first
+DURING_FIRST = 0.5
 CROSSING_SEARCH = 8  # frames past the planned crossing that ``LandingTracker.crossing`` looks at, at most
 
 
@@ -509,7 +516,10 @@ def flight_time(release_position, release_velocity, target_height: float, g: flo
 
 
 def during_times(release_position, release_velocity, target_height: float, g: float = 9.81,
-                 period: float = DURING_PERIOD, window: float = DURING_WINDOW, lead: float = DURING_LEAD) -> np.ndarray:
-    """Times after the release (s) at which to capture ``during`` frames for ``LandingTracker.observe``."""
-    t0 = lead * flight_time(release_position, release_velocity, target_height, g)
-    return t0 + np.arange(0.0, window + 1e-9, period)
+                 period: float = DURING_PERIOD, window: float = DURING_WINDOW, lead: float = DURING_LEAD,
+                 first: float = DURING_FIRST) -> np.ndarray:
+    """Times after the release (s) at which to capture ``during`` frames for ``LandingTracker.observe`` and
+    ``LandingTracker.crossing``: every ``period`` s from ``first`` x the planned flight time to ``window`` s after
+    ``lead`` x it (the frames before 2026-12-19 began at ``lead`` x it)."""
+    t = flight_time(release_position, release_velocity, target_height, g)
+    return first * t + np.arange(0.0, (lead - first) * t + window + 1e-9, period)
