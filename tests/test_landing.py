@@ -222,8 +222,9 @@ def test_the_label_point_is_the_landed_box_target_or_the_rest_point():
     point = label_point(in_box, targets)
     point[0] = 5.0  # a copy: the caller may not change the cell's targets through it
     assert targets[1, 0] == 1.2
-    with pytest.raises(ValueError, match=r"landing_estimate must be one of \('box', 'rest'\), got 'crossing'"):
-        label_point(in_box, targets, "crossing")
+    np.testing.assert_array_equal(label_point(in_box, targets, "crossing"), targets[1])  # without the fall frames
+    with pytest.raises(ValueError, match=r"landing_estimate must be one of \('box', 'rest', 'crossing'\), got 'x'"):
+        label_point(in_box, targets, "x")
 
 
 def test_the_crossing_of_the_target_height_is_read_from_the_fall_frames(cell):
