@@ -59,16 +59,17 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
    ``cell.boxes.targets[box]``, is closer to the crossing (about 6 cm median).
    ``tossingbot.learning.labels.label_point`` chooses which of the two a throw's label uses (the box's target
    by default; a run.json without the setting, from before 2026-12-13, uses the rest point).
-7. The crossing, for a throw that landed off the boxes (``LandingTracker.crossing``): where the object came
-   down through the target height, read from the fall frames instead of from where it slid to. From the frame
-   nearest the planned flight time, forward (at most ``CROSSING_SEARCH`` frames) to the first frame that sees
-   a new object (step 1-2's change, anywhere outside the picking workspace) with its visible top at or below
-   the height, back while the frame before also does; the (x, y) is interpolated linearly in z between that
-   frame's object and the previous frame's (above), or is that frame's when the previous one does not see it
-   (above the ceiling). None when the first frame already sees it low (it came down before any frame, and may
-   have slid since) or no frame sees it low. The visible top crosses a little before the centre of mass does (by about its
-   half-height over the descent's slope). ``tossingbot bench landing`` measures it against the simulator's
-   true crossing; ``LabelRules.off_box_label`` "crossing" labels off-box throws there.
+7. The crossing (``LandingTracker.crossing``): where the object came down through the target height, read from
+   the fall frames instead of from where it slid to. From the frame nearest the planned flight time, forward
+   (at most ``CROSSING_SEARCH`` frames) to the first frame that sees a new object (step 1-2's change, anywhere
+   outside the picking workspace) with its visible top at or below the height, back while the frame before
+   also does; the (x, y) is interpolated linearly in z between that frame's object and the previous frame's
+   (above), or is that frame's when the previous one does not see it (above the ceiling). None when the first
+   frame already sees it low (it came down before any frame, and may have slid since) or no frame sees it low.
+   The visible top crosses a little before the centre of mass does (by about its half-height over the
+   descent's slope). ``tossingbot bench landing`` measures it against the simulator's true crossing;
+   ``LabelRules.off_box_label`` "crossing" labels off-box throws there, ``landing_estimate`` "crossing" every
+   throw it finds.
 """
 
 from __future__ import annotations
