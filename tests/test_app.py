@@ -148,10 +148,11 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
     settings = moved_files(settings_of_checkpoint(ck, str(moved)), argparse.Namespace(cell=cell), str(moved))
     assert settings.cell == cell and settings.seed == 1
 
-    # an ablation arm from the same weights: supervision options given at a non-default value change the recorded
-    # ones; the others (the seed here) do not
+    # an ablation arm from the same weights: supervision options given change the recorded ones; the others (the
+    # seed here) do not
     from tossingbot.cli.run_commands import relabelled
 
-    arm, changed = relabelled(settings, argparse.Namespace(off_box_label="crossing", throw_loss="all", seed=7))
+    arm, changed = relabelled(settings, argparse.Namespace(off_box_label="crossing", throw_loss=settings.throw_loss,
+                                                           seed=7))
     assert (arm.off_box_label, arm.throw_loss, arm.seed) == ("crossing", settings.throw_loss, 1)
     assert changed == {"off_box_label": [settings.off_box_label, "crossing"]}

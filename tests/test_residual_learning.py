@@ -7,7 +7,9 @@ the object then leaves the gripper with the executed release velocity scaled to 
 the grasp's distance from the centre of mass along the axis: offset 0 within 3 cm of it, +0.6 m/s beyond 11 cm
 (the far end of the handle; the simulator's hammers grasped 3-10 cm from the centre of mass lose 0.5-0.7 m/s,
 docs/RESULTS.md). It lands by ballistics (``planning.ballistics.landing_point``); in a box if that point is in a
-box's opening, else on the table, where its rest point lies 5 cm further along the throw (it slides).
+box's opening, else on the table, where its rest point lies 5 cm further along the throw (it slides); the fall
+frames' estimate of where it crossed the box tops is that point with 1.5 cm of noise (used by the "crossing" label
+rules only).
 
 Every step: a target box (stow evenly), a random grasp on the axis across the handle (every rotation of the model
 that holds), the method's epsilon-greedy speed from the network's output there (the loop's epsilon schedule),
@@ -65,6 +67,7 @@ LENGTH = 0.23  # m: head 3 cm + handle 20 cm
 OFFSET = 0.6  # m/s lost at the far end of the handle
 NEAR, FAR = 0.03, 0.11  # m from the centre of mass: no offset within NEAR, the full OFFSET beyond FAR
 SLIDE = 0.05  # m an object landing on the table slides on along the throw
+CROSSING_NOISE = 0.015  # m (x and y, sigma): the fall frames' crossing estimate (docs/BENCHMARKS.md: 1-2 cm median)
 STEPS, UPDATES_PER_STEP, WIDTH = 300, 2, 0.0625
 
 
@@ -162,6 +165,7 @@ def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER
     rules, method = label_rules(settings), get_method(settings.method)
     replay = ReplayBuffer(tempfile.mkdtemp(prefix="residual-learning-"), alpha=learner.cfg.replay_alpha, seed=seed)
     rng = np.random.default_rng(seed)
+    seen = np.random.default_rng(seed + 1000)  # the crossing estimate's noise, apart from the run's draws
     world, expl = World(), Exploration()
     color, height, grasps = hammer()
     x = learner._input(color, height)
@@ -184,11 +188,13 @@ def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER
         landed, in_box = world.land(box, speed, offset(u))
         p_hat = (np.array([landed[0], landed[1], world.targets[in_box, 2]]) if in_box is not None else
                  landed + SLIDE * np.append(rel.velocity[:2] / np.linalg.norm(rel.velocity[:2]), 0.0))
+        crossing = landed + np.append(seen.normal(0.0, CROSSING_NOISE, 2), 0.0)
         success = in_box == box
         counts[box] += success
         labels = label_step(method, rules, target_condition=c_target, holding=True, throw_success=success,
                             throw_explored=explored, executed_speed=speed, landing_box=in_box, p_hat=p_hat,
-                            targets=world.targets, release_position=rel.position, gravity=world.cell.release.gravity)
+                            targets=world.targets, release_position=rel.position, gravity=world.cell.release.gravity,
+                            crossing=crossing)
         hits += success
         if labels.grasp_label is None and labels.throw_label is None:
             continue
@@ -221,6 +227,8 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "grasp_symmetry=none": {"grasp_symmetry": "none"}, "grasp_symmetry=pair": {"grasp_symmetry": "pair"},
             "grasp_condition=landing": {"grasp_condition": "landing"},
             "off_box_label=rest": {"off_box_label": "rest"}, "canvas_padding=zero": {"canvas_padding": "zero"},
+            "off_box_label=crossing": {"off_box_label": "crossing"},
+            "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
     seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]

@@ -68,14 +68,12 @@ RELABEL_SETTINGS = ("grasp_label", "explored_miss_label", "throw_loss", "off_box
 
 def relabelled(settings, args: argparse.Namespace) -> tuple[object, dict]:
     """``settings`` (a continued run's) with the supervision options (``RELABEL_SETTINGS``) given on the command
-    line at a value other than their default; returns (the settings, {name: [recorded, new]} of those changed)."""
-    from dataclasses import fields, replace
+    line (an option left out is absent from ``args``: ``add_dataclass_options``); returns (the settings,
+    {name: [recorded, new]} of those changed)."""
+    from dataclasses import replace
 
-    from tossingbot.loop.settings import RunSettings
-
-    defaults = {f.name: f.default for f in fields(RunSettings)}
     given = {k: getattr(args, k) for k in RELABEL_SETTINGS
-             if hasattr(args, k) and getattr(args, k) != defaults[k] and getattr(args, k) != getattr(settings, k)}
+             if hasattr(args, k) and getattr(args, k) != getattr(settings, k)}
     changed = {k: [getattr(settings, k), v] for k, v in given.items()}
     return replace(settings, **given), changed
 
@@ -203,8 +201,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="continue a run whose directory is lost from its checkpoint.pt or exported weights, into "
                         "--out: the settings, network, optimiser (if the file has it) and step count (the epsilon "
                         "schedule goes on) from the file, a fresh replay buffer (--out/continued_from.json says so); "
-                        "supervision options given at a value other than their default (--off-box-label, "
-                        "--throw-loss, ...) change the recorded ones, for an ablation arm from the same weights")
+                        "supervision options given (--off-box-label, --throw-loss, ...) change the recorded ones, for "
+                        "an ablation arm from the same weights")
     p.add_argument("--actors", type=int, metavar="N",
                    help="simulated cells, each in its own process, feeding the one learner (default 1: the loop "
                         "in this process; on --resume, as many as the run had; another N continues it)")
