@@ -55,9 +55,9 @@ def test_a_hit_labels_the_residual_it_was_thrown_with(cell):
     assert labels.grasp_condition == labels.throw_condition == pytest.approx(c_target)
 
 
-def test_a_throw_off_the_boxes_is_not_labelled_unless_asked_for(cell):
+def test_a_throw_off_the_boxes_is_not_labelled_without_an_unbiased_estimate_unless_asked_for(cell):
     table = np.array([0.8, -0.1, cell.table_height])
-    labels, rel, c_target = _label(cell, landed_box=None, p_hat=table)
+    labels, rel, c_target = _label(cell, landed_box=None, p_hat=table)  # the fall frames saw no crossing
     assert labels.grasp_label == 0 and labels.throw_label is None  # no unbiased landing estimate: no label
     assert labels.throw_condition == labels.grasp_condition == c_target
     np.testing.assert_array_equal(labels.label_point, table)  # still logged
@@ -83,7 +83,8 @@ def test_a_throw_off_the_boxes_can_be_labelled_where_the_fall_frames_saw_it_cros
     assert _label(cell, rules, landed_box=None, p_hat=None)[0].label_point is None
     in_box, _, _ = _label(cell, rules, crossing=cross)  # a landing in a box is labelled at that box, as always
     np.testing.assert_array_equal(in_box.label_point, cell.boxes.targets[1])
-    assert _label(cell, landed_box=None, p_hat=table, crossing=cross)[0].throw_label is None  # the default ignores it
+    assert _label(cell, LabelRules(off_box_label="none"), landed_box=None, p_hat=table,
+                  crossing=cross)[0].throw_label is None  # "none" ignores it
     # --landing-estimate crossing: a landing in a box is labelled at its crossing too (a hit's label is then not the
     # residual it was thrown with), at the box's target where the frames saw none
     everywhere = LabelRules(landing_estimate="crossing")
@@ -164,7 +165,7 @@ def test_the_learning_settings_reach_the_run_and_old_runs_resume_with_what_they_
         == ("grasp-label", "rest", "landing", "none", "zero", "train")
     fresh = settings_from_args(build_parser().parse_args(["run"]))
     assert (fresh.throw_loss, fresh.off_box_label, fresh.grasp_condition, fresh.grasp_symmetry,
-            fresh.canvas_padding, fresh.bn_inference) == ("all", "none", "target", "half-turn", "floor", "eval")
+            fresh.canvas_padding, fresh.bn_inference) == ("all", "crossing", "target", "half-turn", "floor", "eval")
     # what each setting builds
     stats = HeightmapStats((0.5, 0.5, 0.5), (0.25, 0.25, 0.25), 0.01, 0.02)
     assert fresh_model_config(fresh, stats) == {"num_rotations": 8, "rotation_span": np.pi,

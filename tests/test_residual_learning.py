@@ -24,20 +24,29 @@ landing error of grasps 11-17 cm from the centre of mass (every rotation that ho
 half, and the mean residual of those grasps exceeds that of grasps within 3 cm of it by more than 0.2 m/s.
 
 What it guards, measured by ``python -m tests.test_residual_learning [ARM ...] [seed=N ...]`` (each arm one
-setting reverted; far-end error after / before, residual far - centre; seed 0 unless said):
-- the defaults: 24 % (seeds 1, 2: 42 %, 20 %), 0.28 m/s (0.25, 0.51): passes.
-- today's defaults before 2026-12-18 (``throw_loss`` "grasp-label", ``off_box_label`` "rest", ``grasp_condition``
-  "landing", ``grasp_symmetry`` "none", ``canvas_padding`` "zero"): 73 %, 0.01 m/s: fails.
+setting reverted; far-end error after / before, residual far - centre; seed 0 unless said; 2026-12-19):
+- the defaults (off-box throws labelled at the fall frames' crossing): 40 %, 0.20 m/s (0.203: the margin on the
+  residual is thin); seeds 1-5: 34, 38, 35, 28, 28 %; 0.24, 0.54, 0.30, 0.28, 0.38 m/s: passes.
+- ``off_box_label`` "none" (off-box throws out of L_t, the default of 2026-12-18): 23 %, 0.41 m/s; seeds 1-5: 67,
+  12, 71, 74, 21 %; 0.07, 0.52, 0.07, 0.02, 0.38 m/s: fails on three of six seeds (passes on seed 0): the reason
+  crossing is the default. ``landing_estimate`` "crossing" (every landing at its crossing): 16, 21, 16, 24, 66,
+  19 % over seeds 0-5.
+- the defaults before 2026-12-18 (``throw_loss`` "grasp-label", ``off_box_label`` "rest", ``grasp_condition``
+  "landing", ``grasp_symmetry`` "none", ``canvas_padding`` "zero"): 78 %, 0.03 m/s: fails.
 - the informative labels, ``throw_loss`` "grasp-label" alone (hits only: a greedy hit labels the residual it
-  was thrown with, and the misses train nothing): 70 % (seeds 1, 2: 90 %, 70 %), 0.10 m/s: fails. This is the fix
+  was thrown with, and the misses train nothing): 54 % (seeds 1, 2: 94 %, 49 %), 0.14 m/s: fails. This is the fix
   the test guards.
-- not guarded here (each passes when reverted alone): ``grasp_symmetry`` "none" 28 %, 0.21 m/s (16 rotations
-  learned apart: the hammer's two half-turn views share enough features that each copy learns from the other's
-  samples in this world); "pair" 25 %; ``grasp_condition`` "landing" 36 % (it changes only what the grasping head
-  is trained at, which the random grasps here do not use); ``off_box_label`` "rest" 45 %; ``canvas_padding``
-  "zero" 30 %. The symmetry is checked by ``tests/test_grasp_symmetry.py`` (r and r + 8 are one grasp) and
-  ``tests/test_trainer.py`` (a paired label trains both), the conditioning by ``tests/test_trainer.py`` (the grasp
-  loss at the target's condition, the throw loss at the landing's, in one pass).
+- ``grasp_symmetry`` "none" (16 rotations learned apart): 38 %, 0.17 m/s: the residual assertion fails (on
+  seed 0; the error one passes: the hammer's two half-turn views share enough features that each copy learns
+  from the other's samples in this world); "pair" 27 %, 0.40 m/s passes.
+- ``off_box_label`` "rest" (off-box throws at their rest point, before 2026-12-18): 45 %, 0.14 m/s: the residual
+  assertion fails.
+- not guarded here (each passes when reverted alone): ``grasp_condition`` "landing" 35 %, 0.41 m/s (it changes
+  only what the grasping head is trained at, which the random grasps here do not use); ``canvas_padding``
+  "zero" 37 %, 0.27 m/s. The symmetry is also checked by ``tests/test_grasp_symmetry.py`` (r and r + 8
+  are one grasp) and ``tests/test_trainer.py`` (a paired label trains both), the conditioning by
+  ``tests/test_trainer.py`` (the grasp loss at the target's condition, the throw loss at the landing's, in one
+  pass).
 """
 
 from __future__ import annotations
@@ -227,8 +236,8 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "grasp_symmetry=none": {"grasp_symmetry": "none"}, "grasp_symmetry=pair": {"grasp_symmetry": "pair"},
             "grasp_condition=landing": {"grasp_condition": "landing"},
             "off_box_label=rest": {"off_box_label": "rest"}, "canvas_padding=zero": {"canvas_padding": "zero"},
-            "off_box_label=crossing": {"off_box_label": "crossing"},
-            "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
+            "off_box_label=none": {"off_box_label": "none"},
+            "landing_estimate=crossing": {"landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
     seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]
