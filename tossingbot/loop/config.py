@@ -25,7 +25,7 @@ class LoopConfig:
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
     explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
-    landing_estimate: str = "box"  # the throw label's landing point: "box" (the landed box's target) or "rest"
+    landing_estimate: str = "box"  # the throw label's landing point: "box" (the box's target), "rest" or "crossing"
     off_box_label: str = "crossing"  # a throw landed off the boxes: "crossing", "none" (no label) or "rest" (labels.py)
     grasp_condition: str = "target"  # the grasp loss's scalar: "target" (what inference sees) or "landing"
     exploration: Exploration = field(default_factory=Exploration)
