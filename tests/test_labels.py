@@ -165,7 +165,7 @@ def test_the_learning_settings_reach_the_run_and_old_runs_resume_with_what_they_
         == ("grasp-label", "rest", "landing", "none", "zero", "train")
     fresh = settings_from_args(build_parser().parse_args(["run"]))
     assert (fresh.throw_loss, fresh.off_box_label, fresh.grasp_condition, fresh.grasp_symmetry,
-            fresh.canvas_padding, fresh.bn_inference) == ("all", "crossing", "target", "half-turn", "floor", "eval")
+            fresh.canvas_padding, fresh.bn_inference) == ("all", "none", "target", "half-turn", "floor", "eval")
     # what each setting builds
     stats = HeightmapStats((0.5, 0.5, 0.5), (0.25, 0.25, 0.25), 0.01, 0.02)
     assert fresh_model_config(fresh, stats) == {"num_rotations": 8, "rotation_span": np.pi,

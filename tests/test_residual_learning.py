@@ -25,14 +25,16 @@ half, and the mean residual of those grasps exceeds that of grasps within 3 cm o
 
 What it guards, measured by ``python -m tests.test_residual_learning [ARM ...] [seed=N ...]`` (each arm one
 setting reverted; far-end error after / before, residual far - centre; seed 0 unless said; 2026-12-19):
-- the defaults (off-box throws labelled at the fall frames' crossing): 40 %, 0.20 m/s (0.203: the margin on the
-  residual is thin); seeds 1-5: 34, 38, 35, 28, 28 %; 0.24, 0.54, 0.30, 0.28, 0.38 m/s: passes.
-- ``off_box_label`` "none" (off-box throws out of L_t, the default of 2026-12-18): 23 %, 0.41 m/s; seeds 1-5: 67,
-  12, 71, 74, 21 %; 0.07, 0.52, 0.07, 0.02, 0.38 m/s: fails on three of six seeds (passes on seed 0): the reason
-  crossing is the default. ``landing_estimate`` "crossing" (every landing at its crossing): 16, 21, 16, 24, 66,
-  19 % over seeds 0-5.
+- the defaults (off-box throws left out of L_t): 23 %, 0.41 m/s: passes. Over seeds 1-5: 67, 12, 71, 74, 21 %;
+  0.07, 0.52, 0.07, 0.02, 0.38 m/s: it fails on three of six seeds, so the margin is the seed's.
+- ``off_box_label`` "crossing" (off-box throws at the fall frames' crossing): 40, 34, 38, 35, 28, 28 % over seeds
+  0-5; 0.20, 0.24, 0.54, 0.30, 0.28, 0.38 m/s: below half on every seed, the residual difference thin on seed 0.
+  ``landing_estimate`` "crossing" with it (every landing at its crossing): 16, 21, 16, 24, 66, 19 %. In the
+  simulator on hammers the off-box crossing did worse than none (docs/RESULTS.md, 2026-12-19), so none stays
+  the default.
 - the defaults before 2026-12-18 (``throw_loss`` "grasp-label", ``off_box_label`` "rest", ``grasp_condition``
   "landing", ``grasp_symmetry`` "none", ``canvas_padding`` "zero"): 78 %, 0.03 m/s: fails.
+- each fix below reverted alone, measured beside ``off_box_label`` "crossing" (2026-12-19):
 - the informative labels, ``throw_loss`` "grasp-label" alone (hits only: a greedy hit labels the residual it
   was thrown with, and the misses train nothing): 54 % (seeds 1, 2: 94 %, 49 %), 0.14 m/s: fails. This is the fix
   the test guards.
@@ -236,8 +238,8 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "grasp_symmetry=none": {"grasp_symmetry": "none"}, "grasp_symmetry=pair": {"grasp_symmetry": "pair"},
             "grasp_condition=landing": {"grasp_condition": "landing"},
             "off_box_label=rest": {"off_box_label": "rest"}, "canvas_padding=zero": {"canvas_padding": "zero"},
-            "off_box_label=none": {"off_box_label": "none"},
-            "landing_estimate=crossing": {"landing_estimate": "crossing"},
+            "off_box_label=crossing": {"off_box_label": "crossing"},
+            "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
     seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]

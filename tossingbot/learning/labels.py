@@ -103,10 +103,10 @@ class LabelRules:
     grasp_label, explored_miss_label: ``label_grasp``'s ``mode`` and ``explored_miss_mode``.
     landing_estimate: ``label_point``'s ``estimate`` ("box", "rest" or "crossing": every landing the fall frames
         saw cross the target height is labelled there, in a box too; the others as "box").
-    off_box_label: a throw that landed off the boxes: "crossing" (labelled where the fall frames see it cross
-        the target height, ``LandingTracker.crossing``; no label where they do not; the default since
-        2026-12-19), "none" (no throw label: its rest point is a biased estimate of where it came down; runs begun
-        2026-12-18) or "rest" (labelled at the rest point p_hat, what runs begun before 2026-12-18 did).
+    off_box_label: a throw that landed off the boxes: "none" (no throw label: its rest point is a biased estimate
+        of where it came down; the default, docs/RESULTS.md says why), "crossing" (labelled where the fall frames
+        see it cross the target height, ``LandingTracker.crossing``; no label where they do not) or "rest"
+        (labelled at the rest point p_hat, what runs begun before 2026-12-18 did).
     grasp_condition: the grasping head's conditioning scalar: "target" (the step's target, what inference
         sees: the grasp label is throw success at the target) or "landing" (that of a labelled throw's landing
         point, as the throw label; what runs begun before 2026-12-18 did).
@@ -115,7 +115,7 @@ class LabelRules:
     grasp_label: str = "throw"
     explored_miss_label: str = "throw"
     landing_estimate: str = "box"
-    off_box_label: str = "crossing"
+    off_box_label: str = "none"
     grasp_condition: str = "target"
 
     def __post_init__(self) -> None:

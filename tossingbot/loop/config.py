@@ -26,7 +26,7 @@ class LoopConfig:
     grasp_label: str = "throw"  # "throw" or "gripper"
     explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
     landing_estimate: str = "box"  # the throw label's landing point: "box" (the box's target), "rest" or "crossing"
-    off_box_label: str = "crossing"  # a throw landed off the boxes: "crossing", "none" (no label) or "rest" (labels.py)
+    off_box_label: str = "none"  # a throw landed off the boxes: "none" (no label), "crossing" or "rest" (labels.py)
     grasp_condition: str = "target"  # the grasp loss's scalar: "target" (what inference sees) or "landing"
     exploration: Exploration = field(default_factory=Exploration)
     train: bool = True

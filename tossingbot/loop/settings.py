@@ -96,13 +96,12 @@ class RunSettings:
                 "trained with) or grasp-label (only those whose grasp label is 1, L_g + y_i L_t read literally: with "
                 "--grasp-label throw the hits, whose greedy labels are the residual thrown, so the residual learns "
                 "only from explored hits)"})
-    off_box_label: str = field(default="crossing", metadata={  # a throw that landed off every box
+    off_box_label: str = field(default="none", metadata={  # a throw that landed off every box
         "flag": "--off-box-label", "choices": OFF_BOX_LABELS,
-        "help": "a throw that landed off the boxes: crossing (default since 2026-12-19: labelled where the fall "
-                "frames see it cross the target height; left out where they do not), none (no throw label: its "
-                "rest point lies past where it came down by how far it slid; runs begun 2026-12-18 resume with it) "
-                "or rest (labelled at the rest point the overhead camera sees: what runs begun before 2026-12-18 "
-                "did, and resume with)"})
+        "help": "a throw that landed off the boxes: none (default: no throw label; its rest point lies past where "
+                "it came down by how far it slid), crossing (labelled where the fall frames see it cross the target "
+                "height; left out where they do not) or rest (labelled at the rest point the overhead camera sees: "
+                "what runs begun before 2026-12-18 did, and resume with)"})
     grasp_condition: str = field(default="target", metadata={  # the grasping head's conditioning scalar
         "flag": "--grasp-condition", "choices": GRASP_CONDITIONS,
         "help": "what the grasp loss is conditioned on: target (default: the step's target v_hat, what inference "
