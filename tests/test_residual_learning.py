@@ -34,19 +34,16 @@ setting reverted; far-end error after / before, residual far - centre; seed 0 un
   the default.
 - the defaults before 2026-12-18 (``throw_loss`` "grasp-label", ``off_box_label`` "rest", ``grasp_condition``
   "landing", ``grasp_symmetry`` "none", ``canvas_padding`` "zero"): 78 %, 0.03 m/s: fails.
-- each fix below reverted alone, measured beside ``off_box_label`` "crossing" (2026-12-19):
 - the informative labels, ``throw_loss`` "grasp-label" alone (hits only: a greedy hit labels the residual it
-  was thrown with, and the misses train nothing): 54 % (seeds 1, 2: 94 %, 49 %), 0.14 m/s: fails. This is the fix
-  the test guards.
-- ``grasp_symmetry`` "none" (16 rotations learned apart): 38 %, 0.17 m/s: the residual assertion fails (on
-  seed 0; the error one passes: the hammer's two half-turn views share enough features that each copy learns
-  from the other's samples in this world); "pair" 27 %, 0.40 m/s passes.
+  was thrown with, and the misses train nothing): 67 %, 0.05 m/s: fails. This is the fix the test guards first.
+- the grasp symmetry, ``grasp_symmetry`` "none" (16 rotations learned apart, each from half the samples): 89 %,
+  -0.01 m/s: fails; "pair" (16 trained and read in pairs) 29 %, 0.35 m/s passes.
 - ``off_box_label`` "rest" (off-box throws at their rest point, before 2026-12-18): 45 %, 0.14 m/s: the residual
   assertion fails.
-- not guarded here (each passes when reverted alone): ``grasp_condition`` "landing" 35 %, 0.41 m/s (it changes
+- not guarded here (each passes when reverted alone): ``grasp_condition`` "landing" 25 %, 0.37 m/s (it changes
   only what the grasping head is trained at, which the random grasps here do not use); ``canvas_padding``
-  "zero" 37 %, 0.27 m/s. The symmetry is also checked by ``tests/test_grasp_symmetry.py`` (r and r + 8
-  are one grasp) and ``tests/test_trainer.py`` (a paired label trains both), the conditioning by
+  "zero" 22 %, 0.33 m/s. The symmetry is also checked by ``tests/test_grasp_symmetry.py`` (r and r + 8 are one
+  grasp) and ``tests/test_trainer.py`` (a paired label trains both), the conditioning by
   ``tests/test_trainer.py`` (the grasp loss at the target's condition, the throw loss at the landing's, in one
   pass).
 """
