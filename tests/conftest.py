@@ -1,6 +1,12 @@
+import os
+
 import numpy as np
 import pytest
 from hypothesis import settings
+
+# The Ray clusters the tests start live on this machine only: without the token authentication Ray 2.61 on
+# turns on by default (read when ray is imported and when `ray start` runs, so set before either)
+os.environ.setdefault("RAY_AUTH_MODE", "disabled")
 
 # Deterministic property tests: the same examples on every run and machine.
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)

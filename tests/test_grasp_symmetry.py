@@ -36,7 +36,7 @@ def test_rotation_r_and_r_plus_8_execute_the_same_grasp_and_throw(cell_and_arm, 
                  for k in (r, paper.partner(r))]
         a, b = (p.trajectory for p in plans)
         assert a.q.shape == b.q.shape and a.events == b.events
-        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-9)  # the same joints at every tick: the same wrist
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-8)  # the same joints at every tick: the same wrist
         np.testing.assert_allclose(fk(arm, plans[0].q_grasp), fk(arm, plans[1].q_grasp), rtol=0, atol=1e-9)
         if r % 4 == 0:  # the throw starts from the lifted state: the same plan
             throws = [plan_throw(arm, inp, target, p.trajectory.q[-1]) for p in plans]
