@@ -124,6 +124,11 @@ class LabelRules:
         check_label_choice("off_box_label", self.off_box_label, OFF_BOX_LABELS)
         check_label_choice("grasp_condition", self.grasp_condition, GRASP_CONDITIONS)
 
+    def uses_crossing(self, landing_box: int | None) -> bool:
+        """Whether a throw that landed in ``landing_box`` (None: in no box) is labelled at the fall frames'
+        crossing when there is one (``landing_estimate`` or ``off_box_label`` "crossing")."""
+        return self.landing_estimate == "crossing" or (landing_box is None and self.off_box_label == "crossing")
+
 
 @dataclass(frozen=True)
 class StepLabels:
@@ -171,8 +176,7 @@ def label_step(method: Method, rules: LabelRules, *, target_condition: float, ho
     no_throw = StepLabels(y, c_target, None, c_target)
     if not holding or executed_speed is None:
         return no_throw
-    if crossing is not None and (rules.landing_estimate == "crossing"
-                                 or (landing_box is None and rules.off_box_label == "crossing")):
+    if crossing is not None and rules.uses_crossing(landing_box):
         p_label = np.asarray(crossing, dtype=float).copy()  # seen coming down, wherever it went after
     elif p_hat is None:
         return no_throw

@@ -465,15 +465,13 @@ class PickAndThrow:
 
     def _landed(self, rec: StepRecord, box: int, p, watch: LandingWatch) -> tuple[Landing, np.ndarray | None]:
         """Track the landing ``watch`` filmed (``LandingTracker.observe``) into ``rec`` (landing, truth, success
-        at box ``box``); counts a hit for the target choice. Returns the landing and, for one in no box (off the
-        boxes, or not seen after the fall) when the label rules ask for it (``off_box_label`` "crossing"), or for
-        any with ``landing_estimate`` "crossing", where
-        the fall frames saw the object cross the target ``p``'s height ((3,) m, or None)."""
+        at box ``box``); counts a hit for the target choice. Returns the landing and, where the label rules use it
+        (``LabelRules.uses_crossing``), where the fall frames saw the object cross the target ``p``'s height
+        ((3,) m, or None)."""
         with profile.section("track"):
             landing = self.tracker.observe(watch.before, watch.after, watch.during)
             crossing = None
-            rules = self.cfg.rules
-            if rules.landing_estimate == "crossing" or (rules.off_box_label == "crossing" and landing.box is None):
+            if self.cfg.rules.uses_crossing(landing.box):
                 crossing = self.tracker.crossing(watch.before, watch.during, watch.times[:len(watch.during)]
                                                  - watch.released_at, float(p[2]), watch.flight_time)
         rec.landing = {"box": landing.box, "p_hat": None if landing.p_hat is None else landing.p_hat.tolist(),

@@ -42,9 +42,8 @@ Method (frames: robot base frame, metres; camera frame OpenCV):
 5. Hidden landings. The 20 cm walls hide a strip of floor along the camera-side walls of boxes far from
    the camera's axis (up to ~8 cm for the simulated cell's boxes 0, 5, 6, 11), and a ball that rolls into it
    leaves no trace in the final image. If the final image shows no new object, the frames ``during`` the
-   fall (``during_times``: every 50 ms from 0.5 x the planned flight time after the release to 1 s after 0.8 x
-   it) are
-   searched from the last to the first for a new object inside a box opening below its rim (which excludes
+   fall (``during_times``: every 50 ms from 0.5 x the planned flight time after the release to 1 s after
+   0.8 x it) are searched from the last to the first for a new object inside a box opening below its rim (which excludes
    the arm and the object in flight; ``min_pixels_during``, as it is often half hidden); the last one seen
    gives the box (``Landing.source == "during"``). A region overlapping pixels where an older
    object was seen moving in any of these frames is that object (one that rocks can show only its risen
