@@ -135,6 +135,29 @@ def test_a_thrown_object_rolling_on_the_table_is_final_for_its_box_before_it_res
         io.close()
 
 
+def test_the_truth_says_where_the_thrown_object_came_down_through_the_box_tops():
+    """``Truth.crossing_point``: the first downward crossing of the boxes' top height after the grasp, on the
+    ballistic path (a ball let go 0.3 m above a box, moving 0.2 m/s sideways)."""
+    import pybullet as p
+
+    cell = load_cell()
+    io = SimCellIO(cell, seed=0, objects=["ball"], n_objects=1)
+    try:
+        sim = io.sim_cell
+        top, (x0, y0) = float(cell.boxes.targets[7, 2]), cell.boxes.targets[7, :2]
+        ball = sim.add_object("ball", [x0, y0, top + 0.3])
+        io.held = ball
+        assert io.truth().crossing_point is None  # not yet down through the top
+        p.resetBaseVelocity(ball, [0.2, 0, 0], [0, 0, 0], physicsClientId=sim.client)
+        io.wait(1.0)
+        truth = io.truth()
+        t = np.sqrt(2 * 0.3 / cell.release.gravity)
+        np.testing.assert_allclose(truth.crossing_point, [x0 + 0.2 * t, y0, top], atol=2e-3)
+        assert truth.box == 7 and truth.rest_point[2] < top
+    finally:
+        io.close()
+
+
 def test_only_the_simulated_cell_has_a_simulator():
     with pytest.raises(TypeError, match=r"--video x.mp4 needs the simulator \(driver 'sim'\); this cell is a "
                                         r"SimpleNamespace"):

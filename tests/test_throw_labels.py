@@ -108,3 +108,25 @@ def test_labels_by_grasp_bin_the_throws_by_the_grasps_distance_from_the_centre_o
     assert far.greedy_offset_mean == pytest.approx(0.02)  # the explored throw is no greedy offset
     with pytest.raises(ValueError, match=r"grasp bin edges must be >= 0 m and increasing, got \[0.0, 0.0\]"):
         labels_by_grasp(recs, *args, {"hammer": com}, edges=(0.0, 0.0))
+
+
+def test_the_true_landing_error_is_measured_at_the_simulators_crossing_not_the_label_point(cell_):
+    """A hit labelled at its box's target has landing error 0 at the label point; at the simulator's true crossing
+    (``truth.crossing_point``) it has the speed physics would have needed there. Per window and per grasp bin."""
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+
+    def hit(k, offset, lack, x):
+        true = throw(cell_, k, 6, offset, lack, True)["landing"]["p_hat"]  # where it really came down
+        r = throw(cell_, k, 6, offset, offset, True)  # labelled at the target: label = offset, error 0
+        return r | {"truth": {"object": "hammer", "grasp_in_object": [x, 0.0, 0.0], "crossing_point": true}}
+
+    recs = [hit(0, 0.10, 0.04, 0.01), hit(1, 0.10, 0.02, 0.01), hit(2, 0.30, 0.10, 0.08),
+            throw(cell_, 3, 6, 0.1, 0.1, True) | {"truth": {"object": "hammer", "grasp_in_object": [0.08, 0, 0]}}]
+    (w,) = throw_labels(recs, *args, window=10)
+    assert w.greedy_landing_error_median == pytest.approx(0.0, abs=1e-6)
+    # |v_hat(crossing) - v_hat(target)| = |offset - lack|: 0.06, 0.08, 0.20; the throw without a crossing left out
+    assert w.greedy_true_throws == 3 and w.greedy_true_landing_error_median == pytest.approx(0.08, abs=1e-6)
+    near, far = labels_by_grasp(recs, *args, {"hammer": np.zeros(3)}, edges=(0.0, 0.03, 0.10))
+    assert (near.greedy_true_throws, far.greedy_true_throws, far.throws) == (2, 1, 2)
+    assert near.greedy_true_landing_error_median == pytest.approx(0.07, abs=1e-6)
+    assert far.greedy_true_landing_error_median == pytest.approx(0.20, abs=1e-6)

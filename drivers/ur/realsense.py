@@ -23,6 +23,7 @@ syncer, align, scale, intrinsics) is the same code path as with a USB camera. ``
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -121,6 +122,7 @@ class RealSenseCamera:
         self._depth_to_color: np.ndarray | None = None
         self._z_gain: np.ndarray | None = None
         self._z_offset: float | None = None
+        self._last_stamp_ms: float | None = None  # the colour timestamp of the last frame read()
 
     # -- lifecycle ------------------------------------------------------------------------------------
 
@@ -168,6 +170,7 @@ class RealSenseCamera:
             pipe.stop()
             raise CameraError(f"RealSense started but its depth scale or stream profiles are unreadable: {e}") from e
         self._rs, self._pipe = rs, pipe
+        self._last_stamp_ms = None
         self._align = rs.align(rs.stream.color) if c.align_to_color else None
         try:
             for _ in range(c.warmup_frames):
@@ -231,21 +234,36 @@ class RealSenseCamera:
     def extrinsics(self, pose: np.ndarray | None) -> None:
         self._extrinsics = None if pose is None else _check_pose(pose)
 
-    def _wait(self) -> Any:
+    def _wait(self, timeout: float | None = None) -> Any:
         if self._pipe is None:
             raise NotConnected("RealSense camera is not connected; call connect()")
-        ms = round(self.config.timeout * 1000)
+        timeout = self.config.timeout if timeout is None else timeout
         try:
-            return self._pipe.wait_for_frames(ms)
+            return self._pipe.wait_for_frames(max(1, round(timeout * 1000)))
         except RuntimeError as e:
-            raise CameraError(f"RealSense: no frameset within {self.config.timeout} s ({e})") from e
+            raise CameraError(f"RealSense: no frameset within {timeout:.3g} s ({e})") from e
+
+    def _wait_new(self) -> Any:
+        """The next frameset whose colour frame is newer than the last one read (within ``timeout``).
+
+        librealsense's syncer may hand out a frameset again with the slower stream's latest frame in it (the
+        colour frame of the previous read beside a new depth frame); a read is a new image or an error."""
+        deadline = time.monotonic() + self.config.timeout
+        while True:
+            frames = self._wait(max(1e-3, deadline - time.monotonic()))
+            color = frames.get_color_frame()
+            if self._last_stamp_ms is None or not color or color.get_timestamp() > self._last_stamp_ms:
+                return frames
+            if time.monotonic() >= deadline:
+                raise CameraError(f"RealSense: no colour frame newer than {self._last_stamp_ms * 1e-3:.6f} s "
+                                  f"within {self.config.timeout} s")
 
     def read(self) -> RGBDFrame:
-        """Capture one aligned RGB-D frame (blocks up to ``timeout``).
+        """Capture one aligned RGB-D frame, newer than the last one read (blocks up to ``timeout``).
 
         The timestamp is the colour frame's, in seconds: librealsense's global time (the host clock, since
         the epoch) for a USB camera with global time on (its default), else the device's own clock."""
-        frames = self._wait()
+        frames = self._wait_new()
         if self._align is not None:
             frames = self._align.process(frames)
         color, depth = frames.get_color_frame(), frames.get_depth_frame()
@@ -259,7 +277,8 @@ class RealSenseCamera:
         expect = (self.config.height, self.config.width)
         if rgb.shape != (*expect, 3) or z.shape != expect:
             raise CameraError(f"RealSense frame shapes colour {rgb.shape}, depth {z.shape}; expected {expect}")
-        return RGBDFrame(color=rgb, depth=z, timestamp=color.get_timestamp() * 1e-3)
+        self._last_stamp_ms = color.get_timestamp()
+        return RGBDFrame(color=rgb, depth=z, timestamp=self._last_stamp_ms * 1e-3)
 
 
 def _depth_axis_correction(color: CameraIntrinsics, depth_to_color: np.ndarray) -> tuple[np.ndarray, float]:

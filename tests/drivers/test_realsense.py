@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -266,6 +267,41 @@ def test_read_without_frames_raises_camera_error_and_connect_cleans_up():
         assert not cam.is_connected
     finally:
         sw.stop()
+
+
+class _RepeatingPipe:
+    """A pipeline that hands out one frameset ``repeats`` times first (as librealsense's syncer may, with the
+    slower stream's latest frame in it again), then the real pipeline's."""
+
+    def __init__(self, pipe, frames, repeats: int) -> None:
+        self.pipe, self.frames, self.repeats = pipe, frames, repeats
+
+    def wait_for_frames(self, ms: int):
+        if self.repeats > 0:
+            self.repeats -= 1
+            return self.frames
+        return self.pipe.wait_for_frames(ms)
+
+
+def test_a_read_returns_a_newer_colour_frame_than_the_last_or_raises(streaming):
+    _, cam = streaming
+    real = cam._pipe
+    frames = real.wait_for_frames(5000)
+    frames.keep()
+    first = frames.get_color_frame().get_timestamp() * 1e-3
+    try:
+        cam._pipe = _RepeatingPipe(real, frames, repeats=3)
+        assert cam.read().timestamp == pytest.approx(first)
+        assert cam.read().timestamp > first  # the two repeats skipped, a new frame read
+        cam._pipe = _RepeatingPipe(real, frames, repeats=10**9)
+        cam._last_stamp_ms = first * 1e3
+        cam.config = replace(cam.config, timeout=0.2)
+        t0 = time.monotonic()
+        with pytest.raises(CameraError, match=rf"no colour frame newer than {first:.6f} s within 0.2 s"):
+            cam.read()
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        cam._pipe, cam.config = real, replace(cam.config, timeout=5.0)
 
 
 def test_before_connect_nothing_is_known_and_read_raises_not_connected():

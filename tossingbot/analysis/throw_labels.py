@@ -33,8 +33,11 @@ class LabelWindow:
     horizontal distance from the release point (negative: long). greedy_throws: observed throws after a
     greedy grasp at a greedy speed; greedy_offset_mean: the mean of v - v_hat(target) over them (what the
     method added to physics; 0 for Physics-only); greedy_landing_error_median: the median
-    |v_hat(p-hat) - v_hat(target)| over them (the landing error, in the speed physics would need). None
-    where the count is 0.
+    |v_hat(p-hat) - v_hat(target)| over them (the landing error, in the speed physics would need, at the point
+    the label used: 0 for a hit labelled at its box's target). greedy_true_throws / greedy_true_landing_error_median:
+    the same at the simulator's true crossing of the box tops (``truth.crossing_point``, logged since 2026-12-19),
+    over the greedy throws that have one: the landing error a method's throws actually had. None where the count
+    is 0.
     """
 
     first: int
@@ -49,6 +52,8 @@ class LabelWindow:
     greedy_throws: int
     greedy_offset_mean: float | None
     greedy_landing_error_median: float | None
+    greedy_true_throws: int = 0
+    greedy_true_landing_error_median: float | None = None
 
 
 def _stat(f, x: list[float]) -> float | None:
@@ -78,6 +83,19 @@ def _greedy(r: dict) -> bool:
     return not r["throw"].get("explored") and not (r.get("grasp") or {}).get("explored")
 
 
+def _true_landing_error(r: dict, rel, g: float) -> float | None:
+    """|v_hat(crossing) - v_hat(target)| (m/s) at the simulator's true crossing of the box tops, or None (not
+    logged, or a crossing no 45-degree flight from ``rel`` reaches)."""
+    crossing = (r.get("truth") or {}).get("crossing_point")
+    if crossing is None:
+        return None
+    try:
+        label = residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(crossing, float), g)
+    except PlanningError:
+        return None
+    return abs(r["throw"]["speed_xy"] - label - rel.horizontal_speed)
+
+
 def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
                  window: int = 500) -> list[LabelWindow]:
     """Per window of ``window`` logged steps: the labels of the observed throws (see ``LabelWindow``).
@@ -92,7 +110,7 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
     out = []
     for i in range(0, len(records), window):
         chunk = records[i:i + window]
-        hit_l, miss_l, short, offsets, errors = [], [], [], [], []
+        hit_l, miss_l, short, offsets, errors, true_errors = [], [], [], [], [], []
         for r in chunk:
             seen = _observed(r, targets, release, c_d, c_h, g)
             if seen is None:
@@ -106,13 +124,17 @@ def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: floa
             if _greedy(r):
                 offsets.append(t["speed_xy"] - t["physics_speed_xy"])
                 errors.append(abs(t["speed_xy"] - label - rel.horizontal_speed))  # |v_hat(p-hat) - v_hat(target)|
+                true_error = _true_landing_error(r, rel, g)
+                if true_error is not None:
+                    true_errors.append(true_error)
         out.append(LabelWindow(
             first=int(chunk[0]["step"]), last=int(chunk[-1]["step"]), throws=len(hit_l) + len(miss_l),
             hits=len(hit_l), label_hits_median=_stat(np.median, hit_l), label_hits_mean=_stat(np.mean, hit_l),
             label_misses_median=_stat(np.median, miss_l), label_misses_mean=_stat(np.mean, miss_l),
             misses_short_median=_stat(np.median, short),
             greedy_throws=len(offsets), greedy_offset_mean=_stat(np.mean, offsets),
-            greedy_landing_error_median=_stat(np.median, errors)))
+            greedy_landing_error_median=_stat(np.median, errors), greedy_true_throws=len(true_errors),
+            greedy_true_landing_error_median=_stat(np.median, true_errors)))
     return out
 
 
@@ -121,7 +143,9 @@ class GraspBin:
     """The observed throws of one object whose grasp lay ``near``..``far`` m (horizontally, in the object's
     frame) from its centre of mass (simulator truth). hit_rate: the fraction that landed in the target box;
     labels (m/s) as in ``LabelWindow``; greedy_offset_mean: the mean v - v_hat(target) of the greedy ones (what
-    the method added to physics at these grasps). None where the count is 0."""
+    the method added to physics at these grasps); greedy_true_throws / greedy_true_landing_error_median: the
+    greedy ones with the simulator's true crossing logged, and their median landing error (m/s, as in
+    ``LabelWindow``). None where the count is 0."""
 
     object: str
     near: float
@@ -131,6 +155,8 @@ class GraspBin:
     label_hits_median: float | None
     label_misses_median: float | None
     greedy_offset_mean: float | None
+    greedy_true_throws: int = 0
+    greedy_true_landing_error_median: float | None = None
 
 
 GRASP_BIN_EDGES = (0.0, 0.03, 0.06, 0.10, float("inf"))  # m from the centre of mass (docs/RESULTS.md's bins)
@@ -158,16 +184,19 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
         d = float(np.linalg.norm(np.asarray(gi[:2], float) - np.asarray(centres_of_mass[name][:2], float)))
         k = int(np.searchsorted(edges, d, side="right")) - 1
         if 0 <= k < len(edges) - 1:
-            t = r["throw"]
-            offset = t["speed_xy"] - t["physics_speed_xy"] if _greedy(r) else None
-            rows.setdefault((name, k), []).append((bool(r["throw_success"]), seen[2], offset))
+            t, greedy = r["throw"], _greedy(r)
+            offset = t["speed_xy"] - t["physics_speed_xy"] if greedy else None
+            error = _true_landing_error(r, seen[0], g) if greedy else None
+            rows.setdefault((name, k), []).append((bool(r["throw_success"]), seen[2], offset, error))
     out = []
     for (name, k), v in sorted(rows.items()):
-        hits = [lab for ok, lab, _ in v if ok]
-        misses = [lab for ok, lab, _ in v if not ok]
+        hits = [lab for ok, lab, _, _ in v if ok]
+        misses = [lab for ok, lab, _, _ in v if not ok]
+        errors = [e for *_, e in v if e is not None]
         out.append(GraspBin(name, float(edges[k]), float(edges[k + 1]), len(v), len(hits) / len(v),
                             _stat(np.median, hits), _stat(np.median, misses),
-                            _stat(np.mean, [o for _, _, o in v if o is not None])))
+                            _stat(np.mean, [o for _, _, o, _ in v if o is not None]),
+                            len(errors), _stat(np.median, errors)))
     return out
 
 
@@ -192,21 +221,28 @@ def format_throw_labels(name: str, rep: dict) -> str:
 
     lines = [f"{name}: {rep['method']}, {rep['steps']} steps; residual labels delta_bar (m/s) of observed throws",
              "  steps        throws  hits  hits: median  mean   misses: median  mean  short (m)   greedy: n  "
-             "offset  landing err"]
+             "offset  landing err   true err (n)"]
+
+    def e(x: float | None, n: int | None = None) -> str:
+        return "    -" if x is None else f"{x:.2f}" + ("" if n is None else f" ({n})")
+
     for w in rep["windows"]:
-        err = "    -" if w["greedy_landing_error_median"] is None else f"{w['greedy_landing_error_median']:.2f}"
+        err = e(w["greedy_landing_error_median"])
+        true_err = e(w.get("greedy_true_landing_error_median"), w.get("greedy_true_throws", 0))
         lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {w['throws']:5d} {w['hits']:5d}        "
                      f"{f(w['label_hits_median'])} {f(w['label_hits_mean'])}          "
                      f"{f(w['label_misses_median'])} {f(w['label_misses_mean'])}     {f(w['misses_short_median'])}"
                      f"    {w['greedy_throws']:6d}   "
-                     f"{f(w['greedy_offset_mean'])}     {err}")
+                     f"{f(w['greedy_offset_mean'])}     {err}        {true_err}")
     if rep.get("by_grasp"):
         lines.append(f"  by the grasp's distance from the object's centre of mass (simulator truth), steps "
                      f"{rep['by_grasp_from_step']}-:")
-        lines.append("  object        grasp (cm)   throws  hit %   hits: median   misses: median   greedy offset")
+        lines.append("  object        grasp (cm)   throws  hit %   hits: median   misses: median   greedy offset"
+                     "   true err (n)")
         for b in rep["by_grasp"]:
             far = "  " if b["far"] == float("inf") else f"{100 * b['far']:<2.0f}"
             lines.append(f"  {b['object']:<12}  {100 * b['near']:4.0f}-{far}      {b['throws']:6d}  "
                          f"{100 * b['hit_rate']:5.1f}          {f(b['label_hits_median'])}            "
-                         f"{f(b['label_misses_median'])}           {f(b['greedy_offset_mean'])}")
+                         f"{f(b['label_misses_median'])}           {f(b['greedy_offset_mean'])}"
+                         f"           {e(b.get('greedy_true_landing_error_median'), b.get('greedy_true_throws', 0))}")
     return "\n".join(lines)

@@ -29,12 +29,16 @@ class Truth:
         object: the held object's name (``drivers.pybullet.objects``), or None.
         grasp_in_object: the TCP (fingertip midpoint) at the grasp, in the object's own frame (m; the frame its
             shape's parts are given in, ``drivers/pybullet/objects.py``): the Fig. 9-10 histograms.
+        crossing_point: where the object's centre of mass first came down through the boxes' top height after
+            the grasp, [x, y, z] (m, base frame; interpolated between control periods), or None (it never did):
+            the landing the residual label should see, against which a method's landing error is measured.
     """
 
     box: int | None
     rest_point: list[float] | None
     object: str | None
     grasp_in_object: list[float] | None = None
+    crossing_point: list[float] | None = None
 
 
 class CellRobot(RobotControl, RobotReceive, Protocol):

@@ -58,6 +58,10 @@ class SimCellIO:
         self.objects, self.n_objects = list(objects), n_objects
         self.held: int | None = None
         self.grasp_in_object: list[float] | None = None
+        self._top = float(cell.boxes.targets[0][2])  # m: the boxes' top height (truth's box test and crossing)
+        self._fall_prev: np.ndarray | None = None  # the held object's position at the last control period (m)
+        self._crossing: np.ndarray | None = None  # where it first came down through _top since the grasp (m)
+        self.robot.add_post_period_hook(self._watch_fall)
 
     def now(self) -> float:
         """Simulated time (s)."""
@@ -83,6 +87,18 @@ class SimCellIO:
         self.held = held_object(self.sim_cell)
         self.grasp_in_object = None if self.held is None else self.sim_cell.point_in_object(
             self.held, self.robot.getActualTCPPose()[:3]).tolist()
+        self._fall_prev = self._crossing = None
+
+    def _watch_fall(self, _t: float) -> None:
+        """After each control period: the first downward crossing of the boxes' top height by the object noted
+        at the grasp (``Truth.crossing_point``), linear between the two periods' positions (2 ms apart: the
+        horizontal motion is linear, the vertical error under 0.1 mm)."""
+        if self.held is None or self._crossing is not None or self.held not in self.sim_cell.objects:
+            return
+        pos = np.asarray(self.sim_cell.object_pose(self.held)[0], dtype=float)
+        prev, self._fall_prev = self._fall_prev, pos
+        if prev is not None and prev[2] > self._top >= pos[2]:
+            self._crossing = prev + (prev[2] - self._top) / (prev[2] - pos[2]) * (pos - prev)
 
     def settle(self) -> None:
         """Let thrown objects come to rest (simulated time passes; the arm holds)."""
@@ -116,13 +132,15 @@ class SimCellIO:
         return self.robot.protective_stop_reason or None
 
     def truth(self) -> Truth:
-        """Where the object noted at the grasp lies now (m, base frame) and which box holds it (below the
-        boxes' openings); all None when nothing was noted or the object left the simulation."""
-        found = rest_truth(self.sim_cell, self.held, top=float(self.cell.boxes.targets[0][2]))
+        """Where the object noted at the grasp lies now (m, base frame), which box holds it (below the boxes'
+        openings) and where it first came down through their top height (``Truth.crossing_point``); all None when
+        nothing was noted or the object left the simulation."""
+        found = rest_truth(self.sim_cell, self.held, top=self._top)
         if found is None:
             return Truth(None, None, None)
         box, pos = found
-        return Truth(box, pos.tolist(), self.sim_cell.objects[self.held], self.grasp_in_object)
+        return Truth(box, pos.tolist(), self.sim_cell.objects[self.held], self.grasp_in_object,
+                     None if self._crossing is None else self._crossing.tolist())
 
     def close(self) -> None:
         """Disconnect the simulator."""

@@ -44,7 +44,7 @@ class LoopConfig:
     # of the side camera's view (throwing, or on its way home) and infers meanwhile; "direct": as "ahead", and the arm
     # goes on to the next grasp from where it is: from the throw's end when the decision began during the throw, else
     # turning from its way home decision_latency after the capture (where the cell's clock waits for its commands)
-    decide: str = "home"
+    decide: str = "direct"
     decision_latency: float = 0.25  # s of robot time a "direct" turn allows the decision (capture, inference, choice):
     #                                 a GPU's (docs/BENCHMARKS.md); the wall time a slower machine takes beyond it is
     #                                 the cycle's (the step's perception_wall), as at home

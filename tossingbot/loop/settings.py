@@ -180,10 +180,11 @@ class RunSettings:
         "help": "the overhead camera's frames of a throw's fall: snapshot (default: the simulator records the scene "
                 "and renders a frame only when the landing tracker looks at it, bit-identical to an eager render) or "
                 "read (each rendered as it is taken: what runs begun before 2026-12-18 did); a real camera reads"})
-    decide: str = field(default="home", metadata={  # when the next step's heightmap is captured and inferred on
+    decide: str = field(default="direct", metadata={  # when the next step's heightmap is captured and inferred on
         "flag": "--decide", "choices": DECIDES,
-        "help": "when the next step's decision begins: home (default: its heightmap is captured with the arm home, "
-                "then inferred on) or ahead (captured as soon as the arm, throwing or on its way home, is out of the "
+        "help": "when the next step's decision begins: direct (default since 2026-12-19, below), home (its heightmap "
+                "is captured with the arm home, then inferred on: the default before, which older runs resume with) "
+                "or ahead (captured as soon as the arm, throwing or on its way home, is out of the "
                 "side camera's view of the bin, and inferred on while the arm goes on: the robot waits only for what "
                 "that motion does not cover; the same draws in the same order; slower on a 2-core CPU, where the "
                 "inference then competes with the simulator: docs/BENCHMARKS.md) or direct (as ahead, and the arm goes "
@@ -191,7 +192,7 @@ class RunSettings:
                 f"the throw, else turning on its way home {LoopConfig.decision_latency} s of robot time after the "
                 "capture (since 2026-12-19; "
                 "the wall time beyond that is the cycle's), in a simulator, whose clock waits for the turn to be "
-                "planned: less robot time per throw). A cell whose cameras are not read inside the servo loop (a "
+                "planned: less robot time and less wall time per throw, docs/BENCHMARKS.md). A cell whose cameras are not read inside the servo loop (a "
                 "real UR) decides at home"})
     threads: int = field(default=1, metadata={  # torch intra-op threads for background training
         "flag": "--threads", "help": "torch threads for training (default {default}, beside the simulator)"})
