@@ -192,7 +192,8 @@ class RunSettings:
                 f"the throw, else turning on its way home {LoopConfig.decision_latency} s of robot time after the "
                 "capture (since 2026-12-19; "
                 "the wall time beyond that is the cycle's), in a simulator, whose clock waits for the turn to be "
-                "planned: less robot time and less wall time per throw, docs/BENCHMARKS.md). A cell whose cameras are not read inside the servo loop (a "
+                "planned: less robot time per throw at the same training wall time, docs/BENCHMARKS.md). A cell "
+                "whose cameras are not read inside the servo loop (a "
                 "real UR) decides at home"})
     threads: int = field(default=1, metadata={  # torch intra-op threads for background training
         "flag": "--threads", "help": "torch threads for training (default {default}, beside the simulator)"})
