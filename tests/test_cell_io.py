@@ -137,7 +137,8 @@ def test_a_thrown_object_rolling_on_the_table_is_final_for_its_box_before_it_res
 
 def test_the_truth_says_where_the_thrown_object_came_down_through_the_box_tops():
     """``Truth.crossing_point``: the first downward crossing of the boxes' top height after the grasp, on the
-    ballistic path (a ball let go 0.3 m above a box, moving 0.2 m/s sideways)."""
+    ballistic path (a ball let go 0.3 m above a box, moving 0.2 m/s sideways), once the gripper is commanded
+    open: a fall while it is commanded closed (in a throw, the backswing in the fingers) is not one."""
     import pybullet as p
 
     cell = load_cell()
@@ -147,6 +148,12 @@ def test_the_truth_says_where_the_thrown_object_came_down_through_the_box_tops()
         top, (x0, y0) = float(cell.boxes.targets[7, 2]), cell.boxes.targets[7, :2]
         ball = sim.add_object("ball", [x0, y0, top + 0.3])
         io.held = ball
+        io.gripper.close(blocking=False)
+        io.wait(0.5)
+        assert io.truth().crossing_point is None and io.truth().rest_point[2] < top  # fell while "holding"
+        p.resetBasePositionAndOrientation(ball, [x0, y0, top + 0.3], [0, 0, 0, 1], physicsClientId=sim.client)
+        io.gripper.open(blocking=False)
+        io.wait(0.01)
         assert io.truth().crossing_point is None  # not yet down through the top
         p.resetBaseVelocity(ball, [0.2, 0, 0], [0, 0, 0], physicsClientId=sim.client)
         io.wait(1.0)

@@ -58,6 +58,11 @@ class SimGripper:
         """Distance between the fingertips (m)."""
         return sum(s[0] for s in p.getJointStates(self._body, list(self._fingers), physicsClientId=self._c))
 
+    @property
+    def commanded_closed(self) -> bool:
+        """Whether the last command was ``close()`` (from that call on, before the fingers move; until ``open()``)."""
+        return self._closed
+
     def is_holding(self) -> bool:
         return self._closed and self._pending is None and self.width() > HOLD_MIN_WIDTH
 

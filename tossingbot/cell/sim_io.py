@@ -91,8 +91,12 @@ class SimCellIO:
 
     def _watch_fall(self, _t: float) -> None:
         """After each control period: the first downward crossing of the boxes' top height by the object noted
-        at the grasp (``Truth.crossing_point``), linear between the two periods' positions (2 ms apart: the
+        at the grasp once the gripper is commanded open (``Truth.crossing_point``: the throw's backswing may carry
+        it down through that height in the fingers), linear between the two periods' positions (2 ms apart: the
         horizontal motion is linear, the vertical error under 0.1 mm)."""
+        if self.gripper.commanded_closed:
+            self._fall_prev = None
+            return
         if self.held is None or self._crossing is not None or self.held not in self.sim_cell.objects:
             return
         pos = np.asarray(self.sim_cell.object_pose(self.held)[0], dtype=float)
