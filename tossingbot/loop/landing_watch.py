@@ -49,10 +49,14 @@ class LandingWatch:
                 self.take_after()
 
     def wait_for_frames(self) -> None:
-        """Wait (robot time) until every fall frame is taken."""
+        """Wait (robot time) until every fall frame is taken, each at the first control period at or after the time
+        it is due (as ``poll`` takes them)."""
         cell_io = self.cell_io
+        period = cell_io.robot.getStepTime()
         while len(self.during) < len(self.times):
-            cell_io.wait(max(self.times[len(self.during)] - cell_io.now(), 0.0))
+            # at least one period: a cell waits whole periods, so a wait shorter than half of one passes no time
+            # (and, before 2026-12-19, a frame due within half a period never came)
+            cell_io.wait(max(self.times[len(self.during)] - cell_io.now(), period))
             self.poll(rest=False)
 
     def take_after(self) -> None:
