@@ -42,5 +42,5 @@ def test_frames_due_within_half_a_period_are_waited_for_and_each_is_taken_once_i
     watch = LandingWatch(cell, "before", times, lambda: taken.append(cell.now()) or f"frame {len(taken)}")
     waited = watch.finish()
     assert watch.done and watch.during == [f"frame {i}" for i in range(1, 6)]
-    assert all(now >= due - 1e-9 and now - due < DT for now, due in zip(taken, times))  # the first period at/after
+    assert all(now >= due - 1e-9 and now - due < DT for now, due in zip(taken, times, strict=True))
     assert np.isclose(waited, cell.now() - t)
