@@ -119,6 +119,8 @@ def test_a_throw_that_lands_off_the_boxes_is_labelled_where_the_fall_frames_saw_
     along = target[:2] / np.linalg.norm(target[:2])  # outward, towards the target
     assert along @ cross[:2] > along @ target[:2] + 0.15  # past the target box (0.25 m by 0.15 m)
     np.testing.assert_allclose(rec.landing["label_point"], cross)
+    np.testing.assert_allclose(rec.truth["crossing_point"][:2], cross[:2], atol=0.05)  # the simulator's crossing
+    assert min(abs(rec.grasp["executed_theta"] - rec.grasp["theta"] - d) for d in (0.0, np.pi)) < 1e-9
     # the hindsight label: conditioned on the crossing's v_hat, far past the target's, and for a ball, whose flight
     # the ballistic model predicts well, a residual near 0 (a rest-point estimate would be metres off)
     assert sample.throw_condition > rec.throw["physics_speed_xy"] + 0.3
