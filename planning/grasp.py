@@ -101,13 +101,18 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
                dt: float = DEFAULT_DT, approach_height: float = 0.15, lift_height: float = 0.10,
                close_time: float | None = None, max_tcp_speed: float = 0.5,
                max_tcp_acceleration: float = 3.0, ik_seed=None, start_qd=None, start_qdd=None,
-               approach_speed: float = 0.0) -> GraspPlan:
+               approach_speed: float = 0.0, either_way: bool = True) -> GraspPlan:
     """Plan the top-down grasp at ``position`` (base frame, m) with angle ``theta`` (rad) from ``q_start``: at rest,
     or moving with joint velocity ``start_qd`` (rad/s) and acceleration ``start_qdd`` (rad/s^2), the move to the
     pre-grasp pose then starting from that state (jerk-limited, Ruckig).
 
     ``ik_seed`` (rad, default ``q_start``) picks the IK branch of the pre-grasp pose: pass a fixed
     configuration to keep every grasp (and so every throw after it) on the same branch.
+
+    ``either_way``: a parallel-jaw grasp at ``theta`` is the same grasp at ``theta + pi``, and the one whose
+    pre-grasp joints are nearer the IK seed is executed (less wrist travel; which one depends on the position as
+    well as the angle). False: ``theta`` exactly (the object then always lies the same way round in the fingers
+    for the same picture, which a throw of an asymmetric object feels). ``GraspPlan.theta`` is the angle executed.
 
     ``approach_speed`` (m/s, <= ``max_tcp_speed``): the TCP speed, straight down, at which the move to the pre-grasp
     pose runs into the descent (0: it stops there first).
@@ -143,7 +148,7 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
     seed = q_start if ik_seed is None else np.asarray(ik_seed, dtype=float)
     best = None
     errors = []
-    for th in (theta, theta + np.pi):
+    for th in ((theta, theta + np.pi) if either_way else (theta,)):
         try:
             q_pre = ik(arm, _pose(top_down_orientation(th), pre), seed=seed)
         except Unreachable as e:

@@ -191,3 +191,16 @@ def test_the_learning_settings_reach_the_run_and_old_runs_resume_with_what_they_
     assert (back.off_box_label, back.grasp_condition, back.grasp_symmetry, back.canvas_padding, back.bn_inference) \
         == ("rest", "landing", "none", "zero", "eval")
     assert all(getattr(back, k) == SETTINGS_ADDED[k] for k in asdict(fresh) if k not in old)
+
+
+def test_the_grasp_wrist_setting_reaches_the_loop_and_is_checked():
+    from tossingbot.cli import build_parser
+    from tossingbot.cli.run_commands import settings_from_args
+    from tossingbot.loop.run import loop_config
+    from tossingbot.loop.settings import RunSettings
+
+    exact = settings_from_args(build_parser().parse_args(["run", "--grasp-wrist", "exact"]))
+    assert loop_config(exact).grasp_wrist == "exact"
+    assert loop_config(settings_from_args(build_parser().parse_args(["run"]))).grasp_wrist == "nearest"
+    with pytest.raises(ValueError, match=r"RunSettings.grasp_wrist must be one of .* got 'either'"):
+        RunSettings(grasp_wrist="either")

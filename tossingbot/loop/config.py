@@ -11,6 +11,7 @@ from tossingbot.learning.methods import get_method
 LANDINGS = ("overlap", "wait")  # LoopConfig.landing
 FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
 DECIDES = ("ahead", "direct", "home")  # LoopConfig.decide
+GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,11 @@ class LoopConfig:
     # goes on to the next grasp from where it is: from the throw's end when the decision began during the throw, else
     # turning from its way home decision_latency after the capture (where the cell's clock waits for its commands)
     decide: str = "direct"
+    # grasp_wrist: "nearest": a grasp at theta executes theta or theta + pi, whichever has its joints nearer the cell's
+    # grasp IK seed (one grasp, less wrist travel; which one depends on where the grasp is: ~15 % of grasps over the
+    # default cell's bin turn, ~38 % at 0 and 157.5 deg); "exact": theta itself, the canvas's angle (the paper's
+    # 16 rotations over 360 deg then execute 16 distinct wrist angles)
+    grasp_wrist: str = "nearest"
     decision_latency: float = 0.25  # s of robot time a "direct" turn allows the decision (capture, inference, choice):
     #                                 a GPU's (docs/BENCHMARKS.md); the wall time a slower machine takes beyond it is
     #                                 the cycle's (the step's perception_wall), as at home
@@ -56,6 +62,8 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.landing must be one of {LANDINGS}, got {self.landing!r}")
         if self.fall_frames not in FALL_FRAMES:
             raise ValueError(f"LoopConfig.fall_frames must be one of {FALL_FRAMES}, got {self.fall_frames!r}")
+        if self.grasp_wrist not in GRASP_WRISTS:
+            raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
         if self.decide not in DECIDES:
             raise ValueError(f"LoopConfig.decide must be one of {DECIDES}, got {self.decide!r}")
         if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):

@@ -336,9 +336,9 @@ class PickAndThrow:
             with profile.section("planning"):
                 gp = plan_grasp(self.arm, self.cell.limits, q0, x, theta, dt=self.cell.dt,
                                 ik_seed=self.cell.grasp_seed, start_qd=qd0, start_qdd=qdd0,
-                                approach_speed=cfg.approach_speed)
-            # the gripper angle executed: theta or theta + pi, whichever is nearer the IK seed (one grasp, but the
-            # object lies the other way round in the fingers, and a throw may tell)
+                                approach_speed=cfg.approach_speed, either_way=cfg.grasp_wrist == "nearest")
+            # the gripper angle executed: theta, or (grasp_wrist "nearest") theta + pi where that is nearer the IK seed
+            # (one grasp, but the object lies the other way round in the fingers, and a throw may tell)
             rec.grasp["executed_theta"] = gp.theta
             t_phase["grasp"] = self._execute(gp.trajectory, {
                 "gripper_close_command": lambda: cell_io.gripper.close(blocking=False)}, after_tick=self._poll_landing)

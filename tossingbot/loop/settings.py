@@ -30,7 +30,7 @@ from tossingbot.learning.methods import METHODS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
-from tossingbot.loop.config import DECIDES, FALL_FRAMES, LANDINGS, LoopConfig
+from tossingbot.loop.config import DECIDES, FALL_FRAMES, GRASP_WRISTS, LANDINGS, LoopConfig
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
@@ -56,6 +56,7 @@ SETTINGS_ADDED = {
     "fall_frames": "read",  # every fall frame rendered as it was taken
     "decide": "home",  # the next heightmap captured, and inferred on, with the arm home
     "learner_nice": 0,  # the learner process at the robot's CPU priority
+    "grasp_wrist": "nearest",  # added 2026-12-19: theta or theta + pi, whichever is nearer the IK seed (as today)
 }
 
 
@@ -115,6 +116,13 @@ class RunSettings:
                 "360 deg; a label trains r and r + 8, inference reads their mean; also for a 16-rotation "
                 "checkpoint) or none (16 over 360 deg learned apart: what runs begun before 2026-12-18 did). A "
                 "checkpoint keeps its rotations (the shipped weights: 16 over 360 deg, read apart unless pair)"})
+    grasp_wrist: str = field(default="nearest", metadata={  # which of theta, theta + pi a grasp executes
+        "flag": "--grasp-wrist", "choices": GRASP_WRISTS,
+        "help": "the gripper angle a grasp at theta executes: nearest (default: theta or theta + 180 deg, whichever "
+                "has its joints nearer the cell's grasp IK seed; less wrist travel, but which one depends on where "
+                "the grasp is, so an object may lie either way round in the fingers for the same picture) or exact "
+                "(theta itself: with --grasp-symmetry none, the paper's 16 distinct wrist angles). The log says "
+                "which was executed (grasp.executed_theta)"})
     canvas_padding: str = field(default="floor", metadata={  # a fresh model's canvas outside the heightmap
         "flag": "--canvas-padding", "choices": CANVAS_PADDINGS,
         "help": "a fresh model's rotated canvas outside the heightmap: floor (default: empty floor, colour 0 and "
@@ -232,7 +240,8 @@ class RunSettings:
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
-        for name, choices in (("landing", LANDINGS), ("fall_frames", FALL_FRAMES), ("decide", DECIDES)):
+        for name, choices in (("landing", LANDINGS), ("fall_frames", FALL_FRAMES), ("decide", DECIDES),
+                              ("grasp_wrist", GRASP_WRISTS)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"RunSettings.{name} must be one of {choices}, got {getattr(self, name)!r}")
         if isinstance(self.publish_every, bool) or not isinstance(self.publish_every, int) or self.publish_every < 1:
