@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from drivers.pybullet.objects import SHAPES
-from planning.ballistics import plan_release, residual_label
+from planning.ballistics import horizontal_speed_for_landing, plan_release, residual_label
 from planning.errors import PlanningError
 
 
@@ -90,10 +90,9 @@ def _true_landing_error(r: dict, rel, g: float) -> float | None:
     if crossing is None:
         return None
     try:
-        label = residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(crossing, float), g)
+        return abs(horizontal_speed_for_landing(rel.position, np.asarray(crossing, float), g) - rel.horizontal_speed)
     except PlanningError:
         return None
-    return abs(r["throw"]["speed_xy"] - label - rel.horizontal_speed)
 
 
 def throw_labels(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
