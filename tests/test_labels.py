@@ -204,3 +204,21 @@ def test_the_grasp_wrist_setting_reaches_the_loop_and_is_checked():
     assert loop_config(settings_from_args(build_parser().parse_args(["run"]))).grasp_wrist == "nearest"
     with pytest.raises(ValueError, match=r"RunSettings.grasp_wrist must be one of .* got 'either'"):
         RunSettings(grasp_wrist="either")
+
+
+def test_the_learning_rates_reach_the_trainer_and_are_checked():
+    from tossingbot.cli import build_parser
+    from tossingbot.cli.run_commands import relabelled, settings_from_args
+    from tossingbot.loop.settings import SETTINGS_ADDED, RunSettings, trainer_config
+
+    s = settings_from_args(build_parser().parse_args(["run", "--lr", "2e-4", "--throw-lr", "1e-3"]))
+    assert (trainer_config(s).lr, trainer_config(s).throw_lr) == (2e-4, 1e-3)
+    default = trainer_config(settings_from_args(build_parser().parse_args(["run"])))
+    assert (default.lr, default.throw_lr) == (1e-4, None)
+    assert (SETTINGS_ADDED["lr"], SETTINGS_ADDED["throw_lr"]) == (1e-4, None)  # what every earlier run trained with
+    arm, changed = relabelled(RunSettings(), build_parser().parse_args(["run", "--throw-lr", "1e-3"]))
+    assert arm.throw_lr == 1e-3 and changed == {"throw_lr": [None, 1e-3]}  # a continued run may change it
+    with pytest.raises(ValueError, match=r"throw_lr must be a finite learning rate > 0 .* got -0.001"):
+        RunSettings(throw_lr=-1e-3)
+    with pytest.raises(ValueError, match=r"TrainerConfig.lr must be finite and >= 0, got inf"):
+        RunSettings(lr=float("inf"))

@@ -169,3 +169,57 @@ def test_train_mode_batch_norm_at_inference_uses_the_batch_and_leaves_the_runnin
     assert not model.training
     with pytest.raises(ValueError, match="bn_inference"):
         TrainerConfig(bn_inference="batch")
+
+
+def test_the_throwing_head_learns_at_its_own_rate_and_the_rest_at_the_network_s():
+    """``throw_lr``: one SGD step (no momentum, no decay) moves the throwing head by throw_lr x its gradient and
+    every other parameter by lr x its gradient."""
+    color, height = _scene(6)
+    s = Sample(color, height, 3, 10, 20, 1.5, 1, 0.6)
+    moved = {}
+    for name, throw_lr in (("one", None), ("apart", 1e-2)):
+        model = build_model("cpu", width=0.0625, seed=0, throw_output_init="xavier")
+        learner = Learner(model, prepare, TrainerConfig(precision="fp32", lr=1e-3, throw_lr=throw_lr, momentum=0.0,
+                                                        weight_decay=0.0))
+        before = {k: v.detach().clone() for k, v in model.named_parameters()}
+        learner.train_step(s)
+        moved[name] = {k: (v.detach() - before[k]).abs().sum().item() for k, v in model.named_parameters()}
+    head = [k for k in moved["one"] if k.startswith("throw_head.")]
+    rest = [k for k in moved["one"] if not k.startswith("throw_head.") and moved["one"][k] > 0]
+    assert head and rest
+    for k in head:  # same gradient, 10 x the rate (within float rounding; channels-last kernels)
+        assert moved["apart"][k] == pytest.approx(10 * moved["one"][k], rel=1e-3)
+    for k in rest:
+        assert moved["apart"][k] == pytest.approx(moved["one"][k], rel=1e-3)
+    for bad in (0.0, -1e-3, float("nan"), True, "1e-3"):
+        with pytest.raises(ValueError, match="throw_lr must be a finite learning rate > 0"):
+            TrainerConfig(throw_lr=bad)
+    with pytest.raises(ValueError, match=r"TrainerConfig.lr must be finite and >= 0, got nan"):
+        TrainerConfig(lr=float("nan"))
+
+
+def test_an_optimiser_state_loads_across_groupings_with_the_run_s_learning_rates():
+    """A checkpoint of one parameter group (every run before throw_lr) resumes into a learner with the throwing
+    head apart, and back: the momentum buffers follow their parameters, the rates are the new learner's."""
+    color, height = _scene(7)
+    s = Sample(color, height, 3, 10, 20, 1.5, 1, 0.6)
+    one = Learner(build_model("cpu", width=0.0625, seed=0, throw_output_init="xavier"), prepare,
+                  TrainerConfig(precision="fp32"))
+    one.train_step(s)
+    state = one.state_dict()
+    apart = Learner(build_model("cpu", width=0.0625, seed=1, throw_output_init="xavier"), prepare,
+                    TrainerConfig(precision="fp32", lr=2e-4, throw_lr=1e-3))
+    apart.load_state_dict(state)
+    assert [g["lr"] for g in apart.opt.param_groups] == [2e-4, 1e-3]
+    for p_one, p_apart in zip(one.model.parameters(), apart.model.parameters(), strict=True):
+        assert torch.equal(one.opt.state[p_one]["momentum_buffer"], apart.opt.state[p_apart]["momentum_buffer"])
+    back = Learner(build_model("cpu", width=0.0625, seed=2, throw_output_init="xavier"), prepare,
+                   TrainerConfig(precision="fp32"))
+    back.load_state_dict(apart.state_dict())
+    assert [g["lr"] for g in back.opt.param_groups] == [1e-4]
+    back.train_step(s)  # and trains on
+    from tossingbot.learning.learner import regrouped_optimizer_state
+
+    head_only = torch.optim.SGD(one.model.throw_head.parameters(), lr=1e-4)
+    with pytest.raises(ValueError, match=r"optimiser holds \d+ parameters, this network \d+"):
+        regrouped_optimizer_state(state["optimizer"], head_only)

@@ -80,6 +80,7 @@ class TrainerConfig:
     """Optimiser and loss settings (the paper's values)."""
 
     lr: float = 1e-4
+    throw_lr: float | None = None  # the throwing head's learning rate; None: ``lr`` (one rate for the network)
     momentum: float = 0.9
     weight_decay: float = 2e-5
     huber_delta: float = 1.0  # m/s: errors beyond it weigh linearly (a label that far off pulls no harder)
@@ -102,8 +103,12 @@ class TrainerConfig:
             raise ValueError(f"bn_inference must be one of {BN_INFERENCE}, got {self.bn_inference!r}")
         for k in ("lr", "momentum", "weight_decay"):
             v = getattr(self, k)
-            if not (np.isfinite(v) and v >= 0):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"TrainerConfig.{k} must be finite and >= 0, got {v!r}")
+        t = self.throw_lr
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not (np.isfinite(t) and t > 0)):
+            raise ValueError(f"TrainerConfig.throw_lr must be a finite learning rate > 0 or None (the network's lr), "
+                             f"got {t!r}")
         check_huber_delta(self.huber_delta)
 
 
@@ -127,6 +132,39 @@ def batch_statistics(model: torch.nn.Module):
                 m.num_batches_tracked.copy_(tracked)
 
 
+def parameter_groups(model: torch.nn.Module, cfg: TrainerConfig) -> list[dict]:
+    """The optimiser's parameter groups: one (every parameter at ``cfg.lr``), or, with ``cfg.throw_lr`` set and a
+    model with a ``throw_head``, the rest at ``cfg.lr`` then the throwing head at ``cfg.throw_lr``. Either way the
+    parameters come in ``model.parameters()``'s order (the throwing head is the network's last module), so an
+    optimiser state saved with one grouping loads into the other (``regrouped_optimizer_state``)."""
+    params = list(model.parameters())
+    head = getattr(model, "throw_head", None)
+    if cfg.throw_lr is None or head is None:
+        return [{"params": params}]
+    ids = {id(p) for p in head.parameters()}
+    rest = [p for p in params if id(p) not in ids]
+    if params != rest + [p for p in params if id(p) in ids]:
+        raise ValueError("the throwing head's parameters are not the model's last: cannot group them apart")
+    return [{"params": rest}, {"params": [p for p in params if id(p) in ids], "lr": cfg.throw_lr}]
+
+
+def regrouped_optimizer_state(saved: dict, opt: torch.optim.Optimizer) -> dict:
+    """``saved`` (an optimiser state dict) with ``opt``'s parameter groups and hyper-parameters (the run's
+    learning rates, not the checkpoint's) and the saved per-parameter state (momentum buffers). The parameters'
+    order is the same under every grouping (``parameter_groups``); a different parameter count is an error."""
+    n_saved = sum(len(g["params"]) for g in saved["param_groups"])
+    current = opt.state_dict()["param_groups"]
+    n_now = sum(len(g["params"]) for g in current)
+    if n_saved != n_now:
+        raise ValueError(f"the checkpoint's optimiser holds {n_saved} parameters, this network {n_now}")
+    order = [i for g in saved["param_groups"] for i in g["params"]]  # saved ids in parameter order
+    groups, k = [], 0
+    for g in current:
+        groups.append({**g, "params": order[k:k + len(g["params"])]})
+        k += len(g["params"])
+    return {"state": saved["state"], "param_groups": groups}
+
+
 class Learner:
     """The network, its optimiser and the loss. ``prepare`` turns a stored heightmap into network input."""
 
@@ -141,7 +179,7 @@ class Learner:
         self.prepare = prepare  # (color_hm, height_hm) -> float32 (4, H, W) numpy
         self.cfg = cfg
         self.device = device
-        self.opt = torch.optim.SGD(self.model.parameters(), lr=cfg.lr, momentum=cfg.momentum,
+        self.opt = torch.optim.SGD(parameter_groups(self.model, cfg), lr=cfg.lr, momentum=cfg.momentum,
                                    weight_decay=cfg.weight_decay)
         self.steps = 0
         self.precision = resolve_precision(cfg.precision, device)
@@ -249,5 +287,5 @@ class Learner:
             raise ValueError(f"checkpoint version {state.get('version')} != {CHECKPOINT_VERSION}")
         self.model.load_state_dict(state["model"])
         if "optimizer" in state:  # shipped weights (tossingbot.learning.pretrained) carry none: a fresh optimiser
-            self.opt.load_state_dict(state["optimizer"])
+            self.opt.load_state_dict(regrouped_optimizer_state(state["optimizer"], self.opt))
         self.steps = int(state["train_steps"])

@@ -57,6 +57,8 @@ SETTINGS_ADDED = {
     "decide": "home",  # the next heightmap captured, and inferred on, with the arm home
     "learner_nice": 0,  # the learner process at the robot's CPU priority
     "grasp_wrist": "nearest",  # added 2026-12-19: theta or theta + pi, whichever is nearer the IK seed (as today)
+    "lr": 1e-4,  # added 2026-12-20: every run before trained at the paper's 1e-4
+    "throw_lr": None,  # added 2026-12-20: the throwing head at the network's rate
 }
 
 
@@ -132,6 +134,14 @@ class RunSettings:
         "flag": "--bn-inference", "choices": BN_INFERENCE,
         "help": "batch norm at inference: eval (default: the running statistics of training) or train (the "
                 "statistics of the inference batch, all rotations of the heightmap; running statistics untouched)"})
+    lr: float = field(default=TrainerConfig.lr, metadata={  # SGD learning rate (the paper's 1e-4)
+        "flag": "--lr", "training": True, "type": float,
+        "help": "the SGD learning rate of the network (default {default:g}, the paper's)"})
+    throw_lr: float | None = field(default=None, metadata={  # the throwing head's own rate; None: lr
+        "flag": "--throw-lr", "training": True, "type": float,
+        "help": "the throwing head's learning rate, if not --lr (default: --lr). One update trains one pixel's "
+                "residual, so the throwing head learns a grasp-dependent residual slowly at 1e-4 (docs/RESULTS.md, "
+                "\"The learning rate\"); the perception module and the grasping head keep --lr"})
     huber_delta: float = field(default=TrainerConfig.huber_delta, metadata={  # m/s: the throw loss's Huber delta
         "flag": "--huber-delta", "metavar": "M/S",
         "help": "the throw loss's Huber delta in m/s (default {default}; the paper does not give it): errors beyond "
@@ -236,6 +246,7 @@ class RunSettings:
                              "miss with no loss at all (no grasp label, and only hits train the throw): use "
                              "throw_loss 'all' or another explored_miss_label")
         check_huber_delta(self.huber_delta)
+        TrainerConfig(lr=self.lr, throw_lr=self.throw_lr)  # ValueError names a bad rate
         check_landing_estimate(self.landing_estimate)
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
@@ -264,7 +275,8 @@ def label_rules(s: RunSettings) -> LabelRules:
 
 def trainer_config(s: RunSettings) -> TrainerConfig:
     """The ``TrainerConfig`` of a run with settings ``s``."""
-    return TrainerConfig(grasp_label=s.grasp_label, throw_loss=s.throw_loss, huber_delta=s.huber_delta,
+    return TrainerConfig(lr=s.lr, throw_lr=s.throw_lr, grasp_label=s.grasp_label, throw_loss=s.throw_loss,
+                         huber_delta=s.huber_delta,
                          precision=s.precision, pair_rotations=s.grasp_symmetry == "pair",
                          bn_inference=s.bn_inference)
 
