@@ -40,6 +40,11 @@ setting reverted; far-end error after / before, residual far - centre; seed 0 un
   -0.01 m/s: fails; "pair" (16 trained and read in pairs) 29 %, 0.35 m/s passes.
 - ``off_box_label`` "rest" (off-box throws at their rest point, before 2026-12-18): 45 %, 0.14 m/s: the residual
   assertion fails.
+- the throwing head's learning rate, ``throw_lr`` 1e-3 (the rest at 1e-4; 2026-12-20): 28, 12, 15, 17, 10, 30 %
+  over seeds 0-5; 0.38, 0.33, 0.56, 0.41, 0.46, 0.49 m/s: passes on every seed. At the paper's 1e-4 for the whole
+  network the residual is learned too slowly for the margin to be the rule; 1e-3 for the whole network did as
+  well on seeds 0-3 (25, 47, 12, 21 %; 0.37, 0.25, 0.57, 0.44 m/s) but trains the grasping head ten times faster
+  too.
 - not guarded here (each passes when reverted alone): ``grasp_condition`` "landing" 25 %, 0.37 m/s (it changes
   only what the grasping head is trained at, which the random grasps here do not use); ``canvas_padding``
   "zero" 22 %, 0.33 m/s. The symmetry is also checked by ``tests/test_grasp_symmetry.py`` (r and r + 8 are one
@@ -235,7 +240,8 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "grasp_symmetry=none": {"grasp_symmetry": "none"}, "grasp_symmetry=pair": {"grasp_symmetry": "pair"},
             "grasp_condition=landing": {"grasp_condition": "landing"},
             "off_box_label=rest": {"off_box_label": "rest"}, "canvas_padding=zero": {"canvas_padding": "zero"},
-            "off_box_label=crossing": {"off_box_label": "crossing"},
+            "off_box_label=crossing": {"off_box_label": "crossing"}, "throw_lr=1e-3": {"throw_lr": 1e-3},
+            "lr=1e-3": {"lr": 1e-3},
             "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
