@@ -1,4 +1,5 @@
-"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels`` and ``grasp-histograms``."""
+"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels``, ``throw-fit`` and
+``grasp-histograms``."""
 
 from __future__ import annotations
 
@@ -55,6 +56,20 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_throw_fit(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.throw_fit import format_throw_fit, throw_fit
+
+    reps = {}
+    for d in args.runs:
+        try:
+            reps[d] = throw_fit(d, args.samples)
+        except (FileNotFoundError, KeyError, ValueError) as e:
+            raise ConfigError(f"{d}: {e}") from e
+        print(format_throw_fit(d, reps[d]))
+    write_json(args.json, reps)
+    return 0
+
+
 def cmd_grasp_histograms(args: argparse.Namespace) -> int:
     from tossingbot.analysis.grasp_histograms import plot_grasp_histograms
     from tossingbot.loop.log import read_log
@@ -102,6 +117,15 @@ def add_analysis_commands(sub) -> None:
                         "(default 0)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_throw_labels)
+
+    p = sub.add_parser("throw-fit", help="how well a run's throwing head fits its own throw labels",
+                       description="The checkpoint's throwing head at the newest throw-labelled replay samples' "
+                                   "executed pixels, against their labels (m/s), by label size; batch norm with "
+                                   "its running statistics (test mode) and with the sample's own (training mode).")
+    p.add_argument("runs", nargs="+", help="run directories (each with checkpoint.pt, replay/ and run.json)")
+    p.add_argument("--samples", type=int, default=200, help="the newest throw-labelled samples (default 200)")
+    p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    p.set_defaults(func=cmd_throw_fit)
 
     p = sub.add_parser("grasp-histograms", help="Fig. 9-10: where on each object the grasps of a run closed",
                        description="2-D histograms of the grasps of a simulated run in each object's frame: all "

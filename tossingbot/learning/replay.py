@@ -131,6 +131,10 @@ class ReplayBuffer:
         self._priority[sid] = float("inf")  # new samples are replayed first
         return sid
 
+    def record(self, sid: int) -> dict:
+        """Sample ``sid``'s index record: its pixel, rotation, conditions, labels and meta, without the images."""
+        return dict(self._meta[sid])
+
     def get(self, sid: int) -> Sample:
         rec = self._meta[sid]
         with np.load(self.root / "samples" / f"{sid:09d}.npz") as z:
