@@ -43,3 +43,17 @@ def test_a_fresh_residual_fits_none_of_its_labels(tmp_path):
 def test_a_replay_without_throw_labels_is_refused(tmp_path):
     with pytest.raises(ValueError, match="the replay holds no throw labels"):
         throw_fit(_run_dir(tmp_path, [None, None]))
+
+
+def test_the_command_prints_the_fit_and_writes_json(tmp_path, capsys):
+    import json
+
+    from tossingbot.cli import main
+
+    (tmp_path / "run").mkdir()
+    run = _run_dir(tmp_path / "run", [0.1, 0.6])
+    out = tmp_path / "fit.json"
+    assert main(["throw-fit", str(run), "--json", str(out)]) == 0
+    assert "against its 2 newest throw labels" in capsys.readouterr().out
+    assert json.loads(out.read_text())[str(run)]["samples"] == 2
+    assert main(["throw-fit", str(tmp_path / "nowhere")]) == 2  # no run.json: the error names it
