@@ -167,13 +167,14 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     assert settings_from_args(ap.parse_args(["run"])) == RunSettings()
     assert settings_from_args(ap.parse_args(["eval"])) == RunSettings()
     training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
-    assert training == ["--anneal-steps", "--checkpoint-every", "--updates-per-step", "--publish-every",
-                        "--learner-nice", "--pop-updates", "--pop-scenes"]
+    assert training == ["--lr", "--throw-lr", "--anneal-steps", "--checkpoint-every", "--updates-per-step",
+                        "--publish-every", "--learner-nice", "--pop-updates", "--pop-scenes"]
     s = settings_from_args(ap.parse_args(["run", "--grasp-label", "gripper", "--anneal-steps", "5", "--noise"]))
     assert (s.grasp_label, s.anneal_steps, s.noise) == ("gripper", 5, True)
     for command in (["eval"], ["bench", "mpph"]):
-        with pytest.raises(SystemExit):
-            ap.parse_args([*command, "--anneal-steps", "5"])
+        for option in (["--anneal-steps", "5"], ["--throw-lr", "1e-3"]):
+            with pytest.raises(SystemExit):
+                ap.parse_args([*command, *option])
         assert settings_from_args(ap.parse_args([*command, "--drag", "0.2"])).drag == 0.2
 
 
