@@ -5,6 +5,7 @@ norm's running statistics (test mode, what inference uses) and with the sample's
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import asdict
 from pathlib import Path
 
@@ -60,7 +61,7 @@ def throw_fit(run_dir: str | Path, samples: int = 200, bins: tuple[float, ...] =
     report = {"samples": len(a), "train_steps": int(ck["train_steps"]), "label_mean": float(a[:, 0].mean()),
               "eval_mean": float(a[:, 1].mean()), "train_mean": float(a[:, 2].mean()), "corr_eval": corr(1),
               "corr_train": corr(2), "bins": []}
-    for lo, hi in zip(bins[:-1], bins[1:], strict=True):
+    for lo, hi in itertools.pairwise(bins):
         k = (a[:, 0] >= lo) & (a[:, 0] < hi)
         report["bins"].append({"low": float(lo), "high": float(hi), "n": int(k.sum()),
                                **({"label_mean": float(a[k, 0].mean()), "eval_mean": float(a[k, 1].mean()),
