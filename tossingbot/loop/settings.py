@@ -139,9 +139,10 @@ class RunSettings:
         "help": "the SGD learning rate of the network (default {default:g}, the paper's)"})
     throw_lr: float | None = field(default=None, metadata={  # the throwing head's own rate; None: lr
         "flag": "--throw-lr", "training": True, "type": float,
-        "help": "the throwing head's learning rate, if not --lr (default: --lr). One update trains one pixel's "
-                "residual, so the throwing head learns a grasp-dependent residual slowly at 1e-4 (docs/RESULTS.md, "
-                "\"The learning rate\"); the perception module and the grasping head keep --lr"})
+        "help": "the throwing head's learning rate, if not --lr (default: --lr); the perception module and the "
+                "grasping head keep --lr. One update trains one pixel's residual, and at 1e-4 the head under-fits "
+                "the large labels of far grasps (`tossingbot throw-fit`); 1e-3 did not help on hammers "
+                "(docs/RESULTS.md, \"Ablations on hammers from scratch, 2026-12-20\")"})
     huber_delta: float = field(default=TrainerConfig.huber_delta, metadata={  # m/s: the throw loss's Huber delta
         "flag": "--huber-delta", "metavar": "M/S",
         "help": "the throw loss's Huber delta in m/s (default {default}; the paper does not give it): errors beyond "
