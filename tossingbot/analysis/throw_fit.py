@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import functools
 import itertools
-from dataclasses import asdict
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +14,7 @@ import torch
 
 from tossingbot.learning.checkpoint_file import load_checkpoint
 from tossingbot.learning.learner import Learner, batch_statistics
-from tossingbot.learning.model import build_model
-from tossingbot.learning.pretrained import model_config_of
+from tossingbot.learning.pretrained import model_of_checkpoint
 from tossingbot.learning.replay import ReplayBuffer
 from tossingbot.loop.settings import load_settings, trainer_config
 from tossingbot.perception.heightmap import HeightmapStats, normalise
@@ -34,8 +33,7 @@ def throw_fit(run_dir: str | Path, samples: int = 200, bins: tuple[float, ...] =
     settings = load_settings(run_dir)
     stats = HeightmapStats.load(settings.stats)
     ck = load_checkpoint(run_dir / "checkpoint.pt")
-    cfg = model_config_of(ck, str(run_dir / "checkpoint.pt"))
-    model = build_model("cpu", cfg.width, **{k: v for k, v in asdict(cfg).items() if k != "width"})
+    model = model_of_checkpoint(ck, str(run_dir / "checkpoint.pt"))
     learner = Learner(model, functools.partial(normalise, stats=stats), trainer_config(settings))
     learner.load_state_dict(ck)
     replay = ReplayBuffer(run_dir / "replay")
@@ -48,7 +46,7 @@ def throw_fit(run_dir: str | Path, samples: int = 200, bins: tuple[float, ...] =
         s = replay.get(sid)
         x = learner._input(s.color, s.height)
         out = []
-        for stats_ctx in (torch.no_grad, lambda: batch_statistics(model)):
+        for stats_ctx in (nullcontext, lambda: batch_statistics(model)):  # test mode, then training mode
             with torch.no_grad(), stats_ctx():
                 m = model.forward_maps(x, float(s.condition), [s.rotation], s.throw_conditioned_on)
             out.append(float(m.throw[0, s.row, s.col]))

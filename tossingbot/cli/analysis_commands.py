@@ -24,50 +24,45 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report_runs(runs: list[str], report, fmt, json_path: str | None,
+                 errors: tuple[type[Exception], ...] = (FileNotFoundError, KeyError, ValueError)) -> int:
+    """``report(run_dir)`` of each run, printed by ``fmt(run_dir, figures)`` and written to ``json_path`` (run
+    directory -> figures); an error of a kind in ``errors`` becomes a ConfigError naming the run."""
+    reps = {}
+    for d in runs:
+        try:
+            reps[d] = report(d)
+        except errors as e:
+            raise ConfigError(f"{d}: {e}") from e
+        print(fmt(d, reps[d]))
+    write_json(json_path, reps)
+    return 0
+
+
 def cmd_progress(args: argparse.Namespace) -> int:
     from tossingbot.analysis.progress import format_progress, progress
     from tossingbot.loop.log import read_log
 
-    reps = {}
-    for d in args.runs:
-        try:
-            reps[d] = progress(read_log(Path(d)), args.window, args.j, until=args.until)
-        except (FileNotFoundError, ValueError) as e:
-            raise ConfigError(f"{d}: {e}") from e
-        print(format_progress(d, reps[d]))
-    write_json(args.json, reps)
-    return 0
+    return _report_runs(args.runs, lambda d: progress(read_log(Path(d)), args.window, args.j, until=args.until),
+                        format_progress, args.json, errors=(FileNotFoundError, ValueError))
 
 
 def cmd_throw_labels(args: argparse.Namespace) -> int:
     from tossingbot.analysis.throw_labels import format_throw_labels, throw_label_report
     from tossingbot.loop.log import read_log
 
-    reps = {}
-    for d in args.runs:
-        try:
-            saved_settings = json.loads((Path(d) / "run.json").read_text())
-            reps[d] = throw_label_report(read_log(Path(d)), load_cell(saved_settings.get("cell")), args.window,
-                                         args.grasps_from)
-        except (FileNotFoundError, KeyError, ValueError) as e:
-            raise ConfigError(f"{d}: {e}") from e
-        print(format_throw_labels(d, reps[d]))
-    write_json(args.json, reps)
-    return 0
+    def report(d: str) -> dict:
+        saved_settings = json.loads((Path(d) / "run.json").read_text())
+        return throw_label_report(read_log(Path(d)), load_cell(saved_settings.get("cell")), args.window,
+                                  args.grasps_from)
+
+    return _report_runs(args.runs, report, format_throw_labels, args.json)
 
 
 def cmd_throw_fit(args: argparse.Namespace) -> int:
     from tossingbot.analysis.throw_fit import format_throw_fit, throw_fit
 
-    reps = {}
-    for d in args.runs:
-        try:
-            reps[d] = throw_fit(d, args.samples)
-        except (FileNotFoundError, KeyError, ValueError) as e:
-            raise ConfigError(f"{d}: {e}") from e
-        print(format_throw_fit(d, reps[d]))
-    write_json(args.json, reps)
-    return 0
+    return _report_runs(args.runs, lambda d: throw_fit(d, args.samples), format_throw_fit, args.json)
 
 
 def cmd_grasp_histograms(args: argparse.Namespace) -> int:

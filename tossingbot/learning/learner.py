@@ -143,9 +143,10 @@ def parameter_groups(model: torch.nn.Module, cfg: TrainerConfig) -> list[dict]:
         return [{"params": params}]
     ids = {id(p) for p in head.parameters()}
     rest = [p for p in params if id(p) not in ids]
-    if params != rest + [p for p in params if id(p) in ids]:
+    tail = params[len(rest):]
+    if {id(p) for p in tail} != ids:
         raise ValueError("the throwing head's parameters are not the model's last: cannot group them apart")
-    return [{"params": rest}, {"params": [p for p in params if id(p) in ids], "lr": cfg.throw_lr}]
+    return [{"params": rest}, {"params": tail, "lr": cfg.throw_lr}]
 
 
 def regrouped_optimizer_state(saved: dict, opt: torch.optim.Optimizer) -> dict:

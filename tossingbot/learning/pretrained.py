@@ -17,7 +17,7 @@ from pathlib import Path
 
 from tossingbot.learning.checkpoint_file import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
 from tossingbot.learning.methods import get_method
-from tossingbot.learning.model import MODEL_CONFIG_ADDED, ModelConfig
+from tossingbot.learning.model import MODEL_CONFIG_ADDED, ModelConfig, TossingNet, build_model
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 
@@ -44,6 +44,14 @@ def model_config_of(state: dict, source: str = "checkpoint") -> ModelConfig:
         raise ValueError(f"{source}: model_config has fields this code does not know: {sorted(unknown)}")
     cfg = {**{k: v for k, v in MODEL_CONFIG_ADDED.items() if k not in cfg}, **cfg}
     return ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+
+
+def model_of_checkpoint(state: dict, source: str = "checkpoint", device: str = "cpu",
+                        seed: int | None = None) -> TossingNet:
+    """A fresh network built as checkpoint ``state``'s was trained (``model_config_of``), on ``device``, seeded if
+    ``seed`` is given; its weights are the caller's to load (``Learner.load_state_dict``)."""
+    cfg = model_config_of(state, source)
+    return build_model(device, cfg.width, seed=seed, **{k: v for k, v in asdict(cfg).items() if k != "width"})
 
 
 def export_weights(checkpoint: str | Path, out: str | Path) -> dict:

@@ -30,7 +30,7 @@ from tossingbot.learning.learner import Learner
 from tossingbot.learning.learner_process import build_owner
 from tossingbot.learning.methods import Method, get_method
 from tossingbot.learning.model import build_model, parameter_count
-from tossingbot.learning.pretrained import model_config_of
+from tossingbot.learning.pretrained import model_of_checkpoint
 from tossingbot.learning.replay import ReplayBuffer
 from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.log import read_log, truncate_log
@@ -112,11 +112,10 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     torch.manual_seed(settings.seed)
     ck = load_checkpoint(checkpoint, settings.device) if checkpoint else None
     if ck is not None:  # the network is rebuilt as the checkpoint's was trained
-        mcfg = model_config_of(ck, str(checkpoint))
-        if settings.width is not None and settings.width != mcfg.width:
-            raise ValueError(f"--width {settings.width} differs from the checkpoint {checkpoint}'s width {mcfg.width}")
-        extra_cfg = {k: v for k, v in asdict(mcfg).items() if k != "width"}
-        model = build_model(settings.device, mcfg.width, seed=settings.seed, **extra_cfg)
+        model = model_of_checkpoint(ck, str(checkpoint), settings.device, seed=settings.seed)
+        if settings.width is not None and settings.width != model.config.width:
+            raise ValueError(f"--width {settings.width} differs from the checkpoint {checkpoint}'s width "
+                             f"{model.config.width}")
     else:  # a fresh model: its rotations and canvas padding from the settings
         model = build_model(settings.device, settings.width, seed=settings.seed,
                             **fresh_model_config(settings, stats))
