@@ -222,3 +222,11 @@ def test_the_learning_rates_reach_the_trainer_and_are_checked():
         RunSettings(throw_lr=-1e-3)
     with pytest.raises(ValueError, match=r"TrainerConfig.lr must be finite and >= 0, got inf"):
         RunSettings(lr=float("inf"))
+    s = settings_from_args(build_parser().parse_args(["run", "--throw-priority", "10"]))
+    assert trainer_config(s).throw_priority == 10.0
+    assert default.throw_priority == SETTINGS_ADDED["throw_priority"] == 1.0
+    arm, changed = relabelled(RunSettings(), build_parser().parse_args(["run", "--throw-priority", "10"]))
+    assert changed == {"throw_priority": [1.0, 10.0]}
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"throw_priority must be a finite weight >= 0 .* got -1.0|got nan"):
+            RunSettings(throw_priority=bad)

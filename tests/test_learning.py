@@ -54,7 +54,7 @@ def run_method(method: str, updates: int = 100, precision: str = "fp32") -> list
         v_hat_landed = horizontal_speed_for_landing(rel.position, landed)
         replay.add(Sample(color, height, ROT, ROW, COL, v_hat_landed, 1, m.throw_label(v, v_hat_landed)))
         s = replay.sample()
-        replay.update_priority(s.id, learner.train_step(s)["loss"])
+        replay.update_priority(s.id, learner.train_step(s)["priority"])
     return errors
 
 

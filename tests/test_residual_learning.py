@@ -217,7 +217,7 @@ def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER
         stored += 1
         for _ in range(updates_per_step):
             s = replay.sample()
-            replay.update_priority(s.id, learner.train_step(s)["loss"])
+            replay.update_priority(s.id, learner.train_step(s)["priority"])
     after = {"far": landing_errors(learner, world, x, held, far, method),
              "centre": landing_errors(learner, world, x, held, centre, method)}
     c_mid = method.condition(world.releases[0].horizontal_speed, 0.0)  # v_hat of the near boxes

@@ -130,3 +130,24 @@ def test_the_true_landing_error_is_measured_at_the_simulators_crossing_not_the_l
     assert (near.greedy_true_throws, far.greedy_true_throws, far.throws) == (2, 1, 2)
     assert near.greedy_true_landing_error_median == pytest.approx(0.07, abs=1e-6)
     assert far.greedy_true_landing_error_median == pytest.approx(0.20, abs=1e-6)
+
+
+def test_the_bins_average_the_labels_a_default_run_trains_on_and_those_the_true_crossing_gives(cell_):
+    """label_in_box_mean: throws the detector saw in a box, at that box's target (off-box throws carry no label by
+    default); label_true_mean: v - v_hat(true crossing) of every throw with a crossing, off-box ones included."""
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+
+    def at(k, offset, lack, box, x):
+        r = throw(cell_, k, 6, offset, lack, box == 6)
+        crossing = r["landing"]["p_hat"]  # where it came down, lacking `lack` m/s
+        return r | {"landing": {"p_hat": crossing, "box": box},
+                    "truth": {"object": "hammer", "grasp_in_object": [x, 0.0, 0.0], "crossing_point": crossing}}
+
+    recs = [at(0, 0.10, 0.12, 6, 0.01), at(1, 0.10, 0.08, 6, 0.02),  # near hits, labelled at box 6's target
+            at(2, 0.10, 0.50, None, 0.08), at(3, 0.10, 0.70, None, 0.09), at(4, 0.20, 0.25, 6, 0.07)]  # far
+    near, far = labels_by_grasp(recs, *args, {"hammer": np.zeros(3)}, edges=(0.0, 0.03, 0.10))
+    assert (near.in_box, near.true_labels, far.in_box, far.true_labels) == (2, 2, 1, 3)
+    assert near.label_in_box_mean == pytest.approx(0.10, abs=1e-6)  # the offsets: a hit's label at its target
+    assert near.label_true_mean == pytest.approx(0.10, abs=1e-6)  # (0.12 + 0.08) / 2
+    assert far.label_in_box_mean == pytest.approx(0.20, abs=1e-6)  # only the throw that landed in a box
+    assert far.label_true_mean == pytest.approx((0.50 + 0.70 + 0.25) / 3, abs=1e-6)  # the off-box ones too

@@ -171,6 +171,25 @@ def test_train_mode_batch_norm_at_inference_uses_the_batch_and_leaves_the_runnin
         TrainerConfig(bn_inference="batch")
 
 
+def test_the_replay_priority_weighs_the_throw_loss_by_throw_priority_and_the_gradient_does_not():
+    """``throw_priority`` K: a sample's priority is L_g + K L_t; the update itself is the same for every K."""
+    color, height = _scene(6)
+    s = Sample(color, height, 3, 10, 20, 1.5, 1, 0.6)
+    outs, weights = {}, {}
+    for k in (1.0, 10.0):
+        model = build_model("cpu", width=0.0625, seed=0, throw_output_init="xavier")
+        learner = Learner(model, prepare, TrainerConfig(precision="fp32", throw_priority=k))
+        outs[k] = learner.train_step(s)
+        weights[k] = [v.detach().clone() for v in model.parameters()]
+    for k, out in outs.items():
+        assert out["loss_throw"] > 0 and out["priority"] == pytest.approx(out["loss_grasp"] + k * out["loss_throw"])
+    assert outs[1.0]["priority"] == pytest.approx(outs[1.0]["loss"])  # K = 1: the loss, as before
+    assert all(torch.equal(a, b) for a, b in zip(weights[1.0], weights[10.0], strict=True))
+    for bad in (-0.5, float("inf"), True, "2"):
+        with pytest.raises(ValueError, match="throw_priority must be a finite weight >= 0"):
+            TrainerConfig(throw_priority=bad)
+
+
 def test_the_throwing_head_learns_at_its_own_rate_and_the_rest_at_the_network_s():
     """``throw_lr``: one SGD step (no momentum, no decay) moves the throwing head by throw_lr x its gradient and
     every other parameter by lr x its gradient."""

@@ -144,7 +144,12 @@ class GraspBin:
     labels (m/s) as in ``LabelWindow``; greedy_offset_mean: the mean v - v_hat(target) of the greedy ones (what
     the method added to physics at these grasps); greedy_true_throws / greedy_true_landing_error_median: the
     greedy ones with the simulator's true crossing logged, and their median landing error (m/s, as in
-    ``LabelWindow``). None where the count is 0."""
+    ``LabelWindow``). in_box / label_in_box_mean: the throws the landing detector saw in a box, and the mean of
+    their labels at that box's target (what a run with ``--off-box-label none`` and ``--landing-estimate box``,
+    the defaults, trains the residual on: off-box throws carry no label). true_labels / label_true_mean: the
+    throws with the simulator's true crossing logged, and the mean of v - v_hat(crossing) over them (the residual
+    each throw needed, off-box throws included: what an unbiased label would average to). None where the count
+    is 0."""
 
     object: str
     near: float
@@ -156,6 +161,10 @@ class GraspBin:
     greedy_offset_mean: float | None
     greedy_true_throws: int = 0
     greedy_true_landing_error_median: float | None = None
+    in_box: int = 0
+    label_in_box_mean: float | None = None
+    true_labels: int = 0
+    label_true_mean: float | None = None
 
 
 GRASP_BIN_EDGES = (0.0, 0.03, 0.06, 0.10, float("inf"))  # m from the centre of mass (docs/RESULTS.md's bins)
@@ -183,20 +192,46 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
         d = float(np.linalg.norm(np.asarray(gi[:2], float) - np.asarray(centres_of_mass[name][:2], float)))
         k = int(np.searchsorted(edges, d, side="right")) - 1
         if 0 <= k < len(edges) - 1:
-            t, greedy = r["throw"], _greedy(r)
+            t, greedy, rel = r["throw"], _greedy(r), seen[0]
             offset = t["speed_xy"] - t["physics_speed_xy"] if greedy else None
-            error = _true_landing_error(r, seen[0], g) if greedy else None
-            rows.setdefault((name, k), []).append((bool(r["throw_success"]), seen[2], offset, error))
+            error = _true_landing_error(r, rel, g) if greedy else None
+            rows.setdefault((name, k), []).append((bool(r["throw_success"]), seen[2], offset, error,
+                                                   _in_box_label(r, rel, targets, g), _true_label(r, rel, g)))
     out = []
     for (name, k), v in sorted(rows.items()):
-        hits = [lab for ok, lab, _, _ in v if ok]
-        misses = [lab for ok, lab, _, _ in v if not ok]
-        errors = [e for *_, e in v if e is not None]
+        hits = [row[1] for row in v if row[0]]
+        misses = [row[1] for row in v if not row[0]]
+        errors = [row[3] for row in v if row[3] is not None]
+        in_box = [row[4] for row in v if row[4] is not None]
+        true = [row[5] for row in v if row[5] is not None]
         out.append(GraspBin(name, float(edges[k]), float(edges[k + 1]), len(v), len(hits) / len(v),
                             _stat(np.median, hits), _stat(np.median, misses),
-                            _stat(np.mean, [o for _, _, o, _ in v if o is not None]),
-                            len(errors), _stat(np.median, errors)))
+                            _stat(np.mean, [row[2] for row in v if row[2] is not None]),
+                            len(errors), _stat(np.median, errors),
+                            len(in_box), _stat(np.mean, in_box), len(true), _stat(np.mean, true)))
     return out
+
+
+def _in_box_label(r: dict, rel, targets: np.ndarray, g: float) -> float | None:
+    """v - v_hat(target of the box the landing detector saw it in), or None (it landed off the boxes)."""
+    box = (r.get("landing") or {}).get("box")
+    if box is None:
+        return None
+    try:
+        return residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(targets[int(box)], float), g)
+    except PlanningError:
+        return None
+
+
+def _true_label(r: dict, rel, g: float) -> float | None:
+    """v - v_hat(the simulator's true crossing of the box tops), or None (not logged, or out of reach)."""
+    crossing = (r.get("truth") or {}).get("crossing_point")
+    if crossing is None:
+        return None
+    try:
+        return residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(crossing, float), g)
+    except PlanningError:
+        return None
 
 
 def throw_label_report(records: list[dict], cell, window: int = 500, first_step: int = 0) -> dict:
@@ -237,11 +272,13 @@ def format_throw_labels(name: str, rep: dict) -> str:
         lines.append(f"  by the grasp's distance from the object's centre of mass (simulator truth), steps "
                      f"{rep['by_grasp_from_step']}-:")
         lines.append("  object        grasp (cm)   throws  hit %   hits: median   misses: median   greedy offset"
-                     "   true err (n)")
+                     "   true err (n)   in-box label mean (n)   true label mean (n)")
         for b in rep["by_grasp"]:
             far = "  " if b["far"] == float("inf") else f"{100 * b['far']:<2.0f}"
             lines.append(f"  {b['object']:<12}  {100 * b['near']:4.0f}-{far}      {b['throws']:6d}  "
                          f"{100 * b['hit_rate']:5.1f}          {f(b['label_hits_median'])}            "
                          f"{f(b['label_misses_median'])}           {f(b['greedy_offset_mean'])}"
-                         f"           {e(b.get('greedy_true_landing_error_median'), b.get('greedy_true_throws', 0))}")
+                         f"           {e(b.get('greedy_true_landing_error_median'), b.get('greedy_true_throws', 0))}"
+                         f"      {f(b.get('label_in_box_mean'))} ({b.get('in_box', 0)})"
+                         f"          {f(b.get('label_true_mean'))} ({b.get('true_labels', 0)})")
     return "\n".join(lines)

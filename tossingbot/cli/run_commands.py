@@ -63,7 +63,7 @@ MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibra
 # the supervision and learning rates a continued run may change (an ablation arm from the same weights); the
 # network, the method, the objects and the seed stay the file's
 RELABEL_SETTINGS = ("grasp_label", "explored_miss_label", "throw_loss", "off_box_label", "grasp_condition",
-                    "landing_estimate", "huber_delta", "lr", "throw_lr")
+                    "landing_estimate", "huber_delta", "lr", "throw_lr", "throw_priority")
 
 
 def relabelled(settings, args: argparse.Namespace) -> tuple[object, dict]:

@@ -90,6 +90,7 @@ class TrainerConfig:
     precision: str = "auto"  # "fp32", "bf16" (autocast; fp32 weights and optimiser) or "auto" (see resolve_precision)
     pair_rotations: bool = False  # train r and its symmetric partner together, infer their mean (360-deg models)
     bn_inference: str = "eval"  # batch norm at inference: "eval" (running statistics) or "train" (the batch's)
+    throw_priority: float = 1.0  # a sample's replay priority is L_g + throw_priority * L_t (1: its loss)
 
     def __post_init__(self) -> None:
         check_grasp_labels(self.grasp_label)
@@ -109,6 +110,10 @@ class TrainerConfig:
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not (np.isfinite(t) and t > 0)):
             raise ValueError(f"TrainerConfig.throw_lr must be a finite learning rate > 0 or None (the network's lr), "
                              f"got {t!r}")
+        k = self.throw_priority
+        if isinstance(k, bool) or not isinstance(k, (int, float)) or not (np.isfinite(k) and k >= 0):
+            raise ValueError(f"TrainerConfig.throw_priority must be a finite weight >= 0 (1: the replay priority is "
+                             f"the loss), got {k!r}")
         check_huber_delta(self.huber_delta)
 
 
@@ -277,7 +282,8 @@ class Learner:
         total.backward()
         self.opt.step()
         self.steps += 1
-        return {"loss": float(total.detach()), "loss_grasp": lg, "loss_throw": lt}
+        return {"loss": float(total.detach()), "loss_grasp": lg, "loss_throw": lt,
+                "priority": lg + self.cfg.throw_priority * lt}
 
     def state_dict(self) -> dict:
         return {"version": CHECKPOINT_VERSION, "model": self.model.state_dict(), "optimizer": self.opt.state_dict(),

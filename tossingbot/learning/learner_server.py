@@ -248,7 +248,7 @@ class LearnerServer:
             s = self.replay.sample()
         out = self.learner.train_step(s)
         with self.replay_lock:
-            self.replay.update_priority(s.id, out["loss"])
+            self.replay.update_priority(s.id, out["priority"])
         self.unpublished += 1
         with self.lock:
             self.board[BOARD_INDEX["train_steps"]] = float(self.learner.steps)

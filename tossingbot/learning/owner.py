@@ -132,7 +132,7 @@ class ModelOwner:
             return None
         s = self.replay.sample()
         out = self.learner.train_step(s)
-        self.replay.update_priority(s.id, out["loss"])
+        self.replay.update_priority(s.id, out["priority"])
         self._last_losses = out
         return out
 

@@ -59,6 +59,7 @@ SETTINGS_ADDED = {
     "grasp_wrist": "nearest",  # added 2026-12-19: theta or theta + pi, whichever is nearer the IK seed (as today)
     "lr": 1e-4,  # added 2026-12-20: every run before trained at the paper's 1e-4
     "throw_lr": None,  # added 2026-12-20: the throwing head at the network's rate
+    "throw_priority": 1.0,  # added 2026-12-20: a sample's replay priority was its loss, L_g + L_t
 }
 
 
@@ -143,6 +144,12 @@ class RunSettings:
                 "grasping head keep --lr. One update trains one pixel's residual, and at 1e-4 the head under-fits "
                 "the large labels of far grasps (`tossingbot throw-fit`); 1e-3 did not help on hammers "
                 "(docs/RESULTS.md, \"Ablations on hammers from scratch, 2026-12-20\")"})
+    throw_priority: float = field(default=TrainerConfig.throw_priority, metadata={  # L_t's weight in the priority
+        "flag": "--throw-priority", "training": True, "type": float, "metavar": "K",
+        "help": "a replayed sample's priority is L_g + K L_t (default {default:g}: its loss, as in the paper). The "
+                "throw loss of a far grasp's residual is small beside a grasp's cross-entropy (0.08 for 0.4 m/s), "
+                "so at K = 1 the rare far grasps are replayed no more often than the rest; a larger K replays the "
+                "throws the head fits worst more often, without changing any gradient"})
     huber_delta: float = field(default=TrainerConfig.huber_delta, metadata={  # m/s: the throw loss's Huber delta
         "flag": "--huber-delta", "metavar": "M/S",
         "help": "the throw loss's Huber delta in m/s (default {default}; the paper does not give it): errors beyond "
@@ -247,7 +254,7 @@ class RunSettings:
                              "miss with no loss at all (no grasp label, and only hits train the throw): use "
                              "throw_loss 'all' or another explored_miss_label")
         check_huber_delta(self.huber_delta)
-        TrainerConfig(lr=self.lr, throw_lr=self.throw_lr)  # ValueError names a bad rate
+        TrainerConfig(lr=self.lr, throw_lr=self.throw_lr, throw_priority=self.throw_priority)  # names a bad value
         check_landing_estimate(self.landing_estimate)
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
@@ -276,7 +283,8 @@ def label_rules(s: RunSettings) -> LabelRules:
 
 def trainer_config(s: RunSettings) -> TrainerConfig:
     """The ``TrainerConfig`` of a run with settings ``s``."""
-    return TrainerConfig(lr=s.lr, throw_lr=s.throw_lr, grasp_label=s.grasp_label, throw_loss=s.throw_loss,
+    return TrainerConfig(lr=s.lr, throw_lr=s.throw_lr, throw_priority=s.throw_priority, grasp_label=s.grasp_label,
+                         throw_loss=s.throw_loss,
                          huber_delta=s.huber_delta,
                          precision=s.precision, pair_rotations=s.grasp_symmetry == "pair",
                          bn_inference=s.bn_inference)
