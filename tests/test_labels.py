@@ -169,15 +169,18 @@ def test_the_learning_settings_reach_the_run_and_old_runs_resume_with_what_they_
     # what each setting builds
     stats = HeightmapStats((0.5, 0.5, 0.5), (0.25, 0.25, 0.25), 0.01, 0.02)
     assert fresh_model_config(fresh, stats) == {"num_rotations": 8, "rotation_span": np.pi,
-                                                 "pad_values": (-2.0, -2.0, -2.0, -0.5)}
-    assert fresh_model_config(s, stats) == {"num_rotations": 16, "rotation_span": 2 * np.pi, "pad_values": None}
+                                                 "pad_values": (-2.0, -2.0, -2.0, -0.5), "condition": "concat"}
+    assert fresh_model_config(s, stats) == {"num_rotations": 16, "rotation_span": 2 * np.pi, "pad_values": None,
+                                            "condition": "concat"}
+    after = settings_from_args(build_parser().parse_args(["run", "--head-condition", "after-norm"]))
+    assert fresh_model_config(after, stats)["condition"] == "after-norm"
     pair = RunSettings(grasp_symmetry="pair")
     assert trainer_config(pair).pair_rotations and not trainer_config(fresh).pair_rotations
     assert fresh_model_config(pair, stats)["num_rotations"] == 16
     assert (trainer_config(s).throw_loss, trainer_config(s).bn_inference) == ("grasp-label", "train")
     assert label_rules(s) == LabelRules(off_box_label="rest", grasp_condition="landing")
     for name, bad in (("off_box_label", "floor"), ("grasp_condition", "release"), ("grasp_symmetry", "quarter"),
-                      ("canvas_padding", "mean"), ("bn_inference", "batch")):
+                      ("canvas_padding", "mean"), ("bn_inference", "batch"), ("head_condition", "film")):
         with pytest.raises(ValueError, match=rf"RunSettings.{name} must be one of .* got '{bad}'"):
             RunSettings(**{name: bad})
     # run.json records them; one written before they existed resumes with the values its run trained with

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tossingbot.learning.learner import Learner, TrainerConfig
+from tossingbot.learning.learner import Learner, TrainerConfig, batch_statistics
 from tossingbot.learning.model import build_model
 from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import ReplayBuffer, Sample
@@ -242,3 +242,31 @@ def test_an_optimiser_state_loads_across_groupings_with_the_run_s_learning_rates
     head_only = torch.optim.SGD(one.model.throw_head.parameters(), lr=1e-4)
     with pytest.raises(ValueError, match=r"optimiser holds \d+ parameters, this network \d+"):
         regrouped_optimizer_state(state["optimizer"], head_only)
+
+
+def test_heads_conditioned_after_batch_norm_learn_what_the_condition_says_and_concatenated_ones_do_not():
+    """One update per sample (batch 1), labels that depend on the condition alone (-0.2 m/s at v_hat 1.14, +0.4 at
+    1.63; the same picture and pixel). Batch norm in training mode removes the constant response of a concatenated
+    condition image; only its response at the canvas borders reaches the loss, slowly: after 200 updates "concat"
+    outputs the same at both conditions where "after-norm" has learned each (in training mode, what the loss sees,
+    and, lagging by batch norm's running statistics, in test mode)."""
+    color, height = _scene(7)
+    x = torch.from_numpy(prepare(color, height))
+    learned = {}
+    for condition in ("concat", "after-norm"):
+        torch.manual_seed(0)
+        model = build_model("cpu", width=0.0625, seed=0, condition=condition)
+        learner = Learner(model, prepare, TrainerConfig(precision="fp32", lr=1e-3))
+        for k in range(200):
+            c = (1.14, 1.63)[k % 2]
+            learner.train_step(Sample(color, height, 0, 16, 20, c, 1, 0.4 if c > 1.5 else -0.2, throw_condition=c))
+        with torch.no_grad(), batch_statistics(model):
+            training = [float(model.forward_rotation(x, c, 0).throw[16, 20]) for c in (1.14, 1.63)]
+        test = [float(learner.infer(color, height, c)[1][0, 16, 20]) for c in (1.14, 1.63)]
+        learned[condition] = (training, test)
+    (low, high), (test_low, test_high) = learned["after-norm"]
+    assert abs(low + 0.2) < 0.15 and abs(high - 0.4) < 0.15 and test_high - test_low > 0.15, learned
+    (low, high), _ = learned["concat"]
+    assert abs(high - low) < 0.1, learned  # the reason for "after-norm"
+    with pytest.raises(ValueError, match=r"condition must be one of \('concat', 'after-norm'\), got 'film'"):
+        build_model("cpu", width=0.0625, condition="film")

@@ -81,7 +81,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tossingbot.learning.layers import MaxPool, ResidualBlock, Upsample
+from tossingbot.learning.layers import ConditionedResidualBlock, MaxPool, ResidualBlock, Upsample
 from tossingbot.learning.rotations import (
     FULL_TURN,
     HALF_TURN,
@@ -134,7 +134,11 @@ MODEL_CONFIG_ADDED: dict[str, object] = {
     "num_rotations": 16,  # a checkpoint recording only its width: the paper's 16 rotations ...
     "rotation_span": FULL_TURN,  # added 2026-12-18: ... over 360 deg
     "pad_values": None,  # added 2026-12-18: the canvas padded with 0 after normalisation
+    "condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
 }
+
+#: ``ModelConfig.condition``: how the heads see the conditioning image (see ``Head``).
+CONDITIONS = ("concat", "after-norm")
 
 
 @dataclass(frozen=True)
@@ -156,6 +160,7 @@ class ModelConfig:
     throw_outputs: int = 1          # C(1,1)
     throw_output_init: str = "zeros"  # the throwing head's last C(1,1): "zeros" (delta = 0 at first) or "xavier"
     pad_values: tuple[float, ...] | None = None  # per input channel, the canvas outside the heightmap; None: 0
+    condition: str = "concat"  # the heads' conditioning image: "concat" (through batch norm) or "after-norm"
 
     def channels(self, c: int) -> int:
         """A hidden channel count ``c`` of the paper at this width."""
@@ -164,6 +169,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if not self.width > 0:
             raise ValueError(f"width must be > 0, got {self.width}")
+        if self.condition not in CONDITIONS:
+            raise ValueError(f"condition must be one of {CONDITIONS}, got {self.condition!r}")
         if self.throw_output_init not in ("zeros", "xavier"):
             raise ValueError(f"throw_output_init must be 'zeros' or 'xavier', got {self.throw_output_init!r}")
         if isinstance(self.num_rotations, bool) or not isinstance(self.num_rotations, int) or self.num_rotations < 1:
@@ -215,18 +222,28 @@ class Perception(nn.Sequential):
 
 
 class Head(nn.Sequential):
-    """RB(256)-RB(128)-UP-RB(64)-UP-C(1,c_out): ``(B, 512w + kw, h, w)`` -> ``(B, c_out, 4h, 4w)``."""
+    """RB(256)-RB(128)-UP-RB(64)-UP-C(1,c_out): mu ``(B, 512w, h, w)`` and the conditioning image ``(B, kw, h, w)``
+    -> ``(B, c_out, 4h, 4w)``. ``cfg.condition`` "concat": the first RB takes their concatenation; "after-norm":
+    the first RB is a ``ConditionedResidualBlock`` (the image's response added after batch norm)."""
 
-    def __init__(self, cfg: ModelConfig, c_in: int, c_out: int) -> None:
+    def __init__(self, cfg: ModelConfig, c_mu: int, c_cond: int, c_out: int) -> None:
         h0, h1, h2 = (cfg.channels(c) for c in cfg.head)
+        self.concat = cfg.condition == "concat"
         super().__init__(
-            ResidualBlock(c_in, h0),
+            ResidualBlock(c_mu + c_cond, h0) if self.concat else ConditionedResidualBlock(c_mu, c_cond, h0),
             ResidualBlock(h0, h1),
             Upsample(),
             ResidualBlock(h1, h2),
             Upsample(),
             nn.Conv2d(h2, c_out, 1),
         )
+
+    def forward(self, mu: torch.Tensor, c_img: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        first, *rest = self
+        y = first(torch.cat([mu, c_img], dim=1)) if self.concat else first(mu, c_img)
+        for layer in rest:
+            y = layer(y)
+        return y
 
 
 @dataclass
@@ -260,9 +277,9 @@ class TossingNet(nn.Module):
         super().__init__()
         self.config = cfg = config or ModelConfig()
         self.perception = Perception(cfg)
-        c_in = cfg.channels(cfg.perception[-1]) + cfg.channels(cfg.condition_channels)
-        self.grasp_head = Head(cfg, c_in, cfg.grasp_outputs)
-        self.throw_head = Head(cfg, c_in, cfg.throw_outputs)
+        c_mu, c_cond = cfg.channels(cfg.perception[-1]), cfg.channels(cfg.condition_channels)
+        self.grasp_head = Head(cfg, c_mu, c_cond, cfg.grasp_outputs)
+        self.throw_head = Head(cfg, c_mu, c_cond, cfg.throw_outputs)
         self._grids = _GridCache()
         pad = None if cfg.pad_values is None else torch.tensor(cfg.pad_values, dtype=torch.float32)
         self.register_buffer("pad", pad, persistent=False)  # from the config: not in the state dict
@@ -309,12 +326,12 @@ class TossingNet(nn.Module):
         mu = self.perception(x)
         b, _, fh, fw = mu.shape
 
-        def z(c: torch.Tensor) -> torch.Tensor:
-            return torch.cat([mu, c.to(mu.dtype).view(b, 1, 1, 1).expand(b, self.condition_channels, fh, fw)], dim=1)
+        def image(c: torch.Tensor) -> torch.Tensor:  # the k-channel image holding c at every pixel
+            return c.to(mu.dtype).view(b, 1, 1, 1).expand(b, self.condition_channels, fh, fw)
 
-        zg = z(condition)
-        zt = zg if throw_condition is None else z(throw_condition)
-        return Maps(self.grasp_head(zg), self.throw_head(zt)[:, 0])
+        cg = image(condition)
+        ct = cg if throw_condition is None else image(throw_condition)
+        return Maps(self.grasp_head(mu, cg), self.throw_head(mu, ct)[:, 0])
 
     def _conditions(self, condition: float | torch.Tensor, b: int, x: torch.Tensor) -> torch.Tensor:
         cond = torch.as_tensor(condition, dtype=x.dtype, device=x.device).reshape(-1)

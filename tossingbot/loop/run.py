@@ -116,7 +116,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         if settings.width is not None and settings.width != model.config.width:
             raise ValueError(f"--width {settings.width} differs from the checkpoint {checkpoint}'s width "
                              f"{model.config.width}")
-    else:  # a fresh model: its rotations and canvas padding from the settings
+    else:  # a fresh model: its rotations, canvas padding and heads' conditioning from the settings
         model = build_model(settings.device, settings.width, seed=settings.seed,
                             **fresh_model_config(settings, stats))
     learner = Learner(model, functools.partial(normalise, stats=stats),  # picklable: the learner process gets it

@@ -27,7 +27,7 @@ from tossingbot.learning.labels import (
 from tossingbot.learning.learner import BN_INFERENCE, PRECISIONS, THROW_LOSSES, TrainerConfig, check_huber_delta
 from tossingbot.learning.learner_process import DEFAULT_PUBLISH_EVERY, LEARNERS, check_nice
 from tossingbot.learning.methods import METHODS, get_method
-from tossingbot.learning.model import CANVAS_PADDINGS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
+from tossingbot.learning.model import CANVAS_PADDINGS, CONDITIONS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
 from tossingbot.loop.config import DECIDES, FALL_FRAMES, GRASP_WRISTS, LANDINGS, LoopConfig
@@ -60,6 +60,7 @@ SETTINGS_ADDED = {
     "lr": 1e-4,  # added 2026-12-20: every run before trained at the paper's 1e-4
     "throw_lr": None,  # added 2026-12-20: the throwing head at the network's rate
     "throw_priority": 1.0,  # added 2026-12-20: a sample's replay priority was its loss, L_g + L_t
+    "head_condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
 }
 
 
@@ -131,6 +132,13 @@ class RunSettings:
         "help": "a fresh model's rotated canvas outside the heightmap: floor (default: empty floor, colour 0 and "
                 "height 0, normalised) or zero (0 after normalisation, i.e. mean colour at mean height: what runs "
                 "begun before 2026-12-18 did). A checkpoint keeps the padding it was trained with"})
+    head_condition: str = field(default="concat", metadata={  # a fresh model's conditioning of its heads
+        "flag": "--head-condition", "choices": CONDITIONS,
+        "help": "how a fresh model's heads see the conditioning image (v_hat, or d for Regression): concat (default: "
+                "concatenated to mu, as Sec. VI draws it, and through the first block's batch norm, which in "
+                "training on one sample at a time removes its constant response, so the heads learn almost nothing "
+                "of it) or after-norm (the same convolutions, their response to the image added after batch norm). "
+                "A checkpoint keeps the conditioning it was trained with"})
     bn_inference: str = field(default="eval", metadata={  # batch norm statistics at inference
         "flag": "--bn-inference", "choices": BN_INFERENCE,
         "help": "batch norm at inference: eval (default: the running statistics of training) or train (the "
@@ -247,6 +255,7 @@ class RunSettings:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         for name, choices in (("off_box_label", OFF_BOX_LABELS), ("grasp_condition", GRASP_CONDITIONS),
                               ("grasp_symmetry", GRASP_SYMMETRIES), ("canvas_padding", CANVAS_PADDINGS),
+                              ("head_condition", CONDITIONS),
                               ("bn_inference", BN_INFERENCE)):
             check_label_choice(f"RunSettings.{name}", getattr(self, name), choices)
         if self.explored_miss_label == "none" and self.throw_loss == "grasp-label" and self.grasp_label == "throw":
@@ -284,18 +293,18 @@ def label_rules(s: RunSettings) -> LabelRules:
 def trainer_config(s: RunSettings) -> TrainerConfig:
     """The ``TrainerConfig`` of a run with settings ``s``."""
     return TrainerConfig(lr=s.lr, throw_lr=s.throw_lr, throw_priority=s.throw_priority, grasp_label=s.grasp_label,
-                         throw_loss=s.throw_loss,
-                         huber_delta=s.huber_delta,
+                         throw_loss=s.throw_loss, huber_delta=s.huber_delta,
                          precision=s.precision, pair_rotations=s.grasp_symmetry == "pair",
                          bn_inference=s.bn_inference)
 
 
 def fresh_model_config(s: RunSettings, stats) -> dict:
     """``ModelConfig`` fields (besides the width) of a fresh model of a run with settings ``s``: its rotations
-    (``grasp_symmetry``) and its canvas padding (``canvas_padding``: the normalised floor of ``stats``, a
-    ``HeightmapStats``). A run from a checkpoint rebuilds the checkpoint's model instead."""
+    (``grasp_symmetry``), its canvas padding (``canvas_padding``: the normalised floor of ``stats``, a
+    ``HeightmapStats``) and its heads' conditioning (``head_condition``). A run from a checkpoint rebuilds the
+    checkpoint's model instead."""
     pad = floor_pad_values(stats) if s.canvas_padding == "floor" else None
-    return {**rotation_config(s.grasp_symmetry), "pad_values": pad}
+    return {**rotation_config(s.grasp_symmetry), "pad_values": pad, "condition": s.head_condition}
 
 
 def load_settings(out_dir: Path) -> RunSettings:
