@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planning.ballistics import landing_point, plan_release
-from tossingbot.analysis.throw_labels import labels_by_grasp, throw_labels
+from tossingbot.analysis.throw_labels import format_throw_labels, labels_by_grasp, throw_label_report, throw_labels
 from tossingbot.cell.config import DEFAULT_CELL, load_cell
 from tossingbot.cli import main
 
@@ -75,6 +75,10 @@ def test_the_command_reads_the_runs_cell_and_writes_json(tmp_path, cell_, capsys
     rep = json.loads(out.read_text())[str(run)]
     assert rep["steps"] == 6 and [w["throws"] for w in rep["windows"]] == [3, 1]
     assert "residual labels" in capsys.readouterr().out
+    assert main(["throw-labels", str(run), "--grasps-from", "1", "--grasps-until", "2", "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())[str(run)]
+    assert (rep["by_grasp_from_step"], rep["by_grasp_until_step"]) == (1, 2)
+    assert main(["throw-labels", str(run), "--grasps-from", "3", "--grasps-until", "2"]) == 2  # named, not a crash
     (run / "run.json").unlink()
     assert main(["throw-labels", str(run)]) == 2  # no run.json: the error names it
 
@@ -151,3 +155,16 @@ def test_the_bins_average_the_labels_a_default_run_trains_on_and_those_the_true_
     assert near.label_true_mean == pytest.approx(0.10, abs=1e-6)  # (0.12 + 0.08) / 2
     assert far.label_in_box_mean == pytest.approx(0.20, abs=1e-6)  # only the throw that landed in a box
     assert far.label_true_mean == pytest.approx((0.50 + 0.70 + 0.25) / 3, abs=1e-6)  # the off-box ones too
+    assert far.label_true_se == pytest.approx(np.std([0.50, 0.70, 0.25], ddof=1) / np.sqrt(3), abs=1e-6)
+    assert far.label_in_box_se is None  # one throw
+
+
+def test_the_grasp_table_counts_the_steps_from_its_first_to_its_last(cell_):
+    recs = [throw(cell_, k, 2, 0.0, 0.1, True) | {"truth": {"object": "hammer", "grasp_in_object": [0, 0, 0]}}
+            for k in range(6)]
+    rep = throw_label_report(recs, cell_, window=10, first_step=1, last_step=3)
+    assert [b["throws"] for b in rep["by_grasp"]] == [3]  # steps 1, 2, 3
+    assert "steps 1-3:" in format_throw_labels("run", rep)
+    assert [b["throws"] for b in throw_label_report(recs, cell_, first_step=4)["by_grasp"]] == [2]  # 4, 5
+    with pytest.raises(ValueError, match="the grasp table's last step 0 is before its first 1"):
+        throw_label_report(recs, cell_, first_step=1, last_step=0)

@@ -148,8 +148,8 @@ class GraspBin:
     their labels at that box's target (what a run with ``--off-box-label none`` and ``--landing-estimate box``,
     the defaults, trains the residual on: off-box throws carry no label). true_labels / label_true_mean: the
     throws with the simulator's true crossing logged, and the mean of v - v_hat(crossing) over them (the residual
-    each throw needed, off-box throws included: what an unbiased label would average to). None where the count
-    is 0."""
+    each throw needed, off-box throws included: what an unbiased label would average to); label_in_box_se and
+    label_true_se their standard errors. None where the count is 0 (a standard error: below 2)."""
 
     object: str
     near: float
@@ -165,6 +165,8 @@ class GraspBin:
     label_in_box_mean: float | None = None
     true_labels: int = 0
     label_true_mean: float | None = None
+    label_in_box_se: float | None = None  # standard errors of the two means (None below 2 throws)
+    label_true_se: float | None = None
 
 
 GRASP_BIN_EDGES = (0.0, 0.03, 0.06, 0.10, float("inf"))  # m from the centre of mass (docs/RESULTS.md's bins)
@@ -208,8 +210,13 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
                             _stat(np.median, hits), _stat(np.median, misses),
                             _stat(np.mean, [row[2] for row in v if row[2] is not None]),
                             len(errors), _stat(np.median, errors),
-                            len(in_box), _stat(np.mean, in_box), len(true), _stat(np.mean, true)))
+                            len(in_box), _stat(np.mean, in_box), len(true), _stat(np.mean, true),
+                            _se(in_box), _se(true)))
     return out
+
+
+def _se(x: list[float]) -> float | None:
+    return float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else None
 
 
 def _in_box_label(r: dict, rel, targets: np.ndarray, g: float) -> float | None:
@@ -234,18 +241,22 @@ def _true_label(r: dict, rel, g: float) -> float | None:
         return None
 
 
-def throw_label_report(records: list[dict], cell, window: int = 500, first_step: int = 0) -> dict:
-    """``throw_labels`` and ``labels_by_grasp`` (over the steps from ``first_step`` on) for a run logged in
-    ``cell`` (a ``tossingbot.cell.config`` cell), JSON-ready."""
+def throw_label_report(records: list[dict], cell, window: int = 500, first_step: int = 0,
+                       last_step: int | None = None) -> dict:
+    """``throw_labels`` and ``labels_by_grasp`` (over steps ``first_step``..``last_step``, inclusive; None: to the
+    last) for a run logged in ``cell`` (a ``tossingbot.cell.config`` cell), JSON-ready."""
     if not records:
         raise ValueError("the run's log has no steps")
+    if last_step is not None and last_step < first_step:
+        raise ValueError(f"the grasp table's last step {last_step} is before its first {first_step}")
     args = (cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity)
     rows = throw_labels(records, *args, window)
     coms = {name: np.asarray(shape.center_of_mass) for name, shape in SHAPES.items()}
-    grasps = labels_by_grasp([r for r in records if r["step"] >= first_step], *args, coms)
+    chosen = [r for r in records if r["step"] >= first_step and (last_step is None or r["step"] <= last_step)]
+    grasps = labels_by_grasp(chosen, *args, coms)
     return {"method": records[0].get("method"), "steps": len(records), "window": window,
             "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,
-            "by_grasp": [asdict(b) for b in grasps]}
+            "by_grasp_until_step": last_step, "by_grasp": [asdict(b) for b in grasps]}
 
 
 def format_throw_labels(name: str, rep: dict) -> str:
@@ -269,16 +280,18 @@ def format_throw_labels(name: str, rep: dict) -> str:
                      f"    {w['greedy_throws']:6d}   "
                      f"{f(w['greedy_offset_mean'])}     {err}        {true_err}")
     if rep.get("by_grasp"):
+        until = rep.get("by_grasp_until_step")
         lines.append(f"  by the grasp's distance from the object's centre of mass (simulator truth), steps "
-                     f"{rep['by_grasp_from_step']}-:")
+                     f"{rep['by_grasp_from_step']}-{'' if until is None else until}:")
         lines.append("  object        grasp (cm)   throws  hit %   hits: median   misses: median   greedy offset"
-                     "   true err (n)   in-box label mean (n)   true label mean (n)")
+                     "   true err (n)   in-box label mean +- SE (n)   true label mean +- SE (n)")
         for b in rep["by_grasp"]:
             far = "  " if b["far"] == float("inf") else f"{100 * b['far']:<2.0f}"
             lines.append(f"  {b['object']:<12}  {100 * b['near']:4.0f}-{far}      {b['throws']:6d}  "
                          f"{100 * b['hit_rate']:5.1f}          {f(b['label_hits_median'])}            "
                          f"{f(b['label_misses_median'])}           {f(b['greedy_offset_mean'])}"
                          f"           {e(b.get('greedy_true_landing_error_median'), b.get('greedy_true_throws', 0))}"
-                         f"      {f(b.get('label_in_box_mean'))} ({b.get('in_box', 0)})"
-                         f"          {f(b.get('label_true_mean'))} ({b.get('true_labels', 0)})")
+                         f"      {f(b.get('label_in_box_mean'))} +- {e(b.get('label_in_box_se'))} "
+                         f"({b.get('in_box', 0)})      {f(b.get('label_true_mean'))} +- {e(b.get('label_true_se'))} "
+                         f"({b.get('true_labels', 0)})")
     return "\n".join(lines)

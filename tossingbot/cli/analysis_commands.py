@@ -54,7 +54,7 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
     def report(d: str) -> dict:
         saved_settings = json.loads((Path(d) / "run.json").read_text())
         return throw_label_report(read_log(Path(d)), load_cell(saved_settings.get("cell")), args.window,
-                                  args.grasps_from)
+                                  args.grasps_from, args.grasps_until)
 
     return _report_runs(args.runs, report, format_throw_labels, args.json)
 
@@ -110,6 +110,8 @@ def add_analysis_commands(sub) -> None:
     p.add_argument("--grasps-from", dest="grasps_from", type=int, default=0, metavar="STEP",
                    help="the table by grasp (distance from the object's centre of mass) counts steps from STEP on "
                         "(default 0)")
+    p.add_argument("--grasps-until", dest="grasps_until", type=int, default=None, metavar="STEP",
+                   help="... up to step STEP, inclusive (default: the last)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_throw_labels)
 
