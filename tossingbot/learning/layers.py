@@ -34,7 +34,8 @@ class ConditionedResidualBlock(nn.Module):
     ``ResidualBlock(c_in + c_cond, c_out)`` but for where its batch norm sits. Why: ``c_img`` holds one scalar at
     every pixel, so its response is a per-channel constant (except at the borders), which batch norm in training
     mode removes when the batch holds one sample (one update per sample, as the learner trains): the head then
-    never learns to use the condition (docs/RESULTS.md, "The condition through batch norm")."""
+    learns to use the condition only through the canvas borders' response, slowly (README, "What the v-hat condition
+    reaches"; ``tests/test_trainer.py``)."""
 
     def __init__(self, c_in: int, c_cond: int, c_out: int) -> None:
         super().__init__()

@@ -4,7 +4,9 @@ Layers (Sec. VI, "Network architecture details"), at width 1.0:
 
 - Perception: C(3,64)-MP-RB(128)-MP-RB(256)-RB(512)  -> mu, 512 channels at 1/4 resolution
   (35 x 45 for a 140 x 180 heightmap, the paper's "45 x 35 x 512").
-- mu is concatenated with a k = 128 channel image whose every pixel holds the conditioning scalar.
+- mu is concatenated with a k = 128 channel image whose every pixel holds the conditioning scalar
+  (``ModelConfig.condition`` "concat", the default); "after-norm" keeps the heads' first block's response to
+  that image out of its batch norm (``tossingbot.learning.layers.ConditionedResidualBlock``).
 - Grasping: RB(256)-RB(128)-UP-RB(64)-UP-C(1,2) -> logits (fail, success); grasp_prob = softmax[success].
 - Throwing: RB(256)-RB(128)-UP-RB(64)-UP-C(1,1) -> the throw output.
 
