@@ -242,7 +242,8 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "off_box_label=rest": {"off_box_label": "rest"}, "canvas_padding=zero": {"canvas_padding": "zero"},
             "off_box_label=crossing": {"off_box_label": "crossing"}, "throw_lr=1e-3": {"throw_lr": 1e-3},
             "lr=1e-3": {"lr": 1e-3}, "throw_priority=10": {"throw_priority": 10.0},
-            "throw_priority=30": {"throw_priority": 30.0}, "head_condition=after-norm": {"head_condition": "after-norm"},
+            "throw_priority=30": {"throw_priority": 30.0},
+            "head_condition=after-norm": {"head_condition": "after-norm"},
             "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
