@@ -45,6 +45,12 @@ setting reverted; far-end error after / before, residual far - centre; seed 0 un
   network the residual is learned too slowly for the margin to be the rule; 1e-3 for the whole network did as
   well on seeds 0-3 (25, 47, 12, 21 %; 0.37, 0.25, 0.57, 0.44 m/s) but trains the grasping head ten times faster
   too.
+- the replay priority's weight on the throw loss, ``throw_priority`` 10 and 30 (2026-12-20): 25, 32, 21, 57, 70,
+  29 % and 30, 40, 12, 68, 63, 77 % over seeds 0-5; 0.42, 0.10, 0.42, 0.01, 0.06, 0.33 and 0.43, 0.17, 0.52, 0.02,
+  0.16, 0.01 m/s: three and two of six pass, no better than the default's three.
+- the heads conditioned after batch norm, ``head_condition`` "after-norm" (2026-12-20): 40, 49, 28, 78, 80, 64 %;
+  0.36, 0.26, 0.26, 0.02, 0.07, 0.08 m/s: three of six, as the default (this world's offset depends on the grasp,
+  not on v_hat).
 - not guarded here (each passes when reverted alone): ``grasp_condition`` "landing" 25 %, 0.37 m/s (it changes
   only what the grasping head is trained at, which the random grasps here do not use); ``canvas_padding``
   "zero" 22 %, 0.33 m/s. The symmetry is also checked by ``tests/test_grasp_symmetry.py`` (r and r + 8 are one
