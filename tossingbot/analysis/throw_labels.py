@@ -195,10 +195,12 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
         k = int(np.searchsorted(edges, d, side="right")) - 1
         if 0 <= k < len(edges) - 1:
             t, greedy, rel = r["throw"], _greedy(r), seen[0]
+            box = (r.get("landing") or {}).get("box")
             offset = t["speed_xy"] - t["physics_speed_xy"] if greedy else None
             error = _true_landing_error(r, rel, g) if greedy else None
             rows.setdefault((name, k), []).append((bool(r["throw_success"]), seen[2], offset, error,
-                                                   _in_box_label(r, rel, targets, g), _true_label(r, rel, g)))
+                                                   _label_at(r, rel, None if box is None else targets[int(box)], g),
+                                                   _label_at(r, rel, truth.get("crossing_point"), g)))
     out = []
     for (name, k), v in sorted(rows.items()):
         hits = [row[1] for row in v if row[0]]
@@ -219,24 +221,13 @@ def _se(x: list[float]) -> float | None:
     return float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else None
 
 
-def _in_box_label(r: dict, rel, targets: np.ndarray, g: float) -> float | None:
-    """v - v_hat(target of the box the landing detector saw it in), or None (it landed off the boxes)."""
-    box = (r.get("landing") or {}).get("box")
-    if box is None:
+def _label_at(r: dict, rel, point, g: float) -> float | None:
+    """v - v_hat(``point``) of logged throw ``r`` released from ``rel``, or None (no point, or one no 45-degree
+    flight reaches): the in-box label at the landed box's target, the true label at the simulator's crossing."""
+    if point is None:
         return None
     try:
-        return residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(targets[int(box)], float), g)
-    except PlanningError:
-        return None
-
-
-def _true_label(r: dict, rel, g: float) -> float | None:
-    """v - v_hat(the simulator's true crossing of the box tops), or None (not logged, or out of reach)."""
-    crossing = (r.get("truth") or {}).get("crossing_point")
-    if crossing is None:
-        return None
-    try:
-        return residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(crossing, float), g)
+        return residual_label(r["throw"]["speed_xy"], rel.position, np.asarray(point, float), g)
     except PlanningError:
         return None
 
