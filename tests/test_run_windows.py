@@ -70,3 +70,17 @@ def test_a_torn_last_line_of_a_live_run_is_left_out_and_a_torn_middle_line_is_an
     (tmp_path / "steps.jsonl").write_text("\n".join([lines[0], lines[1][:20], *lines[2:]]) + "\n")
     with pytest.raises(ValueError, match=r"steps.jsonl: line 2 of 15 is not JSON"):
         read_log(tmp_path)
+
+
+def test_from_and_until_cut_the_log_so_runs_that_begin_at_different_steps_share_windows(tmp_path, capsys):
+    rep = progress(log(), window=5, j=5, since=5, until=14)
+    assert [(w["first"], w["last"]) for w in rep["windows"]] == [(5, 9), (10, 13)] and rep["steps"] == 9
+    assert rep["windows"][0]["greedy_grasps"] == 3 and rep["windows"][0]["greedy_grasp_success"] == pytest.approx(2 / 3)
+    with pytest.raises(ValueError, match=r"no steps in the steps asked for \(from 20, before None\)"):
+        progress(log(), since=20)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "steps.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log()))
+    assert main(["progress", str(run), "--window", "5", "--from", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "    5-9" in out and "0-4" not in out and "67 +- 27" in out  # 2 of 3 greedy grasps: SE 27 points

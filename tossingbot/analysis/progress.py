@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from tossingbot.analysis.plots import paper_success_rate
+from tossingbot.analysis.summary import standard_error
 
 
 @dataclass(frozen=True)
@@ -67,32 +68,44 @@ def windows(records: list[dict], window: int = 200) -> list[Window]:
     return out
 
 
-def progress(records: list[dict], window: int = 200, j: int = 1000, until: int | None = None) -> dict:
+def progress(records: list[dict], window: int = 200, j: int = 1000, until: int | None = None,
+             since: int | None = None) -> dict:
     """The windows, plus the paper's Fig. 8 measure (throw successes over the last ``j`` attempts / ``j``) at
     the last step, and the run's method and length. ``until``: only the steps before it (runs compared at the
-    same step count). JSON-ready."""
+    same step count); ``since``: only the steps from it on (the windows then begin there, so runs whose logs begin
+    at different steps, continued ones, are compared over the same windows). JSON-ready."""
     if until is not None:
         records = [r for r in records if r["step"] < until]
+    if since is not None:
+        records = [r for r in records if r["step"] >= since]
     if not records:
-        raise ValueError("the run's log has no steps")
+        raise ValueError("the run's log has no steps" + ("" if until is None and since is None else
+                         f" in the steps asked for (from {since}, before {until})"))
     fig8 = paper_success_rate(np.array([bool(r["throw_success"]) for r in records], dtype=float), j)
-    return {"method": records[0].get("method"), "steps": len(records), "window": window, "fig8_j": j,
+    return {"method": records[0].get("method"), "steps": len(records), "from": since, "until": until,
+            "window": window, "fig8_j": j,
             "fig8_throw_success": float(fig8[-1]),
             "updates": (records[-1].get("learner") or {}).get("train_steps"),
             "windows": [asdict(w) for w in windows(records, window)]}
 
 
 def format_progress(name: str, rep: dict) -> str:
-    """A plain-text table of ``progress``'s result."""
+    """A plain-text table of ``progress``'s result; the greedy rates with their binomial standard errors."""
     def pct(x: float | None) -> str:
         return "   -" if x is None else f"{100 * x:4.0f}"
 
-    lines = [f"{name}: {rep['method']}, {rep['steps']} steps, {rep['updates']} updates; Fig. 8 measure "
+    def pct_se(x: float | None, n: int) -> str:
+        se = standard_error(x, n)
+        return "   -     " if se is None else f"{100 * x:4.0f} +-{100 * se:3.0f}"
+
+    cut = "".join(f" {k} {rep[k]}" for k in ("from", "until") if rep.get(k) is not None)
+    lines = [f"{name}: {rep['method']}, {rep['steps']} steps{cut}, {rep['updates']} updates; Fig. 8 measure "
              f"(j = {rep['fig8_j']}) at the last step {rep['fig8_throw_success']:.3f}",
-             "  steps        greedy grasp %   greedy throw % (of grasps; truth)   all grasp %  all throw %  errors"]
+             "  steps        greedy grasp %         greedy throw % (of grasps; truth +- SE)   all grasp %  all throw %"
+             "  errors"]
     for w in rep["windows"]:
-        lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {pct(w['greedy_grasp_success'])} (n={w['greedy_grasps']:4d})"
-                     f"   {pct(w['greedy_throw_success'])} (n={w['greedy_throws']:4d}; "
-                     f"{pct(w.get('greedy_throw_success_truth'))})          "
+        lines.append(f"  {w['first']:5d}-{w['last']:<5d}  {pct_se(w['greedy_grasp_success'], w['greedy_grasps'])} "
+                     f"(n={w['greedy_grasps']:4d})   {pct(w['greedy_throw_success'])} (n={w['greedy_throws']:4d}; "
+                     f"{pct_se(w.get('greedy_throw_success_truth'), w['greedy_throws'])})          "
                      f"{pct(w['grasp_success'])}         {pct(w['throw_success'])}      {w['failed']}")
     return "\n".join(lines)

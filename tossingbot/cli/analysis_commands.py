@@ -43,7 +43,10 @@ def cmd_progress(args: argparse.Namespace) -> int:
     from tossingbot.analysis.progress import format_progress, progress
     from tossingbot.loop.log import read_log
 
-    return _report_runs(args.runs, lambda d: progress(read_log(Path(d)), args.window, args.j, until=args.until),
+    def report(d: str) -> dict:
+        return progress(read_log(Path(d)), args.window, args.j, until=args.until, since=args.since)
+
+    return _report_runs(args.runs, report,
                         format_progress, args.json, errors=(FileNotFoundError, ValueError))
 
 
@@ -97,6 +100,9 @@ def add_analysis_commands(sub) -> None:
     p.add_argument("--j", type=int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
     p.add_argument("--until", type=int, metavar="STEP",
                    help="only the steps before STEP (to compare runs at the same step count)")
+    p.add_argument("--from", type=int, metavar="STEP", dest="since",
+                   help="only the steps from STEP on; the windows begin there (to compare runs whose logs begin at "
+                        "different steps, continued ones, over the same windows)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_progress)
 
