@@ -82,6 +82,21 @@ def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
     assert main(["plot", str(run_dir), "--labels", "a", "b", "--out", str(out)]) == 2
 
 
+def test_a_continued_runs_curve_is_the_rate_of_its_logged_attempts_until_its_window_is_full():
+    import numpy as np
+
+    from tossingbot.analysis.plots import fig8_curve
+
+    fresh = [{"step": k, "throw_success": True} for k in range(4)]
+    steps, rate, full = fig8_curve(fresh, j=2)
+    np.testing.assert_allclose(rate, [0.5, 1.0, 1.0, 1.0])  # the paper's measure: / j from the start
+    assert full.all()
+    continued = [{"step": 100 + k, "throw_success": k != 1} for k in range(4)]
+    steps, rate, full = fig8_curve(continued, j=3)
+    np.testing.assert_allclose(rate, [1.0, 0.5, 2 / 3, 2 / 3])  # no ramp from the attempts its log lacks
+    assert steps[0] == 100 and full.tolist() == [False, False, True, True]
+
+
 def test_the_shipped_weights_load_and_match_the_code():
     """tossingbot/learning/checkpoints/residual-seen.pt: what `run` and `eval` start from by default."""
     import math

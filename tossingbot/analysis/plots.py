@@ -73,12 +73,35 @@ def paper_success_rate(x: np.ndarray, j: int = 1000) -> np.ndarray:
     return (c[n] - c[np.maximum(0, n - j)]) / j
 
 
+def fig8_curve(records: list[dict], j: int = 1000, key: str = "throw_success") -> tuple[np.ndarray, np.ndarray,
+                                                                                     np.ndarray]:
+    """One run's Fig. 8 curve: (steps, rate, full). A log that begins at step 0 gives ``paper_success_rate``
+    throughout (full everywhere). A log that begins later (a run continued from exported weights, whose earlier
+    attempts are not in its log) would ramp up from 0 over its first ``j`` attempts for want of them, not from
+    learning; there the rate is that of the attempts logged so far (``moving_average``) and ``full`` is False until
+    the window holds ``j`` of them."""
+    steps = np.array([r["step"] for r in records])
+    x = np.array([r[key] for r in records], dtype=float)
+    if len(steps) and steps[0] == 0:
+        return steps, paper_success_rate(x, j), np.ones(len(x), dtype=bool)
+    return steps, moving_average(x, j), np.arange(1, len(x) + 1) >= j
+
+
 def plot_compare(runs: dict[str, list[dict]], path: str | Path, j: int = 1000, key: str = "throw_success",
                  title: str = "") -> None:
     """Fig. 8-style curves: ``key`` ("throw_success" or "grasp_success") over training steps, one line per
-    run (label -> its step records), measured as ``paper_success_rate`` over the last ``j`` attempts."""
+    run (label -> its step records), measured as ``paper_success_rate`` over the last ``j`` attempts. A run whose
+    log begins after step 0 (continued) is drawn dashed until its window is full (``fig8_curve``), from its
+    ``j // 10``-th attempt on."""
     fig, ax = plt.subplots(figsize=(6, 3.8), dpi=120)
     for label, records in runs.items():
-        steps = np.array([r["step"] for r in records])
-        ax.plot(steps, paper_success_rate(np.array([r[key] for r in records], dtype=float), j), label=label)
+        steps, rate, full = fig8_curve(records, j, key)
+        if not full.all():
+            label = f"{label} (log from step {steps[0]})"
+            part = ~full & (np.arange(len(full)) >= j // 10)  # not the first few attempts' noise
+            part[np.argmax(full) if full.any() else len(full) - 1] = True  # join the dashed part to the solid one
+            (line,) = ax.plot(steps[part], rate[part], "--", lw=1)
+            ax.plot(steps[full], rate[full], color=line.get_color(), label=label)
+        else:
+            ax.plot(steps, rate, label=label)
     _save_rate_plot(fig, ax, f"{key.replace('_', ' ')} (last {j} attempts)", title, path)
