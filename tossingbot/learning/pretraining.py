@@ -16,7 +16,8 @@ step, the throwing head learns the map d -> v_hat(d) that the ballistic controll
 Learning rate: the paper trains online at 1e-4 and gives none for the pre-training; at 1e-4 the head
 learns only the mean v_hat in a few hundred updates, so the pre-training uses 1e-3 (``lr``) and the
 online phase then continues at the paper's 1e-4. The summary a run writes (``pretraining.json``) compares
-the head's output with v_hat over the boxes' distances (docs/RESULTS.md, "Regression-PoP's pre-training").
+the head's output with v_hat over the boxes' distances (README, "Regression-PoP's pre-training"; a run's in
+docs/RESULTS.md, "History").
 """
 
 from __future__ import annotations

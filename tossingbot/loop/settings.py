@@ -138,8 +138,8 @@ class RunSettings:
                 "concatenated to mu, as Sec. VI draws it, and through the first block's batch norm, which in "
                 "training on one sample at a time removes its constant response, so the heads learn almost nothing "
                 "of it) or after-norm (the same convolutions, their response to the image added after batch norm; "
-                "it did not help on hammers: docs/RESULTS.md, \"Ablations ... (second)\"). A checkpoint keeps the "
-                "conditioning it was trained with"})
+                "it did not help on hammers: docs/RESULTS.md, \"Learning: controlled ablations\"). A checkpoint keeps "
+                "the conditioning it was trained with"})
     bn_inference: str = field(default="eval", metadata={  # batch norm statistics at inference
         "flag": "--bn-inference", "choices": BN_INFERENCE,
         "help": "batch norm at inference: eval (default: the running statistics of training) or train (the "
@@ -152,14 +152,14 @@ class RunSettings:
         "help": "the throwing head's learning rate, if not --lr (default: --lr); the perception module and the "
                 "grasping head keep --lr. One update trains one pixel's residual, and grasps far from the centre of "
                 "mass are few, so their residual is learned slowly (`tossingbot throw-labels --grasps-from`); 1e-3 "
-                "did not help on hammers (docs/RESULTS.md, \"Ablations on hammers from scratch, 2026-12-20\")"})
+                "did not help on hammers (docs/RESULTS.md, \"Learning: controlled ablations\")"})
     throw_priority: float = field(default=TrainerConfig.throw_priority, metadata={  # L_t's weight in the priority
         "flag": "--throw-priority", "training": True, "type": float, "metavar": "K",
         "help": "a replayed sample's priority is L_g + K L_t (default {default:g}: its loss, as in the paper). The "
                 "throw loss of a far grasp's residual is small beside a grasp's cross-entropy (0.08 for 0.4 m/s), "
                 "so at K = 1 the rare far grasps are replayed no more often than the rest; a larger K replays the "
                 "throws the head fits worst more often, without changing any gradient. K = 10 did not help on hammers "
-                "(docs/RESULTS.md, \"Ablations ... (second)\")"})
+                "(docs/RESULTS.md, \"Learning: controlled ablations\")"})
     huber_delta: float = field(default=TrainerConfig.huber_delta, metadata={  # m/s: the throw loss's Huber delta
         "flag": "--huber-delta", "metavar": "M/S",
         "help": "the throw loss's Huber delta in m/s (default {default}; the paper does not give it): errors beyond "
