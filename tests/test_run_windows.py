@@ -75,6 +75,8 @@ def test_a_torn_last_line_of_a_live_run_is_left_out_and_a_torn_middle_line_is_an
 def test_from_and_until_cut_the_log_so_runs_that_begin_at_different_steps_share_windows(tmp_path, capsys):
     rep = progress(log(), window=5, j=5, since=5, until=14)
     assert [(w["first"], w["last"]) for w in rep["windows"]] == [(5, 9), (10, 13)] and rep["steps"] == 9
+    # 9 logged attempts from step 5 (hits at 6, 9, 11, 12, 13): their rate, not / j as if 1 more had missed
+    assert progress(log(), window=5, j=10, since=5, until=14)["fig8_throw_success"] == pytest.approx(5 / 9)
     assert rep["windows"][0]["greedy_grasps"] == 3 and rep["windows"][0]["greedy_grasp_success"] == pytest.approx(2 / 3)
     with pytest.raises(ValueError, match=r"no steps in the steps asked for \(from 20, before None\)"):
         progress(log(), since=20)

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tossingbot.analysis.plots import paper_success_rate
+from tossingbot.analysis.plots import fig8_curve
 from tossingbot.analysis.summary import standard_error
 
 
@@ -70,9 +70,10 @@ def windows(records: list[dict], window: int = 200) -> list[Window]:
 
 def progress(records: list[dict], window: int = 200, j: int = 1000, until: int | None = None,
              since: int | None = None) -> dict:
-    """The windows, plus the paper's Fig. 8 measure (throw successes over the last ``j`` attempts / ``j``) at
-    the last step, and the run's method and length. ``until``: only the steps before it (runs compared at the
-    same step count); ``since``: only the steps from it on (the windows then begin there, so runs whose logs begin
+    """The windows, plus the paper's Fig. 8 measure (throw successes over the last ``j`` attempts / ``j``; for a log
+    that begins after step 0, over the attempts it holds until they are ``j``: ``plots.fig8_curve``) at the last
+    step, and the run's method and length. ``until``: only the steps before it (runs compared at the same step
+    count); ``since``: only the steps from it on (the windows then begin there, so runs whose logs begin
     at different steps, continued ones, are compared over the same windows). JSON-ready."""
     if until is not None:
         records = [r for r in records if r["step"] < until]
@@ -81,7 +82,7 @@ def progress(records: list[dict], window: int = 200, j: int = 1000, until: int |
     if not records:
         raise ValueError("the run's log has no steps" + ("" if until is None and since is None else
                          f" in the steps asked for (from {since}, before {until})"))
-    fig8 = paper_success_rate(np.array([bool(r["throw_success"]) for r in records], dtype=float), j)
+    fig8 = fig8_curve(records, j)[1]  # a log that begins after step 0 (continued, or cut by since) has no ramp
     return {"method": records[0].get("method"), "steps": len(records), "from": since, "until": until,
             "window": window, "fig8_j": j,
             "fig8_throw_success": float(fig8[-1]),
