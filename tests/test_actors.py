@@ -57,37 +57,30 @@ def test_steps_are_shared_out_and_a_run_state_of_any_shape_becomes_the_actors():
                                       1: {"steps": 2, "mean_staleness_updates": 2.5}}
 
 
-def test_two_actors_fill_one_replay_and_the_run_resumes_with_one(tmp_path):
-    out, summary = tmp_path / "run", tmp_path / "summary.json"
-    assert main(["run", "--actors", "2", "--steps", "4", "--out", str(out), "--seed", "2", *FAST,
-                 "--json", str(summary)]) == 0
-    assert {a: d["steps"] for a, d in json.loads(summary.read_text())["actors"].items()} == {"0": 2, "1": 2}
-    lines = log_lines(out)
-    assert [r["step"] for r in lines] == [0, 1, 2, 3]  # numbered as they arrived
-    assert sorted(r["actor"] for r in lines) == [0, 0, 1, 1]
-    for a in (0, 1):
-        assert [r["actor_step"] for r in lines if r["actor"] == a] == [0, 1]
-    replay = ReplayBuffer(out / "replay")
-    assert {replay._meta[i]["meta"]["actor"] for i in replay.ids} == {0, 1}
-    ck = load_checkpoint(out / "checkpoint.pt")
-    assert ck["run_state"]["logged"] == 4 and [s["step"] for s in ck["run_state"]["actors"]] == [2, 2]
-    assert ck["train_steps"] == 3 * 4  # --updates-per-step 3 over the samples of both
-    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1"]) == 0
-    lines = log_lines(out)
-    assert [r["step"] for r in lines] == [0, 1, 2, 3, 4]
-    assert (lines[-1]["actor"], lines[-1]["actor_step"]) == (0, 2)  # actor 0 took up where it stopped
-
-
-def test_an_actor_killed_mid_run_is_restarted_and_the_run_completes(tmp_path):
+def test_two_actors_fill_one_replay_an_actor_killed_is_restarted_and_the_run_resumes_with_one(tmp_path):
+    """One run of 2 actors (one test, for the suite's time: each run starts three processes): actor 1 is killed
+    after the first logged step, restarted, and redoes its share from its last logged state; the two fill one
+    replay; the run then resumes with one actor, actor 0 taking up where it stopped."""
     out = tmp_path / "run"
-    code, err = run_and_kill(["--actors", "2", "--steps", "6", "--out", str(out),
-                              "--seed", "3", *FAST], out, "1")
+    code, err = run_and_kill(["--actors", "2", "--steps", "6", "--out", str(out), "--seed", "3", *FAST], out, "1")
     assert code == 0, err[-2000:]
     assert "actor 1 died (exit code -9): restarted" in err
     lines = log_lines(out)
-    assert [r["step"] for r in lines] == list(range(6))
+    assert [r["step"] for r in lines] == list(range(6))  # numbered as they arrived
     assert sorted(r["actor"] for r in lines) == [0, 0, 0, 1, 1, 1]  # the restarted actor did its share
-    assert [r["actor_step"] for r in lines if r["actor"] == 1] == [0, 1, 2]  # redone from its last logged state
+    for a in (0, 1):
+        assert [r["actor_step"] for r in lines if r["actor"] == a] == [0, 1, 2]  # actor 1 redone from its state
+    replay = ReplayBuffer(out / "replay")
+    assert {replay._meta[i]["meta"]["actor"] for i in replay.ids} == {0, 1}
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["run_state"]["logged"] == 6 and [s["step"] for s in ck["run_state"]["actors"]] == [3, 3]
+    assert ck["train_steps"] == 3 * len(replay)  # --updates-per-step 3 over the samples of both
+    summary = tmp_path / "summary.json"
+    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1", "--json", str(summary)]) == 0
+    lines = log_lines(out)
+    assert [r["step"] for r in lines] == list(range(7))
+    assert (lines[-1]["actor"], lines[-1]["actor_step"]) == (0, 3)  # actor 0 took up where it stopped
+    assert json.loads(summary.read_text())["actors"]["0"]["steps"] == 1
 
 
 @pytest.mark.parametrize("bad", ["0", "-1"])
@@ -111,21 +104,7 @@ def ray_cluster(tmp_path):
         subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=300)
 
 
-def test_two_actors_on_a_ray_cluster_fill_one_replay(tmp_path, ray_cluster):
-    out = tmp_path / "run"
-    assert main(["run", "--actors", "2", "--ray", "auto", "--steps", "4", "--out", str(out), "--seed", "4",
-                 *FAST]) == 0
-    lines = log_lines(out)
-    assert [r["step"] for r in lines] == [0, 1, 2, 3] and sorted(r["actor"] for r in lines) == [0, 0, 1, 1]
-    replay = ReplayBuffer(out / "replay")
-    assert {replay._meta[i]["meta"]["actor"] for i in replay.ids} == {0, 1}
-    ck = load_checkpoint(out / "checkpoint.pt")
-    assert ck["run_state"]["logged"] == 4 and ck["train_steps"] == 3 * len(replay)
-    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1"]) == 0  # and on without Ray
-    assert [r["step"] for r in log_lines(out)] == [0, 1, 2, 3, 4]
-
-
-def test_a_cell_killed_on_the_ray_cluster_is_restarted(tmp_path, ray_cluster):
+def test_two_actors_on_a_ray_cluster_fill_one_replay_and_a_killed_cell_is_restarted(tmp_path, ray_cluster):
     out = tmp_path / "run"
     code, err = run_and_kill(["--actors", "2", "--ray", "auto", "--steps", "6", "--out",
                               str(out), "--seed", "6", *FAST], out, "1")
@@ -133,6 +112,12 @@ def test_a_cell_killed_on_the_ray_cluster_is_restarted(tmp_path, ray_cluster):
     assert "actor 1 died" in err and "restarted" in err
     lines = log_lines(out)
     assert [r["step"] for r in lines] == list(range(6)) and sorted(r["actor"] for r in lines) == [0] * 3 + [1] * 3
+    replay = ReplayBuffer(out / "replay")
+    assert {replay._meta[i]["meta"]["actor"] for i in replay.ids} == {0, 1}
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["run_state"]["logged"] == 6 and ck["train_steps"] == 3 * len(replay)
+    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1"]) == 0  # and on without Ray
+    assert [r["step"] for r in log_lines(out)] == list(range(7))
 
 
 def test_bench_actors_reports_each_count_side_by_side(tmp_path):

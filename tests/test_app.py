@@ -140,12 +140,15 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
     moved = tmp_path / "moved.pt"
     ck = torch.load(weights, weights_only=False)
     cell = ck["settings"]["cell"]
+    stats = ck["settings"]["stats"]
     ck["settings"]["cell"] = str(tmp_path / "gone" / "sim.toml")
+    ck["settings"]["stats"] = str(tmp_path / "gone" / "stats.json")
     torch.save(ck, moved)
     assert main(["run", "--continue-from", str(moved), "--out", str(tmp_path / "third"), "--steps", "1"]) != 0
-    err = capsys.readouterr().err
-    assert "gone/sim.toml" in err and "--cell PATH" in err
-    settings = moved_files(settings_of_checkpoint(ck, str(moved)), argparse.Namespace(cell=cell), str(moved))
+    err = capsys.readouterr().err  # both missing files at once, each with the option that replaces it
+    assert "gone/sim.toml" in err and "--cell PATH" in err and "gone/stats.json" in err and "--stats PATH" in err
+    settings = moved_files(settings_of_checkpoint(ck, str(moved)), argparse.Namespace(cell=cell, stats=stats),
+                           str(moved))
     assert settings.cell == cell and settings.seed == 1
 
     # an ablation arm from the same weights: supervision options given change the recorded ones; the others (the

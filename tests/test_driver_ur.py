@@ -89,7 +89,9 @@ def test_driver_ur_runs_three_steps_of_the_loop_through_the_emulator(tmp_path):
 
     host = free_loopback_host()
     cell = _cell_for(host, tmp_path)
-    with emulator_process(host, ["--cell", str(cell), "--seed", "3"], robot_factory=SIM_ROBOT_FACTORY) as h:
+    # the emulator's INFO log (unlock refusals, loop notes) is shown when the test fails
+    with emulator_process(host, ["--cell", str(cell), "--seed", "3"], robot_factory=SIM_ROBOT_FACTORY,
+                          log_level="INFO") as h:
         cal = _calibration_file(tmp_path, host=h)
         watcher = JointWatcher(h)
         try:

@@ -19,12 +19,21 @@ uses, built from ``RunSettings`` by the run's own functions (``trainer_config``,
 ``fresh_model_config``). Only the network is small (width 0.0625) and the grasp chosen at random, so that the
 data do not depend on the grasp head.
 
-The assertions: with the default settings, within 300 steps (600 updates) the greedy residual cuts the mean
+The assertions: with the default settings, within 600 steps (1,200 updates) the greedy residual cuts the mean
 landing error of grasps 11-17 cm from the centre of mass (every rotation that holds them, every box) by more than
 half, and the mean residual of those grasps exceeds that of grasps within 3 cm of it by more than 0.2 m/s.
 
-What it guards, measured by ``python -m tests.test_residual_learning [ARM ...] [seed=N ...]`` (each arm one
-setting reverted; far-end error after / before, residual far - centre; seed 0 unless said; 2026-12-19):
+Why 600 steps (2026-12-22): at 300 the defaults passed on three of six seeds (below), so whether the test passed
+was the seed's, and on another CPU (other floating-point kernels, so another trajectory from the same seed) it
+failed on seed 0 (52 %, 0.10 m/s). At 600 steps the defaults pass on seeds 0-3 (far-end error 14, 31, 23, 43 %;
+residual far - centre 0.47, 0.39, 0.50, 0.21 m/s), and reverted they fail: ``throw_loss`` "grasp-label" 58, 85 %;
+0.14, 0.03 m/s over seeds 0-1; ``grasp_symmetry`` "none" 61 %, -0.01 m/s; the defaults before 2026-12-18 57 %,
+0.09 m/s (seed 0). ``off_box_label`` "rest" passes at 600 steps (45, 42 %; 0.25, 0.36 m/s), so the test guards
+the informative throw loss and the grasp symmetry, not the off-box label. The 300-step record follows.
+
+What it guarded at 300 steps, measured by ``python -m tests.test_residual_learning [ARM ...] [seed=N ...]
+[steps=N]`` (each arm one setting reverted; far-end error after / before, residual far - centre; seed 0 unless
+said; 2026-12-19; ``STEPS`` was 300 then):
 - the defaults (off-box throws left out of L_t): 23 %, 0.41 m/s: passes. Over seeds 1-5: 67, 12, 71, 74, 21 %;
   0.07, 0.52, 0.07, 0.02, 0.38 m/s: it fails on three of six seeds, so the margin is the seed's.
 - ``off_box_label`` "crossing" (off-box throws at the fall frames' crossing): 40, 34, 38, 35, 28, 28 % over seeds
@@ -87,7 +96,7 @@ OFFSET = 0.6  # m/s lost at the far end of the handle
 NEAR, FAR = 0.03, 0.11  # m from the centre of mass: no offset within NEAR, the full OFFSET beyond FAR
 SLIDE = 0.05  # m an object landing on the table slides on along the throw
 CROSSING_NOISE = 0.015  # m (x and y, sigma): the fall frames' crossing estimate (docs/BENCHMARKS.md: 1-2 cm median)
-STEPS, UPDATES_PER_STEP, WIDTH = 300, 2, 0.0625
+STEPS, UPDATES_PER_STEP, WIDTH = 600, 2, 0.0625
 
 
 def offset(u: float) -> float:
@@ -254,10 +263,11 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
     seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]
-    names = [a for a in sys.argv[1:] if not a.startswith("seed=")] or list(arms)
+    steps = next((int(a[6:]) for a in sys.argv[1:] if a.startswith("steps=")), STEPS)
+    names = [a for a in sys.argv[1:] if not a.startswith(("seed=", "steps="))] or list(arms)
     for name in names:
         for seed in seeds:
-            res = learn(seed=seed, **arms[name])
+            res = learn(steps=steps, seed=seed, **arms[name])
             b, a, d = res["before"], res["after"], res["residual"]
             print(f"{name:24s} seed {seed}: far-end error {b['far']:.3f} -> {a['far']:.3f} m "
                   f"({a['far'] / b['far']:.0%}), "

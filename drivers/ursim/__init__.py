@@ -5,13 +5,16 @@ Servers on one loopback address, backed by a robot with the ``drivers.pybullet.S
   so ur_rtde runs at 500 Hz), output recipes at any divisor of 500 Hz, input recipes, start/pause, text
   messages (warnings such as a protective stop are sent to the clients);
 - dashboard, port 29999 (``dashboard``): PolyScope 5 replies; ``unlock protective stop`` is refused until 5 s
-  after the stop; ``ursim stats`` (not a UR command) reports the loop's timing;
+  after the stop (on the controller's clock); ``ursim stats`` (not a UR command) reports the loop's timing;
 - script, ports 30001-30003 (``script_server``, ``programs``): ur_rtde's ``rtde_control`` program is
   recognised and emulated (``control_script``: its register handshake and commands moveJ, moveL, servoJ,
   speedJ, servoStop, speedStop, stopJ, stopL, protective stop, getStepTime, isSteady, setPayload, setTcp,
   stop script, ...); other programs run their digital-output and register-write statements only.
 The control loop (``controller``) runs in real time at the robot's period: inputs, one iteration of the
-program, ``robot.step_period()``, safety, outputs. A protective stop pauses the program: commands then fail
+program, ``robot.step_period()``, safety, outputs. Where the host cannot keep it in real time (a rendered frame,
+other work on the cores), the servo targets a client streamed meanwhile wait and are applied one per period,
+with the digital outputs in their place among them, while the loop catches up
+(``EmulatorConfig.max_servo_lag``). A protective stop pauses the program: commands then fail
 in ur_rtde until the stop is unlocked and the script re-uploaded.
 
 Run it in its own process (``python -m drivers.ursim --robot-factory module:function --host 127.0.0.2``,

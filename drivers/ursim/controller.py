@@ -2,7 +2,8 @@
 
 One thread runs the loop at the robot's period (500 Hz on e-Series). Each period it
   1. runs queued work from the servers (dashboard requests, uploaded programs),
-  2. takes the inputs the RTDE clients wrote (registers, digital outputs),
+  2. takes the inputs the RTDE clients wrote (registers, digital outputs) in arrival order, one servoJ
+     target per period (``_take_packages``: a jitter buffer),
   3. runs one iteration of the running program (dispatching commands to the backing robot),
   4. calls ``robot.step_period()`` once,
   5. checks safety (a protective stop pauses the program) and publishes a ``Snapshot`` to the RTDE clients.
@@ -37,8 +38,13 @@ class EmulatorConfig:
     period: control period (s); 0.002 = e-Series (500 Hz), 0.008 = CB3 (125 Hz). ``None`` takes the robot's
         ``getStepTime()``.
     controller_version: the RTDE 'v' answer (major, minor, bugfix, build); major >= 5 tells ur_rtde e-Series.
-    unlock_delay: s after a protective stop before the dashboard accepts ``unlock protective stop``.
+    unlock_delay: s after a protective stop, on the controller's clock (the backing robot's, which RTDE
+        publishes as ``timestamp``), before the dashboard accepts ``unlock protective stop``.
     resync_after: s behind schedule after which the loop gives up catching up and restarts its clock.
+    max_servo_lag: s of servoJ targets the loop may hold queued when it falls behind its clients (a stall of
+        the emulator's host); up to that it applies them one per period, as the client streamed them, and runs
+        its periods back to back until the queue is empty. Beyond it the oldest are applied at once (merged
+        into one step, which the backing robot may protective-stop on) and the log says the host is too slow.
     """
 
     period: float | None = None
@@ -48,12 +54,15 @@ class EmulatorConfig:
     robot_model: str = "UR5"
     unlock_delay: float = 5.0
     resync_after: float = 0.25
+    max_servo_lag: float = 2.0
 
     def __post_init__(self) -> None:
         if self.period is not None and not 0.0005 <= self.period <= 0.05:
             raise ValueError(f"EmulatorConfig.period must be in [0.0005, 0.05] s, got {self.period}")
         if self.unlock_delay < 0:
             raise ValueError(f"EmulatorConfig.unlock_delay must be >= 0 s, got {self.unlock_delay}")
+        if not self.max_servo_lag > 0:
+            raise ValueError(f"EmulatorConfig.max_servo_lag must be > 0 s, got {self.max_servo_lag}")
 
 
 @dataclass
@@ -64,6 +73,8 @@ class LoopStats:
     late_periods: int = 0  # periods that started more than one period late
     resyncs: int = 0
     max_lateness: float = 0.0
+    max_servo_backlog: int = 0  # most register packages left queued after a period (servo targets held back)
+    merged_servo_targets: int = 0  # servoJ targets applied together because the queue exceeded max_servo_lag
     max_work: float = 0.0  # longest time spent inside one period
 
 
@@ -76,9 +87,10 @@ class Controller:
         self.period = float(self.config.period or robot.getStepTime())
         self.regs = Registers()
         self._lock = threading.Lock()  # guards what client threads write: inputs, io events
-        self._packages: deque[tuple[dict[int, int], dict[int, float]]] = deque()  # register writes, in order
+        # RTDE input packages in arrival order: register writes and digital-output events (kind, mask, levels),
+        # kept in one queue so that an output (a release) stays in step with the servo targets streamed around it
+        self._packages: deque[tuple[dict[int, int], dict[int, float], list[tuple[str, int, int]]]] = deque()
         self._extra: dict[str, object] = {}
-        self._io_events: list[tuple[str, int, int]] = []
         self._tasks: queue.SimpleQueue = queue.SimpleQueue()
         self._publishers: set = set()
         self._publishers_lock = threading.Lock()
@@ -87,7 +99,7 @@ class Controller:
         self.program_name = "<unnamed>"
         self.runtime_state = V.RUNTIME_STOPPED
         self.protective_stopped = False
-        self.stop_wall_time: float | None = None  # time.monotonic() of the last protective stop
+        self.stop_time: float | None = None  # the controller's clock (robot timestamp, s) at the last protective stop
         self.safety_popup = False
         self.popup: str | None = None
         self.messages: list[str] = []  # recent controller log lines (also sent as RTDE text messages)
@@ -110,11 +122,12 @@ class Controller:
         """Queue one RTDE input data package (called by RTDE session threads)."""
         ints: dict[int, int] = {}
         doubles: dict[int, float] = {}
+        io: list[tuple[str, int, int]] = []
         with self._lock:
             for name in ("standard", "configurable", "tool"):
                 mask = values.get(f"{name}_digital_output_mask")
                 if mask:
-                    self._io_events.append((name, int(mask), int(values.get(f"{name}_digital_output", 0))))
+                    io.append((name, int(mask), int(values.get(f"{name}_digital_output", 0))))
             for name, v in values.items():
                 m = V.REGISTER_PATTERN.match(name)
                 if m and m.group(2) == "int":
@@ -123,41 +136,56 @@ class Controller:
                     doubles[int(m.group(3))] = float(v)
                 elif not name.endswith("digital_output_mask") and not name.endswith("digital_output"):
                     self._extra[name] = v
-            if ints or doubles:
-                self._packages.append((ints, doubles))
+            if ints or doubles or io:
+                self._packages.append((ints, doubles, io))
 
     def _take_packages(self) -> None:
-        """Apply the queued register writes, in order, but at most one servoJ target per period.
+        """Apply the queued input packages, in order, but at most one servoJ target per period.
 
         A real controller reads its registers once per cycle, so two servoJ targets arriving within one
         cycle (client jitter) make it jump two steps; its look-ahead filter smooths that out. The backing
         robot has no such filter (and protective-stops on a step beyond the joint speed limit), so the
-        emulator delays the second target by a period instead: a jitter buffer. It also absorbs the
-        emulator's own stalls (the loop catches up afterwards); only a backlog beyond ``resync_after`` is
-        applied at once.
+        emulator delays the second target by a period instead: a jitter buffer. The same buffer absorbs the
+        emulator's own stalls (a rendered frame, a host busy with other work): the targets wait, each is
+        applied in its own period, and the loop runs periods back to back until it has caught up (``run``),
+        so the arm follows the streamed trajectory, later but step for step, with the digital outputs in
+        their place among the targets. Only a queue beyond ``max_servo_lag`` is applied at once.
         """
         off = self.program.off if isinstance(self.program, ControlScript) else None
-        max_pending = max(1, round(self.config.resync_after / self.period))  # beyond: applied at once
+        max_pending = max(1, round(self.config.max_servo_lag / self.period))
         regs = self.regs
         servo_seen = False
+        io_events: list[tuple[str, int, int]] = []
         with self._lock:
             pkgs = self._packages
             while pkgs:
-                ints, doubles = pkgs[0]
+                ints, doubles, io = pkgs[0]
                 is_servo = off is not None and ints.get(off) == Cmd.SERVOJ
-                if is_servo and servo_seen and len(pkgs) <= max_pending:
-                    break
+                if is_servo and servo_seen:
+                    if len(pkgs) <= max_pending:
+                        break
+                    self.stats.merged_servo_targets += 1
+                    if self.stats.merged_servo_targets == 1:
+                        self.note(f"the loop fell {len(pkgs) * self.period:.2f} s behind the servo stream (beyond "
+                                  f"max_servo_lag {self.config.max_servo_lag} s): servoJ targets applied together; "
+                                  "the host is too slow for the emulator to keep real time", logging.WARNING)
                 pkgs.popleft()
                 for k, v in ints.items():
                     regs.in_int[k] = v
                 for k, v in doubles.items():
                     regs.in_double[k] = v
+                io_events.extend(io)
                 servo_seen = servo_seen or is_servo
-            events, self._io_events = self._io_events, []
-        for kind, mask, value in events:
+            self.stats.max_servo_backlog = max(self.stats.max_servo_backlog, len(pkgs))
+        for kind, mask, value in io_events:
             for i in range(8):
                 if mask >> i & 1:
                     self._set_digital_out(kind, i, bool(value >> i & 1))
+
+    @property
+    def behind_clients(self) -> bool:
+        """True while input packages wait in the jitter buffer (the loop then does not sleep)."""
+        return bool(self._packages)
 
     def _flush_packages(self) -> None:
         """Apply every queued register write now (the latest value of each register wins, as on a real
@@ -165,11 +193,15 @@ class Controller:
         replay servo targets from before the stop into the program that runs after the recovery."""
         with self._lock:
             pkgs, self._packages = self._packages, deque()
-        for ints, doubles in pkgs:
+        for ints, doubles, io in pkgs:
             for k, v in ints.items():
                 self.regs.in_int[k] = v
             for k, v in doubles.items():
                 self.regs.in_double[k] = v
+            for kind, mask, value in io:
+                for i in range(8):
+                    if mask >> i & 1:
+                        self._set_digital_out(kind, i, bool(value >> i & 1))
 
     def call(self, fn: Callable[[], object], timeout: float = 5.0) -> object:
         """Run ``fn`` on the control loop thread (between periods) and return its result."""
@@ -258,10 +290,12 @@ class Controller:
         return True
 
     def unlock_protective_stop(self) -> tuple[bool, str]:
-        """The dashboard's ``unlock protective stop``: refused until ``unlock_delay`` s after the stop."""
+        """The dashboard's ``unlock protective stop``: refused until ``unlock_delay`` s after the stop on the
+        controller's clock, the backing robot's (one clock for the delay and the robot's own check: a loop that
+        runs slower than real time while the arm stands stopped delays the unlock, never refuses it for good)."""
         if not self.protective_stopped:
             return True, "not protective-stopped"
-        waited = time.monotonic() - (self.stop_wall_time or 0.0)
+        waited = float(self.robot.getTimestamp()) - (self.stop_time or 0.0)
         if waited < self.config.unlock_delay:
             return False, f"{waited:.2f} s after the stop"
         try:
@@ -312,7 +346,10 @@ class Controller:
                 self.stats.resyncs += 1
                 next_t = now
             elif next_t > now:
-                time.sleep(next_t - now)
+                if self.behind_clients:  # targets wait: take the next one now, and keep the schedule from here
+                    next_t = now
+                else:
+                    time.sleep(next_t - now)
 
     def step(self) -> None:
         """One controller period."""
@@ -367,7 +404,7 @@ class Controller:
             self.protective_stopped = True
             self._flush_packages()
             self.safety_popup = True
-            self.stop_wall_time = time.monotonic()
+            self.stop_time = float(self.robot.getTimestamp())
             reason = getattr(self.robot, "protective_stop_reason", "")
             self.note(f"protective stop{': ' + reason if reason else ''}", logging.WARNING)
             if self.runtime_state == V.RUNTIME_PLAYING:

@@ -102,6 +102,7 @@ class Dashboard:
             st = c.stats
             return (f"periods {st.periods} late {st.late_periods} resyncs {st.resyncs} "
                     f"max_lateness {st.max_lateness * 1e3:.2f} ms max_work {st.max_work * 1e3:.2f} ms "
+                    f"max_servo_backlog {st.max_servo_backlog} merged_servo_targets {st.merged_servo_targets} "
                     f"timestamp {s.timestamp:.3f} s")
         if low == "quit":
             return "Disconnected"

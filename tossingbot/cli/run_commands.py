@@ -86,11 +86,12 @@ def moved_files(settings, args: argparse.Namespace, where: str):
 
     given = {name: getattr(args, name) for name in MOVABLE_FILES if hasattr(args, name)}
     settings = replace(settings, **given)
-    for name, flag in MOVABLE_FILES.items():
-        path = getattr(settings, name)
-        if path is not None and not Path(path).exists():
-            raise ConfigError(f"{where} trained with {name} {path}, which is not there; give the same file's new "
-                              f"place with {flag} PATH")
+    missing = [(name, flag, getattr(settings, name)) for name, flag in MOVABLE_FILES.items()
+               if getattr(settings, name) is not None and not Path(getattr(settings, name)).exists()]
+    if missing:  # every one at once: a run moved to another machine usually lacks them all
+        raise ConfigError(f"{where} trained with " + "; ".join(
+            f"{name} {path}, which is not there (give the same file's new place with {flag} PATH)"
+            for name, flag, path in missing))
     return settings
 
 
