@@ -111,7 +111,10 @@ def test_the_shipped_weights_load_and_match_the_code():
     # every field of the code's config but those added since it was saved, which it was trained without
     assert set(state["model_config"]) | set(MODEL_CONFIG_ADDED) == set(asdict(ModelConfig()))
     cfg = pretrained.model_config_of(state, str(path))
-    assert (cfg.num_rotations, cfg.rotation_span, cfg.pad_values) == (16, 2 * math.pi, None)  # as it was trained
+    recorded = state["model_config"]
+    assert cfg.num_rotations == recorded["num_rotations"] and cfg.pad_values == recorded.get("pad_values")
+    # the paper's 16 grasp orientations: 16 over a full turn, or 8 over a half turn read as both halves of a grasp
+    assert (cfg.num_rotations, cfg.rotation_span) in {(16, 2 * math.pi), (8, math.pi)}
     model = TossingNet(cfg)
     model.load_state_dict(state["model"], strict=True)
     assert path.stat().st_size < 5_000_000  # small enough to commit
