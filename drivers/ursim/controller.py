@@ -177,7 +177,11 @@ class Controller:
                 io_events.extend(io)
                 servo_seen = servo_seen or is_servo
             self.stats.max_servo_backlog = max(self.stats.max_servo_backlog, len(pkgs))
-        for kind, mask, value in io_events:
+        self._apply_outputs(io_events)
+
+    def _apply_outputs(self, events: list[tuple[str, int, int]]) -> None:
+        """Set the digital outputs of RTDE output events (kind, mask, levels), in order."""
+        for kind, mask, value in events:
             for i in range(8):
                 if mask >> i & 1:
                     self._set_digital_out(kind, i, bool(value >> i & 1))
@@ -198,10 +202,7 @@ class Controller:
                 self.regs.in_int[k] = v
             for k, v in doubles.items():
                 self.regs.in_double[k] = v
-            for kind, mask, value in io:
-                for i in range(8):
-                    if mask >> i & 1:
-                        self._set_digital_out(kind, i, bool(value >> i & 1))
+            self._apply_outputs(io)
 
     def call(self, fn: Callable[[], object], timeout: float = 5.0) -> object:
         """Run ``fn`` on the control loop thread (between periods) and return its result."""
