@@ -156,6 +156,7 @@ class Controller:
         regs = self.regs
         servo_seen = False
         io_events: list[tuple[str, int, int]] = []
+        lag_warning = None  # noted after the lock: note() sends to the RTDE clients, which must not hold it
         with self._lock:
             pkgs = self._packages
             while pkgs:
@@ -166,9 +167,9 @@ class Controller:
                         break
                     self.stats.merged_servo_targets += 1
                     if self.stats.merged_servo_targets == 1:
-                        self.note(f"the loop fell {len(pkgs) * self.period:.2f} s behind the servo stream (beyond "
-                                  f"max_servo_lag {self.config.max_servo_lag} s): servoJ targets applied together; "
-                                  "the host is too slow for the emulator to keep real time", logging.WARNING)
+                        lag_warning = (f"the loop fell {len(pkgs) * self.period:.2f} s behind the servo stream "
+                                       f"(beyond max_servo_lag {self.config.max_servo_lag} s): servoJ targets "
+                                       "applied together; the host is too slow for the emulator to keep real time")
                 pkgs.popleft()
                 for k, v in ints.items():
                     regs.in_int[k] = v
@@ -177,6 +178,8 @@ class Controller:
                 io_events.extend(io)
                 servo_seen = servo_seen or is_servo
             self.stats.max_servo_backlog = max(self.stats.max_servo_backlog, len(pkgs))
+        if lag_warning is not None:
+            self.note(lag_warning, logging.WARNING)
         self._apply_outputs(io_events)
 
     def _apply_outputs(self, events: list[tuple[str, int, int]]) -> None:
