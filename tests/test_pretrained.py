@@ -82,6 +82,35 @@ def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
     assert main(["plot", str(run_dir), "--labels", "a", "b", "--out", str(out)]) == 2
 
 
+def test_plot_draws_a_run_known_only_by_its_progress_windows_and_refuses_other_json(run_dir, tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    from tossingbot.analysis.plots import window_curve
+    from tossingbot.analysis.progress import progress, read_progress_windows
+
+    records = [{"step": 10 + k, "grasp_success": k % 2 == 0, "throw_success": k % 4 == 0} for k in range(8)]
+    before, after = tmp_path / "before.json", tmp_path / "after.json"
+    after.write_text(json.dumps({"r": progress(records[4:], window=2)}))
+    before.write_text(json.dumps({"r": progress(records[:4], window=2)}))
+    wins = read_progress_windows([after, before])
+    assert [w["first"] for w in wins] == [10, 12, 14, 16]  # in step order, whatever the files' order
+    steps, rate = window_curve(wins, "throw_success")
+    np.testing.assert_array_equal(steps, [12, 14, 16, 18])
+    np.testing.assert_allclose(rate, [0.5, 0.0, 0.5, 0.0])
+    out = tmp_path / "fig8.png"
+    assert main(["plot", str(run_dir), f"{before},{after}", "--labels", "log", "windows", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000 and "windows (4 windows)" in capsys.readouterr().out
+    two = tmp_path / "two.json"
+    two.write_text(json.dumps({"a": progress(records, window=2), "b": progress(records, window=2)}))
+    assert main(["plot", str(two), "--out", str(out)]) == 2
+    assert "holds 2 runs" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text("{not json")
+    assert main(["plot", str(tmp_path / "bad.json"), "--out", str(out)]) == 2
+    assert "not a readable progress JSON" in capsys.readouterr().err
+
+
 def test_a_continued_runs_curve_is_the_rate_of_its_logged_attempts_until_its_window_is_full():
     import numpy as np
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import matplotlib
@@ -87,13 +88,28 @@ def fig8_curve(records: list[dict], j: int = 1000, key: str = "throw_success") -
     return steps, moving_average(x, j), np.arange(1, len(x) + 1) >= j
 
 
+def window_curve(windows: list[dict], key: str = "throw_success") -> tuple[np.ndarray, np.ndarray]:
+    """A run's success per window of steps, from ``tossingbot progress`` windows: (the step after each window's
+    last, the share of the window's steps with ``key``, exploration included). The same quantity as the Fig. 8
+    measure once its window is full, over the window's steps instead of the last ``j`` attempts. Windows without
+    the figure (None) are left out."""
+    kept = [w for w in windows if w.get(key) is not None]
+    return (np.array([w["last"] + 1 for w in kept], dtype=int), np.array([w[key] for w in kept], dtype=float))
+
+
 def plot_compare(runs: dict[str, list[dict]], path: str | Path, j: int = 1000, key: str = "throw_success",
-                 title: str = "") -> None:
+                 title: str = "", windowed: dict[str, list[dict]] | None = None) -> None:
     """Fig. 8-style curves: ``key`` ("throw_success" or "grasp_success") over training steps, one line per
     run (label -> its step records), measured as ``paper_success_rate`` over the last ``j`` attempts. A run whose
     log begins after step 0 (continued) is drawn dashed until its window is full (``fig8_curve``), from its
-    ``j // 10``-th attempt on."""
+    ``j // 10``-th attempt on. ``windowed``: runs known only by their progress windows (label -> windows,
+    ``progress.read_progress_windows``), drawn with a marker per window (``window_curve``)."""
     fig, ax = plt.subplots(figsize=(6, 3.8), dpi=120)
+    for label, wins in (windowed or {}).items():
+        steps, rate = window_curve(wins, key)
+        counts = Counter(int(w["steps"]) for w in wins)
+        sizes = sorted(n for n, c in counts.items() if c > 1) or sorted(counts)  # a file's last window may be short
+        ax.plot(steps, rate, ".-", lw=1, ms=4, label=f"{label} ({'/'.join(map(str, sizes))}-step windows)")
     for label, records in runs.items():
         steps, rate, full = fig8_curve(records, j, key)
         if not full.all():
@@ -104,4 +120,5 @@ def plot_compare(runs: dict[str, list[dict]], path: str | Path, j: int = 1000, k
             ax.plot(steps[full], rate[full], color=line.get_color(), label=label)
         else:
             ax.plot(steps, rate, label=label)
-    _save_rate_plot(fig, ax, f"{key.replace('_', ' ')} (last {j} attempts)", title, path)
+    measure = f"last {j} attempts" if runs else "per step, over each window"
+    _save_rate_plot(fig, ax, f"{key.replace('_', ' ')} ({measure})", title, path)

@@ -7,7 +7,9 @@ figures separate it, so that a run's learning shows before exploration has annea
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -88,6 +90,27 @@ def progress(records: list[dict], window: int = 200, j: int = 1000, until: int |
             "fig8_throw_success": float(fig8[-1]),
             "updates": (records[-1].get("learner") or {}).get("train_steps"),
             "windows": [asdict(w) for w in windows(records, window)]}
+
+
+def read_progress_windows(paths: list[str | Path]) -> list[dict]:
+    """One run's windows from ``tossingbot progress --json`` files, in step order: the committed small form of a
+    run whose log is gone. Several files are parts of the same run (its windows before and after a continuation,
+    say); each must hold exactly one run. Raises ValueError naming the file for anything else."""
+    out: list[dict] = []
+    for path in paths:
+        try:
+            rep = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"{path}: not a readable progress JSON file ({e})") from e
+        if not isinstance(rep, dict) or len(rep) != 1:
+            n = len(rep) if isinstance(rep, dict) else "no"
+            raise ValueError(f"{path}: a progress JSON file of one run is needed, this one holds {n} runs")
+        (figures,) = rep.values()
+        wins = figures.get("windows") if isinstance(figures, dict) else None
+        if not wins or not all(isinstance(w, dict) and {"first", "last", "steps"} <= w.keys() for w in wins):
+            raise ValueError(f"{path}: no windows (each with first, last and steps) in it")
+        out.extend(wins)
+    return sorted(out, key=lambda w: w["first"])
 
 
 def format_progress(name: str, rep: dict) -> str:

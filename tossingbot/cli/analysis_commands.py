@@ -13,15 +13,31 @@ from tossingbot.cli.options import write_json
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from tossingbot.analysis.plots import plot_compare
+    from tossingbot.analysis.progress import read_progress_windows
     from tossingbot.loop.log import read_log
 
-    labels = args.labels or [Path(d).name for d in args.runs]
+    labels = args.labels or [Path(d.split(",")[0]).stem if _is_progress_json(d) else Path(d).name for d in args.runs]
     if len(labels) != len(args.runs):
         raise ConfigError(f"--labels gives {len(labels)} names for {len(args.runs)} runs")
-    runs = {label: read_log(Path(d)) for label, d in zip(labels, args.runs, strict=True)}
-    plot_compare(runs, args.out, j=args.window, key=args.key, title=args.title)
-    print(f"wrote {args.out}: " + ", ".join(f"{k} ({len(v)} steps)" for k, v in runs.items()))
+    runs, windowed = {}, {}
+    for label, d in zip(labels, args.runs, strict=True):
+        if _is_progress_json(d):
+            try:
+                windowed[label] = read_progress_windows(d.split(","))
+            except ValueError as e:
+                raise ConfigError(str(e)) from e
+        else:
+            runs[label] = read_log(Path(d))
+    plot_compare(runs, args.out, j=args.window, key=args.key, title=args.title, windowed=windowed)
+    print(f"wrote {args.out}: " + ", ".join([f"{k} ({len(v)} steps)" for k, v in runs.items()]
+                                            + [f"{k} ({len(v)} windows)" for k, v in windowed.items()]))
     return 0
+
+
+def _is_progress_json(arg: str) -> bool:
+    """A ``plot`` argument naming progress JSON files (one, or a run's several joined by commas), not a run
+    directory."""
+    return all(part.endswith(".json") for part in arg.split(","))
 
 
 def _report_runs(runs: list[str], report, fmt, json_path: str | None,
@@ -82,9 +98,13 @@ def cmd_grasp_histograms(args: argparse.Namespace) -> int:
 def add_analysis_commands(sub) -> None:
     p = sub.add_parser("plot", help="Fig. 8-style success curves of several runs on one plot",
                        description="Throw (or grasp) success over training steps, measured as the paper's Fig. 8: "
-                                   "successes over the last --window attempts / --window.")
-    p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
-    p.add_argument("--labels", nargs="+", help="legend names (default: the directory names)")
+                                   "successes over the last --window attempts / --window (for a run directory); for "
+                                   "progress JSON files, the successes per step of each of their windows.")
+    p.add_argument("runs", nargs="+",
+                   help="run directories (each with steps.jsonl), or a run's `tossingbot progress --json` files "
+                        "(one run each; a run's several files joined by commas, e.g. its windows before and after a "
+                        "continuation): the committed form of a run whose log is gone, drawn per window")
+    p.add_argument("--labels", nargs="+", help="legend names (default: the directory or file names)")
     p.add_argument("--key", choices=("throw_success", "grasp_success"), default="throw_success")
     p.add_argument("--window", type=int, default=1000, help="attempts in the measure (default 1000, the paper's j)")
     p.add_argument("--title", default="")
