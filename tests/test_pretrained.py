@@ -30,6 +30,8 @@ def test_export_keeps_the_weights_and_drops_the_optimiser(run_dir, tmp_path):
         assert torch.equal(v, small["model"][k]), k
     assert slim.stat().st_size < (run_dir / "checkpoint.pt").stat().st_size
     assert json.loads(info.read_text())["settings"]["method"] == "residual"
+    again = tmp_path / "w2.pt"  # exporting exported weights again (to rewrite their JSON) keeps their step count
+    assert pretrained.export_weights(slim, again)["run_steps"] == 1
 
 
 def test_eval_from_exported_weights_rebuilds_the_network_and_checks_the_width(run_dir, tmp_path, capsys):

@@ -64,7 +64,9 @@ def export_weights(checkpoint: str | Path, out: str | Path) -> dict:
     cfg = model_config_of(state, str(checkpoint))
     slim = {"version": CHECKPOINT_VERSION, "model": state["model"], "train_steps": int(state["train_steps"]),
             "trainer_config": state.get("trainer_config", {}), "model_config": asdict(cfg), "width": cfg.width,
-            "settings": settings, "run_steps": int((state.get("run_state") or {}).get("step", 0)),
+            "settings": settings,
+            # a checkpoint's step is in its run state; exported weights (exported again) carry it as run_steps
+            "run_steps": int((state.get("run_state") or {}).get("step", state.get("run_steps", 0))),
             "parameters": state.get("parameters"),
             **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
     save_checkpoint(out, slim)
