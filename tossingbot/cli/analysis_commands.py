@@ -16,7 +16,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from tossingbot.analysis.progress import read_progress_windows
     from tossingbot.loop.log import read_log
 
-    labels = args.labels or [Path(d.split(",")[0]).stem if _is_progress_json(d) else Path(d).name for d in args.runs]
+    labels = args.labels or [_default_label(d) for d in args.runs]
     if len(labels) != len(args.runs):
         raise ConfigError(f"--labels gives {len(labels)} names for {len(args.runs)} runs")
     runs, windowed = {}, {}
@@ -32,6 +32,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: " + ", ".join([f"{k} ({len(v)} steps)" for k, v in runs.items()]
                                             + [f"{k} ({len(v)} windows)" for k, v in windowed.items()]))
     return 0
+
+
+def _default_label(arg: str) -> str:
+    """A run's legend name: its directory's; for progress JSON files, the first file's name, or the folder's where
+    the file is a run's own ``progress*.json`` (``docs/runs/<run>/progress.json`` -> ``<run>``)."""
+    first = Path(arg.split(",")[0])
+    if not _is_progress_json(arg):
+        return first.name
+    return first.parent.name if first.stem.startswith("progress") and first.parent.name else first.stem
 
 
 def _is_progress_json(arg: str) -> bool:
