@@ -30,6 +30,7 @@ def test_run_logs_steps_checkpoints_and_plots(tmp_path):
     for r in lines:
         keys = {"grasp", "grasp_success", "throw", "landing", "throw_success", "truth", "robot_time", "learner"}
         assert keys <= set(r)
+        assert "object" in r["grasp"]  # the simulator's truth of what the grasp went for (a name or None)
         assert r["robot_time"]["total"] > 0 and r["robot_time"]["perception_wall"] > 0
         assert "train_steps" in r["learner"]
     assert (out / "checkpoint.pt").exists() and (out / "plots" / "success.png").exists()

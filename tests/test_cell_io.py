@@ -61,9 +61,9 @@ def contract_gaps(cls, proto=CellIO) -> list[str]:
 def test_the_contract_states_what_the_loop_uses():
     data, props, methods = protocol_members(CellIO)
     assert data == {"robot", "gripper", "side", "overhead", "side_pose"}
-    assert props == {"realtime", "frames_in_control_loop", "stall_periods"}
-    assert methods == {"now", "wait", "reset_if_empty", "will_reset", "note_grasp", "settle", "at_rest",
-                       "stop_reason", "truth", "close"}
+    assert props == {"realtime", "frames_in_control_loop", "has_truth", "stall_periods"}
+    assert methods == {"now", "wait", "reset_if_empty", "will_reset", "note_grasp", "grasp_object", "settle",
+                       "at_rest", "stop_reason", "truth", "close"}
 
 
 @pytest.mark.parametrize("cls", [SimCellIO, URCellIO])
@@ -89,6 +89,7 @@ def test_the_structural_check_finds_a_missing_member():
 def test_the_flags_say_how_each_cell_streams():
     assert (SimCellIO.realtime, SimCellIO.frames_in_control_loop) == (False, True)
     assert (URCellIO.realtime, URCellIO.frames_in_control_loop) == (True, False)
+    assert SimCellIO.has_truth is True and isinstance(inspect.getattr_static(URCellIO, "has_truth"), property)
     assert isinstance(inspect.getattr_static(URCellIO, "stall_periods"), property)  # [driver.ur] stall_periods
 
 
@@ -102,6 +103,24 @@ def test_a_simulated_cell_is_a_cell_io_with_the_planners_gripper_latency():
         assert io.gripper.actuation_latency == gripper_geometry(cell.gripper).open_latency == 0.065
         assert io.stop_reason() is None and isinstance(io.truth(), Truth)
         np.testing.assert_array_equal(io.side_pose, io.side.extrinsics)  # no calibration: the simulator's truth
+    finally:
+        io.close()
+
+
+def test_the_truth_names_what_a_grasp_went_for_held_or_not():
+    """``grasp_object``: the object whose bounding box lies nearest the grasp point in x-y (within AIM_RADIUS),
+    so a mix's failed grasps count against the object they went for (per-object grasp success)."""
+    from drivers.pybullet.bin import AIM_RADIUS
+
+    io = SimCellIO(load_cell(), seed=0, objects=["ball"], n_objects=1)
+    try:
+        sim = io.sim_cell
+        sim.clear_objects()
+        sim.place_object("rod", (1.52, 0.0))  # 16 cm long along x
+        sim.place_object("cube", (1.52, 0.10))  # 4 cm
+        assert io.grasp_object([1.58, 0.0, 0.5]) == "rod"  # on the rod's end, 7 cm from the cube's box
+        assert io.grasp_object([1.52, 0.06, 0.0]) == "cube"  # 2 cm from the cube, 4.5 cm from the rod
+        assert io.grasp_object([1.52, 0.12 + AIM_RADIUS + 0.01, 0.0]) is None  # nothing within AIM_RADIUS
     finally:
         io.close()
 

@@ -113,6 +113,8 @@ def test_driver_ur_runs_three_steps_of_the_loop_through_the_emulator(tmp_path):
     assert float(np.max(watcher.max_change)) > 0.3, f"the arm did not move: {watcher.max_change}"
     for r in log:  # a throw was attempted exactly when the RG2's grip-detected line said so
         assert (r["throw"] is not None) == r["grasp_success"]
+    # the emulator's simulator names what each executed grasp went for (a real cell logs no such key)
+    assert any(r["grasp"].get("object") in ("ball", "cube", "rod", "hammer") for r in log), [r["grasp"] for r in log]
     assert (tmp_path / "run" / "checkpoint.pt").exists()
 
 

@@ -160,6 +160,9 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     assert "eval (residual, objects seen, cell " in out and ", 2 test steps" in out  # the settings' defaults
     s = json.loads(ev.read_text())
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
+    # every step's grasp is charged to the object it went for, or to none (the simulator's truth)
+    assert "grasping %" in out
+    assert sum(v.get("grasps", 0) for v in s["per_object"].values()) + s["grasps_at_no_object"] == 2
     assert main(["bench", "mpph", "--checkpoint", str(slim), "--steps", "2", "--json", str(mp)]) == 0
     assert "MPPH" in capsys.readouterr().out
     m = json.loads(mp.read_text())

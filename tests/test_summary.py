@@ -28,6 +28,7 @@ def test_truth_and_tracker_side_by_side_with_their_agreement():
     assert s["tracker_disagreements"] == [{"step": 3, "target_box": 1, "tracked_box": None, "truth_box": 1}]
     assert s["tracker_warning"] and s["tracker_agreement_se"] == pytest.approx((0.9 * 0.1 / 10) ** 0.5)
     assert s["per_object"]["ball"] == {"throws": 10, "throw_success": 0.5, "throw_success_truth": 0.6}
+    assert s["grasps_at_no_object"] is None  # a log from before grasps named their object
     lines = success_lines(s)
     assert lines[0] == "throw success (of steps): tracker 45.5 % (+- 15.0), simulator truth 54.5 % (+- 15.0)"
     assert lines[-1].startswith("WARNING: the landing tracker disagrees with the simulator's truth in 10.0 % of throws")
@@ -39,6 +40,22 @@ def test_a_wrong_box_the_success_judgement_shares_still_counts_as_a_disagreement
     assert s["success_agreement"] == 1.0 and s["tracker_agreement"] == pytest.approx(40 / 41)
     assert s["tracker_agreement"] >= AGREEMENT_WARNING and not s["tracker_warning"]
     assert not any(line.startswith("WARNING") for line in success_lines(s))
+
+
+def test_per_object_grasp_success_counts_the_failed_grasps_by_what_they_went_for():
+    def aimed(k, obj, grasped):
+        return {**step(k, 1, 1, 1, grasped=grasped, obj=obj or "ball"), "grasp": {"object": obj}}
+
+    recs = ([aimed(k, "ball", True) for k in range(3)] + [aimed(3, "ball", False)]
+            + [aimed(4, "rod", True)] + [aimed(k, "rod", False) for k in (5, 6, 7)] + [aimed(8, None, False)])
+    s = summarize(recs)
+    assert s["grasps_at_no_object"] == 1
+    assert s["per_object"]["ball"]["grasps"] == 4 and s["per_object"]["ball"]["grasp_success"] == 0.75
+    assert s["per_object"]["rod"]["grasps"] == 4 and s["per_object"]["rod"]["grasp_success"] == 0.25
+    assert s["per_object"]["rod"]["grasp_success_se"] == pytest.approx((0.25 * 0.75 / 4) ** 0.5)
+    assert s["per_object"]["rod"]["throws"] == 1 and s["per_object"]["ball"]["throws"] == 3
+    never_held = summarize([aimed(0, "cube", False)])["per_object"]["cube"]
+    assert never_held["throws"] == 0 and never_held["throw_success"] is None and never_held["grasp_success"] == 0
 
 
 def test_without_truth_a_real_cell_has_the_tracker_only():

@@ -7,6 +7,8 @@ these functions so the two agree.
 - ``refill_bin``: the paper's reset: when no object is left in the picking workspace (or always, with
   ``force``), remove every object and drop ``n`` fresh ones.
 - ``held_object``: the object the fingers touch now (the one a grasp picked).
+- ``grasped_object``: the object a grasp went for, held or not (the held one, else the nearest to the grasp
+  point): per-object grasp success in a mix of objects.
 - ``resting_box``: which box an object lies in: the box whose footprint holds its centre of mass
   (``SimCell.box_of``), counted only below the box tops (an object on a rim, on another box's wall or still
   in the air above an opening is in no box).
@@ -39,6 +41,30 @@ def held_object(cell: SimCell) -> int | None:
     """The body id of an object in contact with either finger now (the lowest id if several), else None."""
     held = [b for b in cell.objects if cell.in_contact_with_gripper(b)]
     return held[0] if held else None
+
+
+#: How far (m, in x-y) from a failed grasp's point an object's bounding box may lie for the grasp to be charged
+#: to it; farther, the grasp went for no object (None).
+AIM_RADIUS = 0.05
+
+
+def grasped_object(cell: SimCell, point, radius: float = AIM_RADIUS) -> int | None:
+    """The body id of the object a grasp at ``point`` (x, y[, z], m, base frame) went for, by the simulator's
+    truth: the one the fingers touch (``held_object``), else the one whose axis-aligned bounding box lies nearest
+    ``point`` in x-y, if within ``radius`` m (of boxes that contain it, the one whose centre of mass is nearest);
+    None when none is that near."""
+    held = held_object(cell)
+    if held is not None:
+        return held
+    xy = np.asarray(point, dtype=float)[:2]
+    best, best_key = None, None
+    for b in cell.objects:
+        lo, hi = cell.object_aabb(b)
+        gap = float(np.linalg.norm(np.maximum(0.0, np.maximum(lo[:2] - xy, xy - hi[:2]))))
+        key = (gap, float(np.linalg.norm(cell.object_pose(b)[0][:2] - xy)))
+        if gap <= radius and (best_key is None or key < best_key):
+            best, best_key = b, key
+    return best
 
 
 def box_top(spec: SimCellSpec) -> float:

@@ -213,6 +213,11 @@ class SimCell:
         name = self.objects[body]
         return local + (SHAPES[name].center_of_mass if name in SHAPES else 0.0)
 
+    def object_aabb(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """The object's axis-aligned bounding box in the base frame: (min corner, max corner), m."""
+        lo, hi = p.getAABB(body, physicsClientId=self.client)
+        return np.array(lo), np.array(hi)
+
     def object_velocity(self, body: int) -> np.ndarray:
         return np.array(p.getBaseVelocity(body, physicsClientId=self.client)[0])
 

@@ -66,6 +66,11 @@ class SimServiceClient:
         """Remember the object now in the fingers (for ``truth``); True if there is one."""
         return bool(self.request("note_grasp")[0]["held"])
 
+    def grasp_object(self, position) -> str | None:
+        """The name of the object a grasp at ``position`` ([x, y, z], m, base frame) went for (the one in the
+        fingers, else the nearest: ``drivers.pybullet.bin.grasped_object``), or None."""
+        return self.request("grasp_object", position=[float(v) for v in position])[0]["object"]
+
     def truth(self) -> dict:
         """{"box": int | None, "rest_point": [x, y, z] m | None, "object": name | None} of the noted object."""
         h = self.request("truth")[0]

@@ -10,6 +10,7 @@ default 30020; not a UR port, emulator-only):
 - ``refill_if_empty``: the paper's bin reset (no object left in the workspace -> drop ``n`` fresh objects;
   with ``force``, clear the bin and drop them anyway);
 - ``note_grasp`` / ``truth``: which object the fingers hold, and where it came to rest (evaluation only).
+- ``grasp_object``: which object a grasp went for, held or not (evaluation only).
 
 Refills and truth are ``drivers.pybullet.bin``'s, the same functions the loop's simulated cell IO uses: an
 object is in a box when its centre of mass lies in the box's footprint below the box tops (the table top
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import socket
 import struct
 import threading
@@ -170,9 +172,23 @@ class SimService:
         if op == "note_grasp":
             self._held = self.controller.call(lambda: held_object(self.cell))
             return {"held": self._held is not None}, ()
+        if op == "grasp_object":
+            pos = req.get("position")
+            if (not isinstance(pos, list) or len(pos) != 3
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                               for v in pos)):
+                raise ValueError(f"position = {pos!r} must be [x, y, z], three finite numbers (m, base frame)")
+            return {"object": self.controller.call(lambda: self._grasp_object(pos))}, ()
         if op == "truth":
             return self.controller.call(self._truth), ()
-        raise ValueError(f"unknown op {op!r} (info, frame, refill_if_empty, note_grasp, truth)")
+        raise ValueError(f"unknown op {op!r} (info, frame, refill_if_empty, note_grasp, grasp_object, truth)")
+
+    def _grasp_object(self, position: list) -> str | None:
+        """The name of the object a grasp at ``position`` (m, base frame) went for (``grasped_object``), or None."""
+        from drivers.pybullet.bin import grasped_object
+
+        body = grasped_object(self.cell, position)
+        return None if body is None else self.cell.objects[body]
 
     def _info(self) -> dict:
         cams = {}

@@ -121,6 +121,12 @@ def test_the_sim_service_refills_and_judges_the_box_like_the_loops_sim_cell():
         assert resting_box(sim, [b.x, b.y, top - 1e-6]) == 3
         assert resting_box(sim, [b.x, b.y, top]) is None  # on the rim's height or above: in no box
         assert resting_box(sim, np.array([0.0, -0.5, -0.19])) is None  # in the bin
+        # what a grasp went for: the object whose bounding box is nearest the grasp point, within AIM_RADIUS
+        assert service.handle({"op": "grasp_object", "position": [b.x + 0.02, b.y, 0.0]})[0] == {"object": "cube"}
+        assert service.handle({"op": "grasp_object", "position": [b.x + 0.5, b.y, 0.0]})[0] == {"object": None}
+        for bad in ([b.x, b.y], [b.x, float("nan"), 0.0], "here", [True, 0, 0]):
+            with pytest.raises(ValueError, match="must be \\[x, y, z\\], three finite numbers"):
+                service.handle({"op": "grasp_object", "position": bad})
     finally:
         sim.close()
 

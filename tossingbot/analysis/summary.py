@@ -40,6 +40,11 @@ def summarize(records: list[dict]) -> dict:
     ``success_agreement`` (fraction whose hit/miss judgements agree), ``tracker_disagreements`` (their steps),
     ``tracker_warning`` (True when ``tracker_agreement`` < ``AGREEMENT_WARNING``), and ``*_se`` standard errors
     (``standard_error``) beside the rates. Without truth (a real cell) those are None.
+
+    ``per_object[name]``: ``throws`` (grasps that held it, by the truth's name) with their ``throw_success`` and
+    ``throw_success_truth`` (None without throws); where the log names what each grasp went for (the step's
+    ``grasp["object"]``, logged since 2026-12-22 in the simulator) also ``grasps``, ``grasp_success`` and its
+    ``grasp_success_se``, and ``grasps_at_no_object`` counts the grasps that went for no object (else None).
     """
     n = len(records)
     grasped = [r for r in records if r["grasp_success"]]
@@ -66,11 +71,20 @@ def summarize(records: list[dict]) -> dict:
                    ("throw_success_given_grasp", len(grasped)), ("throw_success_truth_given_grasp", len(grasped)),
                    ("tracker_agreement", len(judged)), ("success_agreement", len(judged))):
         out[key + "_se"] = standard_error(out[key], m)
-    names = {(r.get("truth") or {}).get("object") for r in grasped} - {None}
+    aimed = [r for r in records if "object" in (r.get("grasp") or {})]  # logged since 2026-12-22
+    out["grasps_at_no_object"] = sum(r["grasp"]["object"] is None for r in aimed) if aimed else None
+    names = ({(r.get("truth") or {}).get("object") for r in grasped} | {r["grasp"]["object"] for r in aimed}) - {None}
     for name in sorted(names):
+        entry = {}
+        tries = [r for r in aimed if r["grasp"]["object"] == name]
+        if tries:
+            g = float(np.mean([r["grasp_success"] for r in tries]))
+            entry.update(grasps=len(tries), grasp_success=g, grasp_success_se=standard_error(g, len(tries)))
         rs = [r for r in grasped if (r.get("truth") or {}).get("object") == name]
-        out["per_object"][name] = {"throws": len(rs), "throw_success": float(np.mean([r["throw_success"] for r in rs])),
-                                   "throw_success_truth": float(np.mean([_truth_success(r) for r in rs]))}
+        entry["throws"] = len(rs)
+        entry["throw_success"] = float(np.mean([r["throw_success"] for r in rs])) if rs else None
+        entry["throw_success_truth"] = float(np.mean([_truth_success(r) for r in rs])) if rs else None
+        out["per_object"][name] = entry
     return out
 
 

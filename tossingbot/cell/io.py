@@ -82,6 +82,11 @@ class CellIO(Protocol):
         while it renders), False where a read blocks (a D415 frame every 33 ms)."""
 
     @property
+    def has_truth(self) -> bool:
+        """Whether a simulator stands behind the cell (the PyBullet cell, or the UR emulator's): ``truth()`` and
+        ``grasp_object()`` then answer from it; False on a real cell."""
+
+    @property
     def stall_periods(self) -> int:
         """Control periods a real-time stream may fall behind by before the arm is stopped (``DriverError``);
         unused where ``realtime`` is False."""
@@ -104,6 +109,12 @@ class CellIO(Protocol):
 
     def note_grasp(self) -> None:
         """Called once the fingers hold something: remember what, for ``truth()`` (a no-op without truth)."""
+
+    def grasp_object(self, position) -> str | None:
+        """Simulator truth, for evaluation only, asked after every executed grasp, held or not: the name of the
+        object a grasp at ``position`` (x, y, z, m, base frame) went for (the one in the fingers, else the one
+        nearest it; ``drivers.pybullet.bin.grasped_object``), None when no object was near it (or ``has_truth``
+        is False: a real cell)."""
 
     def settle(self) -> None:
         """Let a thrown object come to rest before the overhead camera's after-image (robot time passes; the

@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.pybullet.bin import held_object, refill_bin, rest_truth
+from drivers.pybullet.bin import grasped_object, held_object, refill_bin, rest_truth
 from drivers.pybullet.camera import SimCamera
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.gripper import SimGripper
@@ -42,6 +42,8 @@ class SimCellIO:
     realtime = False
     # reading a camera inside the servo loop costs no robot time: simulated time stands still while it renders
     frames_in_control_loop = True
+    # the simulator's truth: which object a grasp went for, where a thrown one came to rest
+    has_truth = True
     # control periods; only a real-time stream can stall (drivers.streaming), so the simulator never uses it
     stall_periods = 5
 
@@ -88,6 +90,11 @@ class SimCellIO:
         self.grasp_in_object = None if self.held is None else self.sim_cell.point_in_object(
             self.held, self.robot.getActualTCPPose()[:3]).tolist()
         self._fall_prev = self._crossing = None
+
+    def grasp_object(self, position) -> str | None:
+        """The name of the object a grasp at ``position`` (m, base frame) went for (``grasped_object``), or None."""
+        body = grasped_object(self.sim_cell, position)
+        return None if body is None else self.sim_cell.objects[body]
 
     def _watch_fall(self, _t: float) -> None:
         """After each control period: the first downward crossing of the boxes' top height by the object noted

@@ -152,6 +152,8 @@ class CellProviders:
     overhead: object  # RGBDCamera with a known pose
     reset_if_empty: Callable[..., bool]  # (force: bool = False) -> refilled
     note_grasp: Callable[[], None] = lambda: None
+    grasp_object: Callable[[list], str | None] = lambda position: None
+    has_truth: bool = False  # a simulator behind the cell (the emulator): truth and grasp_object answer from it
     truth: Callable[[], Truth | None] = lambda: None  # None: no simulator behind the cell
     closers: list[Callable[[], None]] = field(default_factory=list)  # in opening order; closed in reverse
 
@@ -203,7 +205,8 @@ def ursim_providers(cell: Cell, ur: URDriverConfig, side_calibration, objects, n
             c()
         raise
     return CellProviders(side, overhead, lambda force=False: client.refill_if_empty(objects, n_objects, force),
-                         note_grasp=client.note_grasp, truth=lambda: Truth(**client.truth()), closers=closers)
+                         note_grasp=client.note_grasp, grasp_object=client.grasp_object,
+                         truth=lambda: Truth(**client.truth()), has_truth=True, closers=closers)
 
 
 CAMERA_PROVIDERS: dict[str, Callable[..., CellProviders]] = {"realsense": realsense_providers,
@@ -316,6 +319,11 @@ class URCellIO:
             raise
 
     @property
+    def has_truth(self) -> bool:
+        """True with the emulator's cameras (its simulator's truth), False on a real cell."""
+        return self.providers.has_truth
+
+    @property
     def stall_periods(self) -> int:
         """``[driver.ur] stall_periods``: control periods a servo stream may fall behind before the arm stops."""
         return self.ur.stall_periods
@@ -342,6 +350,10 @@ class URCellIO:
     def note_grasp(self) -> None:
         """The emulator notes the held object for its truth; a real cell has nothing to note."""
         self.providers.note_grasp()
+
+    def grasp_object(self, position) -> str | None:
+        """The emulator's simulator truth about what a grasp at ``position`` (m) went for; None on a real cell."""
+        return self.providers.grasp_object([float(v) for v in position])
 
     def settle(self) -> None:
         """Let a thrown object come to rest: ``[driver.ur] settle_time`` s (the arm holds)."""

@@ -170,6 +170,7 @@ def eval_records(args: argparse.Namespace):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    from drivers.pybullet.bin import AIM_RADIUS
     from tossingbot.analysis.summary import success_lines, summarize
 
     records, out, settings = eval_records(args)
@@ -177,10 +178,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
     truth = s["throw_success_truth"] is not None
     print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
           f"steps, no exploration, no training)")
-    print(f"  {'object':14s} {'throws':>7s} {'throwing %':>11s}" + (f" {'truth %':>8s}" if truth else ""))
+    def pct(v) -> str:
+        return "-" if v is None else f"{100 * v:.1f}"
+
+    print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
+          + (f" {'truth %':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
-        print(f"  {name:14s} {r['throws']:7d} {100 * r['throw_success']:10.1f}"
-              + (f" {100 * r['throw_success_truth']:8.1f}" if truth else ""))
+        print(f"  {name:14s} {r.get('grasps', '-'):>7} {pct(r.get('grasp_success')):>11s} {r['throws']:7d} "
+              f"{pct(r['throw_success']):>11s}" + (f" {pct(r['throw_success_truth']):>8s}" if truth else ""))
+    if s.get("grasps_at_no_object"):
+        print(f"  {s['grasps_at_no_object']} grasps went for no object (none within "
+              f"{100 * AIM_RADIUS:.0f} cm of the grasp point)")
     print(f"  {'all':14s} grasping {100 * s['grasp_success']:.1f} %, throwing {100 * s['throw_success']:.1f} % "
           f"(of steps); throwing given a grasp {100 * (s['throw_success_given_grasp'] or 0):.1f} %"
           + (f" (truth: {100 * s['throw_success_truth']:.1f} %, given a grasp "

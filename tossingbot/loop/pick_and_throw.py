@@ -355,6 +355,8 @@ class PickAndThrow:
             rec.error = f"grasp failed: {e}"
             not_the_grasps_fault = True
             self._recover()
+        if cell_io.has_truth:  # what the step's grasp went for, by the simulator (per-object grasp success)
+            rec.grasp["object"] = cell_io.grasp_object(rec.grasp["position"])
         landing_wait = dec.landing_wait + self._finish_landing()  # the previous throw's, if not finished yet
         if landing_wait > 0:
             t_phase["landing_wait"] = landing_wait

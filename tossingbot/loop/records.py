@@ -19,7 +19,7 @@ class StepRecord:
     method: str
     epsilon: float
     target_box: int
-    grasp: dict
+    grasp: dict  # the chosen grasp; "object" (logged since 2026-12-22): the simulator's name of what it went for
     grasp_success: bool
     throw: dict | None = None
     landing: dict | None = None
