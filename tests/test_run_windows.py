@@ -38,6 +38,20 @@ def test_windows_leave_exploration_out_of_the_greedy_rates_and_count_errors_as_f
     assert w1.greedy_throws == 3 and w1.greedy_throw_success == pytest.approx(2 / 3)  # 13 explored: left out
 
 
+def test_greedy_grasps_are_counted_by_the_object_they_went_for_where_the_log_names_it():
+    from tossingbot.analysis.progress import format_progress
+
+    assert windows(log(), window=10)[0].greedy_grasps_by_object is None  # a log from before the name was logged
+    recs = log()
+    for r, obj in zip(recs, ["ball", "rod", None, "rod", "ball"] * 3, strict=True):
+        r["grasp"]["object"] = obj
+    w0 = windows(recs, window=10)[0]
+    # greedy steps 1, 3, 5, 7, 9 went for rod, rod, ball, None, ball; 1, 5 and 9 held
+    assert w0.greedy_grasps_by_object == {"ball": [2, 2], "none": [1, 0], "rod": [2, 1]}
+    text = format_progress("run", progress(recs, window=10))
+    assert "greedy grasp % by object: ball 100 (n=2), none 0 (n=1), rod 50 (n=2)" in text
+
+
 def test_an_empty_window_has_no_rate_and_bad_input_is_refused():
     w = windows([record(0, False, False, g_explored=True)], window=5)[0]
     assert w.greedy_grasps == 0 and w.greedy_grasp_success is None and w.greedy_throw_success is None

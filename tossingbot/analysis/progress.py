@@ -28,7 +28,9 @@ class Window:
     greedy_throw_success: the rate of those landing in the target box (the paper's throwing success: of
     grasps, as the tracker judged it); greedy_throw_success_truth: the same by the simulator's truth (the box the
     object came to rest in; None without truth). grasp_success / throw_success: over every step, exploration
-    included. None where the count is 0.
+    included. None where the count is 0. greedy_grasps_by_object: {object: [greedy grasps, of them held]} by
+    the simulator's name of what each went for (``"none"``: no object near), where the log names it (since
+    2026-12-22), else None.
     """
 
     first: int
@@ -42,6 +44,20 @@ class Window:
     greedy_throw_success_truth: float | None
     grasp_success: float | None
     throw_success: float | None
+    greedy_grasps_by_object: dict[str, list[int]] | None = None
+
+
+def _by_object(greedy: list[dict]) -> dict[str, list[int]] | None:
+    """{object: [greedy grasps, held]} of the records whose grasp names its object; None if none does."""
+    named = [r for r in greedy if "object" in (r.get("grasp") or {})]
+    if not named:
+        return None
+    out: dict[str, list[int]] = {}
+    for r in named:
+        n_held = out.setdefault(r["grasp"]["object"] or "none", [0, 0])
+        n_held[0] += 1
+        n_held[1] += bool(r["grasp_success"])
+    return dict(sorted(out.items()))
 
 
 def _rate(x: list[bool]) -> float | None:
@@ -66,7 +82,8 @@ def windows(records: list[dict], window: int = 200) -> list[Window]:
             greedy_throw_success_truth=_rate([r["truth"].get("box") == r["target_box"] for r in throws
                                               if r.get("truth")]) if all(r.get("truth") for r in throws) else None,
             grasp_success=_rate([bool(r["grasp_success"]) for r in chunk]),
-            throw_success=_rate([bool(r["throw_success"]) for r in chunk])))
+            throw_success=_rate([bool(r["throw_success"]) for r in chunk]),
+            greedy_grasps_by_object=_by_object(greedy)))
     return out
 
 
@@ -132,4 +149,7 @@ def format_progress(name: str, rep: dict) -> str:
                      f"(n={w['greedy_grasps']:4d})   {pct(w['greedy_throw_success'])} (n={w['greedy_throws']:4d}; "
                      f"{pct_se(w.get('greedy_throw_success_truth'), w['greedy_throws'])})          "
                      f"{pct(w['grasp_success'])}         {pct(w['throw_success'])}      {w['failed']}")
+        if w.get("greedy_grasps_by_object"):
+            lines.append("               greedy grasp % by object: " + ", ".join(
+                f"{name} {pct(held / n).strip()} (n={n})" for name, (n, held) in w["greedy_grasps_by_object"].items()))
     return "\n".join(lines)
