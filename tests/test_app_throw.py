@@ -45,11 +45,21 @@ def cell_with_one_ball(cell, xy=(0.05, -0.5)) -> SimCellIO:
     return cell_io
 
 
-def make_loop(cell, cell_io, method="residual", **cfg):
+class UnsureOwner(SteeredOwner):
+    """A network that sees nothing it would grasp: the same low success probability everywhere."""
+
+    probability = 0.05
+
+    def infer(self, color, height, condition):
+        grasp, throw = super().infer(color, height, condition)
+        return np.full_like(grasp, self.probability), throw
+
+
+def make_loop(cell, cell_io, method="residual", owner_cls=None, **cfg):
     model = build_model("cpu", width=0.0625, seed=0)
     learner = Learner(model, lambda c, h: np.concatenate([c.transpose(2, 0, 1) / 255.0, h[None]]).astype(np.float32),
                       TrainerConfig())
-    owner = SteeredOwner(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
+    owner = (owner_cls or SteeredOwner)(learner, ReplayBuffer(tempfile.mkdtemp()), train=False)
     loop = PickAndThrow(cell_io, cell, owner, LandingTracker.from_cell(cell, cell_io.overhead),
                         LoopConfig(method=method, exploration=NO_EXPLORATION, **cfg), seed=0,
                         theta_of_rotation=model.config.angle, n_rotations=model.config.num_rotations)
@@ -145,6 +155,30 @@ def test_the_bin_is_reset_after_a_run_of_failed_grasps():
     finally:
         owner.close()
         cell_io.close()
+
+
+def test_the_bin_is_reset_after_greedy_grasps_the_network_itself_gave_no_chance():
+    """``reset_below_probability``: failed greedy grasps at a predicted success below it count apart from the
+    failures (20 by default); ``reset_after_hopeless`` of them in a row reset the bin at the next decision."""
+    cell = load_cell()
+    cell_io = cell_with_one_ball(cell, (0.44, -0.84))
+    loop, owner = make_loop(cell, cell_io, owner_cls=UnsureOwner, reset_below_probability=0.1,
+                            reset_after_hopeless=2)
+    try:
+        loop.hopeless_in_a_row = 1
+        first, _ = loop.step(0)
+        assert first.grasp["probability"] == pytest.approx(0.05) and not first.grasp_success and not first.reset
+        assert (loop.failures_in_a_row, loop.hopeless_in_a_row) == (1, 2)
+        assert loop.resume_state(1)["hopeless_in_a_row"] == 2  # a resumed run keeps counting
+        second, _ = loop.step(1)
+        assert second.reset and (loop.failures_in_a_row, loop.hopeless_in_a_row) == (1, 1)  # counted from the reset
+    finally:
+        owner.close()
+        cell_io.close()
+    with pytest.raises(ValueError, match=r"reset_below_probability .*\[0, 1\).*got 1"):
+        LoopConfig(reset_below_probability=1)
+    with pytest.raises(ValueError, match=r"reset_after_hopeless must be an integer >= 1.*got 0"):
+        LoopConfig(reset_after_hopeless=0)
 
 
 class StallingRobot:

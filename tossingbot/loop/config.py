@@ -33,6 +33,11 @@ class LoopConfig:
     train: bool = True
     explore_min_height: float = 0.01  # m: random (exploration) grasps go where the heightmap shows something
     reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
+    # reset the bin also after reset_after_hopeless failed greedy grasps in a row whose predicted success (the grasp
+    # head's probability, 0..1) was below reset_below_probability: the network sees nothing it would grasp (what is
+    # left lies against a wall or in a corner); 0: off (the paper resets only an empty bin)
+    reset_below_probability: float = 0.0
+    reset_after_hopeless: int = 3
     retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
     #                        not chosen again (a deterministic test policy would repeat the failure)
     scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
@@ -69,6 +74,14 @@ class LoopConfig:
         if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):
             raise ValueError(f"LoopConfig.approach_speed must be in [0, 0.5] m/s (the grasp's TCP speed cap), got "
                              f"{self.approach_speed!r}")
+        p_min = self.reset_below_probability
+        if not (isinstance(p_min, (int, float)) and not isinstance(p_min, bool) and 0 <= p_min < 1):
+            raise ValueError(f"LoopConfig.reset_below_probability must be a probability in [0, 1) (0: off), got "
+                             f"{self.reset_below_probability!r}")
+        for name in ("reset_after_failures", "reset_after_hopeless"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"LoopConfig.{name} must be an integer >= 1 (grasps), got {v!r}")
         if not (isinstance(self.decision_latency, (int, float)) and 0 <= self.decision_latency <= 10):
             raise ValueError(f"LoopConfig.decision_latency must be a time in [0, 10] s, got {self.decision_latency!r}")
 

@@ -77,6 +77,7 @@ class PickAndThrow:
         self.v_xy_max = self.release_cfg.max_speed / np.sqrt(2.0)
         self.box_counts = [0] * len(cell.boxes.targets)
         self.failures_in_a_row = 0
+        self.hopeless_in_a_row = 0  # failed greedy grasps in a row below cfg.reset_below_probability
         self.last_grasp_view: dict | None = None  # the latest step's heightmap, affordance and grasp (for plots)
         self.theta_of_rotation = theta_of_rotation or (lambda r: rotation_angle(r, n_rotations))  # the model's angles
         self.grasps = GraspSpace(cell, self.arm, self.spec, cfg,
@@ -136,7 +137,7 @@ class PickAndThrow:
             pending = self.ahead.pending
             if pending is None or cell_io.now() - pending.robot_t0 < cfg.decision_latency - 1e-9:
                 return False
-            if cell_io.will_reset(self.failures_in_a_row >= cfg.reset_after_failures) is not False:
+            if cell_io.will_reset(self._reset_due()) is not False:
                 return False
             self.moving = (back.q[k].copy(), back.qd[k].copy(), back.qdd[k].copy())
             return True
@@ -168,7 +169,8 @@ class PickAndThrow:
         passes the run's steps so far)."""
         w0 = time.perf_counter()
         cfg, cell_io = self.cfg, self.cell_io
-        state = {"rng": self.rng.bit_generator.state, "failures_in_a_row": self.failures_in_a_row}
+        state = {"rng": self.rng.bit_generator.state, "failures_in_a_row": self.failures_in_a_row,
+                 "hopeless_in_a_row": self.hopeless_in_a_row}
         eps = cfg.exploration.epsilon(k if epsilon_step is None else epsilon_step)
         waited = [0.0]  # robot time finishing an earlier landing before a refill removes its object
 
@@ -178,10 +180,10 @@ class PickAndThrow:
         # the paper resets the bin when it is empty; like the authors' code (VPG), also after a run of failures,
         # when what is left lies where the primitive cannot grasp it (a far corner, against a wall)
         with profile.section("refill"):
-            reset = cell_io.reset_if_empty(force=self.failures_in_a_row >= cfg.reset_after_failures,
+            reset = cell_io.reset_if_empty(force=self._reset_due(),
                                            **({"before": finish_landing} if self._pending is not None else {}))
         if reset:
-            self.failures_in_a_row = 0
+            self.failures_in_a_row = self.hopeless_in_a_row = 0
         t_start = cell_io.now()
         w_perc = time.perf_counter()
         ahead = self.ahead.take(k, reset)
@@ -270,6 +272,14 @@ class PickAndThrow:
         finished, self._finished = self._finished, []
         return finished
 
+    def _reset_due(self) -> bool:
+        """Whether the bin is reset at the next decision even if objects are left: after
+        ``cfg.reset_after_failures`` failed grasps in a row, or ``cfg.reset_after_hopeless`` failed greedy grasps in
+        a row that the network itself gave less than ``cfg.reset_below_probability``."""
+        cfg = self.cfg
+        return (self.failures_in_a_row >= cfg.reset_after_failures
+                or self.hopeless_in_a_row >= cfg.reset_after_hopeless)
+
     def resume_state(self, next_step: int) -> dict:
         """What a run resumed now starts from (``run_loop``'s checkpoints): the state after the last finished step,
         ``next_step`` the one after it; while a step's landing is still tracked, that step is done again on resume
@@ -278,7 +288,7 @@ class PickAndThrow:
             dec = self._pending[2]
             return {"step": dec.step, "box_counts": list(self.box_counts), **dec.resume_state}
         return {"step": next_step, "box_counts": list(self.box_counts), "rng": self.rng.bit_generator.state,
-                "failures_in_a_row": self.failures_in_a_row}
+                "failures_in_a_row": self.failures_in_a_row, "hopeless_in_a_row": self.hopeless_in_a_row}
 
     def _finish_landing(self) -> float:
         """Finish the pending landing (``LandingWatch.finish``) and its step (into ``_finished``); returns the
@@ -362,6 +372,11 @@ class PickAndThrow:
             t_phase["landing_wait"] = landing_wait
         rec.grasp_success = holding
         self.failures_in_a_row = 0 if holding else self.failures_in_a_row + 1
+        if holding:
+            self.hopeless_in_a_row = 0
+        elif not dec.explored and not not_the_grasps_fault:  # a random grasp's probability says nothing
+            hopeless = rec.grasp["probability"] < cfg.reset_below_probability
+            self.hopeless_in_a_row = self.hopeless_in_a_row + 1 if hopeless else 0
         if not holding and not not_the_grasps_fault:
             self.grasps.note_failure(r, i, j, hm.height)
         landing, crossing, release_position = None, None, None

@@ -216,7 +216,8 @@ def loop_config(settings: RunSettings) -> LoopConfig:
                       explored_miss_label=settings.explored_miss_label, exploration=expl,
                       landing_estimate=settings.landing_estimate, off_box_label=settings.off_box_label,
                       grasp_condition=settings.grasp_condition, train=settings.train, landing=settings.landing,
-                      fall_frames=settings.fall_frames, decide=settings.decide, grasp_wrist=settings.grasp_wrist)
+                      fall_frames=settings.fall_frames, decide=settings.decide, grasp_wrist=settings.grasp_wrist,
+                      reset_below_probability=settings.reset_below_probability)
 
 
 def build_loop(settings: RunSettings, cell, cell_io: CellIO, owner, learner: Learner, seed: int) -> PickAndThrow:
@@ -231,6 +232,7 @@ def restore_loop_state(loop: PickAndThrow, state: dict) -> None:
     """Put back the loop state a checkpoint recorded (``PickAndThrow.resume_state``)."""
     loop.box_counts = list(state["box_counts"])
     loop.failures_in_a_row = int(state.get("failures_in_a_row", 0))
+    loop.hopeless_in_a_row = int(state.get("hopeless_in_a_row", 0))  # recorded since 2026-12-22
     loop.rng.bit_generator.state = state["rng"]
 
 

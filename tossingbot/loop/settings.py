@@ -61,6 +61,7 @@ SETTINGS_ADDED = {
     "throw_lr": None,  # added 2026-12-20: the throwing head at the network's rate
     "throw_priority": 1.0,  # added 2026-12-20: a sample's replay priority was its loss, L_g + L_t
     "head_condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
+    "reset_below_probability": 0.0,  # added 2026-12-22 (off: the bin reset when empty or after 20 failures, as before)
 }
 
 
@@ -172,6 +173,14 @@ class RunSettings:
                 "camera: what runs begun before this option used, and resume with; past the landing by how far it "
                 "bounced) or crossing (where the fall frames saw it come down through the box tops' height, a box's "
                 "target where they did not)"})
+    reset_below_probability: float = field(default=0.0, metadata={  # the network's "nothing left to grasp"
+        "flag": "--reset-below-probability", "type": float, "metavar": "P",
+        "help": "also reset the bin after " + str(LoopConfig.reset_after_hopeless) + " failed greedy grasps in a row "
+                "whose predicted success was below P (0..1): the network sees nothing it would grasp, what is left "
+                "lies against a wall or in a corner. Default 0: off, the bin is reset when it is empty (the paper's "
+                "rule) or after " + str(LoopConfig.reset_after_failures) + " failed grasps in a row (VPG's); in the "
+                "shipped weights' 300-step test, 40 of the 300 steps were two such runs of 20 at a probability of "
+                "0.06 (docs/RESULTS.md)"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
@@ -267,6 +276,7 @@ class RunSettings:
         check_huber_delta(self.huber_delta)
         TrainerConfig(lr=self.lr, throw_lr=self.throw_lr, throw_priority=self.throw_priority)  # names a bad value
         check_landing_estimate(self.landing_estimate)
+        LoopConfig(reset_below_probability=self.reset_below_probability)  # names a bad value
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
