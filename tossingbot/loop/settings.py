@@ -180,7 +180,7 @@ class RunSettings:
                 "lies against a wall or in a corner. Default 0: off, the bin is reset when it is empty (the paper's "
                 "rule) or after " + str(LoopConfig.reset_after_failures) + " failed grasps in a row (VPG's); in the "
                 "shipped weights' 300-step test, 40 of the 300 steps were two such runs of 20 at a probability of "
-                "0.06 (docs/RESULTS.md)"})
+                "0.06; with P = 0.1 they ended after 3, and the test grasped no better (docs/RESULTS.md)"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
