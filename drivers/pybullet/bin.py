@@ -7,8 +7,8 @@ these functions so the two agree.
 - ``refill_bin``: the paper's reset: when no object is left in the picking workspace (or always, with
   ``force``), remove every object and drop ``n`` fresh ones.
 - ``held_object``: the object the fingers touch now (the one a grasp picked).
-- ``grasped_object``: the object a grasp went for, held or not (the held one, else the nearest to the grasp
-  point): per-object grasp success in a mix of objects.
+- ``grasped_object`` (``grasped_object_name``: its name): the object a grasp went for, held or not (the held
+  one, else the nearest to the grasp point): per-object grasp success in a mix of objects.
 - ``resting_box``: which box an object lies in: the box whose footprint holds its centre of mass
   (``SimCell.box_of``), counted only below the box tops (an object on a rim, on another box's wall or still
   in the air above an opening is in no box).
@@ -65,6 +65,12 @@ def grasped_object(cell: SimCell, point, radius: float = AIM_RADIUS) -> int | No
         if gap <= radius and (best_key is None or key < best_key):
             best, best_key = b, key
     return best
+
+
+def grasped_object_name(cell: SimCell, point, radius: float = AIM_RADIUS) -> str | None:
+    """The object name (``cell.objects``) of ``grasped_object(cell, point, radius)``; None when it is None."""
+    body = grasped_object(cell, point, radius)
+    return None if body is None else cell.objects[body]
 
 
 def box_top(spec: SimCellSpec) -> float:

@@ -185,10 +185,9 @@ class SimService:
 
     def _grasp_object(self, position: list) -> str | None:
         """The name of the object a grasp at ``position`` (m, base frame) went for (``grasped_object``), or None."""
-        from drivers.pybullet.bin import grasped_object
+        from drivers.pybullet.bin import grasped_object_name
 
-        body = grasped_object(self.cell, position)
-        return None if body is None else self.cell.objects[body]
+        return grasped_object_name(self.cell, position)
 
     def _info(self) -> dict:
         cams = {}

@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.pybullet.bin import grasped_object, held_object, refill_bin, rest_truth
+from drivers.pybullet.bin import grasped_object_name, held_object, refill_bin, rest_truth
 from drivers.pybullet.camera import SimCamera
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.gripper import SimGripper
@@ -93,8 +93,7 @@ class SimCellIO:
 
     def grasp_object(self, position) -> str | None:
         """The name of the object a grasp at ``position`` (m, base frame) went for (``grasped_object``), or None."""
-        body = grasped_object(self.sim_cell, position)
-        return None if body is None else self.sim_cell.objects[body]
+        return grasped_object_name(self.sim_cell, position)
 
     def _watch_fall(self, _t: float) -> None:
         """After each control period: the first downward crossing of the boxes' top height by the object noted

@@ -100,3 +100,8 @@ def write_json(path: str | None, data: dict) -> None:
         tmp.write_text(json.dumps(data, indent=1))
         tmp.replace(p)
         print(f"wrote {p}")
+
+
+def percent(x: float | None) -> str:
+    """A fraction (0..1) as a percentage with one decimal, for the CLI's tables; "-" for None."""
+    return "-" if x is None else f"{100 * x:.1f}"

@@ -12,7 +12,7 @@ from dataclasses import Field
 from pathlib import Path
 
 from tossingbot.cell.config import ConfigError
-from tossingbot.cli.options import add_dataclass_options, add_json_option, dataclass_from_args, write_json
+from tossingbot.cli.options import add_dataclass_options, add_json_option, dataclass_from_args, percent, write_json
 
 
 def _not_training(f: Field) -> bool:
@@ -178,14 +178,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     truth = s["throw_success_truth"] is not None
     print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
           f"steps, no exploration, no training)")
-    def pct(v) -> str:
-        return "-" if v is None else f"{100 * v:.1f}"
-
     print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
           + (f" {'truth %':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
-        print(f"  {name:14s} {r.get('grasps', '-'):>7} {pct(r.get('grasp_success')):>11s} {r['throws']:7d} "
-              f"{pct(r['throw_success']):>11s}" + (f" {pct(r['throw_success_truth']):>8s}" if truth else ""))
+        print(f"  {name:14s} {r.get('grasps', '-'):>7} {percent(r.get('grasp_success')):>11s} {r['throws']:7d} "
+              f"{percent(r['throw_success']):>11s}" + (f" {percent(r['throw_success_truth']):>8s}" if truth else ""))
     if s.get("grasps_at_no_object"):
         print(f"  {s['grasps_at_no_object']} grasps went for no object (none within "
               f"{100 * AIM_RADIUS:.0f} cm of the grasp point)")

@@ -8,7 +8,7 @@ import argparse
 import numpy as np
 
 from tossingbot.cell.config import DEFAULT_CELL, load_cell
-from tossingbot.cli.options import write_json
+from tossingbot.cli.options import percent, write_json
 
 
 def cmd_plan_throw(args: argparse.Namespace) -> int:
@@ -102,10 +102,6 @@ def cmd_export_weights(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.1f}"
-
-
 def _cm(x) -> str:
     return "-" if x is None else f"{100 * x:.1f}"
 
@@ -122,10 +118,10 @@ def print_cell_report(rep: dict) -> None:
         o = r.get("overhead") or {}
         near = "-" if r.get("nearest_box") is None else f"{_cm(r['gap_to_nearest_box'])} ({r['nearest_box']})"
         uv = (f"{o['u'][0]:5.0f}..{o['u'][1]:<5.0f} {o['v'][0]:4.0f}..{o['v'][1]:<4.0f} {o['footprint_px']:5.0f} "
-              f"{o['pixel_margin']:7.0f} {_pct(o.get('floor_visible')):>6s} {o['floor_depth']:7.3f}") if o else "-"
+              f"{o['pixel_margin']:7.0f} {percent(o.get('floor_visible')):>6s} {o['floor_depth']:7.3f}") if o else "-"
         no_speed = f"{'-':>5s} {'-':>5s} {'-':>5s} {'-':>7s}"
         speed = (f"{r['throw_distance']:5.3f} {r['v_hat_xy']:5.3f} {r['release_speed']:5.3f} "
-                 f"{_pct(r['speed_margin']):>7s}") if "speed_margin" in r else no_speed
+                 f"{percent(r['speed_margin']):>7s}") if "speed_margin" in r else no_speed
         print(f"  {r['index']:3d} {r['distance']:6.3f} {speed} {_cm(r.get('throw_clearance')):>8s} {near:>10s} "
               f"{_cm(r.get('gap_to_bin')):>6s} {_cm(r.get('gap_to_table_edge')):>7s}  {uv}")
     side = rep.get("side")
@@ -133,7 +129,7 @@ def print_cell_report(rep: dict) -> None:
         print(f"  side camera: the workspace floor within the {side['grasp_reach']:.3f} m top-down reach spans u "
               f"{side['u'][0]:.0f}..{side['u'][1]:.0f}, v {side['v'][0]:.0f}..{side['v'][1]:.0f} px (margin "
               f"{side['pixel_margin']:.0f} px), depth {side['depth'][0]:.2f}..{side['depth'][1]:.2f} m; "
-              f"{_pct(side['workspace_in_view'])} % of the whole floor in view")
+              f"{percent(side['workspace_in_view'])} % of the whole floor in view")
     th = rep["thresholds"]
     print(f"  limits: speed margin >= {th['min_speed_margin']:.0%}, throw clearance >= "
           f"{_cm(th['min_throw_clearance_m'])} cm, gaps box-box >= {_cm(th['min_box_gap_m'])} cm, box-bin >= "
