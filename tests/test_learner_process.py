@@ -19,7 +19,7 @@ import torch
 
 from tossingbot.learning.checkpoint_file import load_checkpoint
 from tossingbot.learning.learner import Learner, TrainerConfig
-from tossingbot.learning.learner_process import LearnerProcess, LearnerProcessError, build_owner
+from tossingbot.learning.learner_process import LearnerClient, LearnerProcess, LearnerProcessError, build_owner
 from tossingbot.learning.model import build_model
 from tossingbot.learning.replay import ReplayBuffer, Sample
 from tossingbot.loop.settings import DEFAULT_STATS
@@ -157,6 +157,49 @@ def test_a_killed_learner_process_is_an_error_in_the_actor():
             owner.store(Sample(*scene(), 3, 10, 20, 1.5, 1, 0.1))
     finally:
         owner.close()
+
+
+def copy_weights_forever(learner, link, started) -> None:
+    """An actor process that does nothing but copy the published weights (a spawn target: module level)."""
+    client = LearnerClient.from_link(learner, link, infer_threads=1)
+    started.set()
+    while True:
+        client._version = -1  # as if a new version were out: copy again
+        client._refresh_weights()
+
+
+def test_an_actor_killed_while_it_copies_the_weights_holds_up_neither_the_learner_nor_the_others():
+    """The weights are copied without an inter-process lock: an actor killed mid-copy (here nearly all its time
+    is copying) must leave the learner publishing and the others copying."""
+    color, height = scene(4)
+    learner = tiny_learner()
+    owner = LearnerProcess(learner, ReplayBuffer(tempfile.mkdtemp()), infer_threads=1, train_threads=1)
+    ctx = torch.multiprocessing.get_context("spawn")
+    started = ctx.Event()
+    link = owner.attach(0)
+    copier = ctx.Process(target=copy_weights_forever, args=(learner, link, started), daemon=True)
+    try:
+        copier.start()
+        link.conn.close()
+        owner.store(Sample(color, height, 3, 10, 20, 1.5, 1, 0.1))
+        assert started.wait(120), "the copying actor did not start"
+        wait_for(lambda: owner.stats()["weights_version"] >= 3, what="publications while the actor copies")
+        time.sleep(0.3)
+        os.kill(copier.pid, signal.SIGKILL)
+        copier.join(30)
+        version = owner.stats()["weights_version"]
+        wait_for(lambda: owner.stats()["weights_version"] >= version + 3, timeout=30,
+                 what="publications after the actor's death")
+        other = LearnerClient.from_link(learner, owner.attach(1), infer_threads=1)
+        other.infer(color, height, 1.5)  # another actor's copy
+        assert other._version >= version + 3
+        owner.infer(color, height, 1.5)
+        other.close()
+    finally:
+        if copier.is_alive():
+            copier.kill()
+        owner.close()
+    assert owner._proc.exitcode == 0
 
 
 def test_the_learner_process_exits_when_its_actor_is_killed(tmp_path):

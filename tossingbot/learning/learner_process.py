@@ -10,8 +10,10 @@ leaves it (``tossingbot.learning.owner.ModelOwner``). Here the weights have one 
   so a ``store`` waits for its sample's fsync, never for an SGD update.
 - Every ``publish_every`` updates (and whenever it goes idle, and before answering ``train_now`` or
   ``checkpoint``) the learner copies its ``state_dict`` (parameters and batch-norm buffers) into tensors in
-  shared memory, under an inter-process lock, and increments a version counter beside them. Before each
-  inference the actor compares the version with that of its copy and, if it changed, copies the weights in
+  shared memory and increments a version counter beside them, with a ``publishing`` flag on the board meanwhile
+  (no inter-process lock: a reader killed mid-copy must not leave one held). Before each inference the actor
+  compares the version with that of its copy and, if it changed, copies the weights in (again if the learner
+  published meanwhile)
   (about 2.6 MB at width 0.25: a millisecond); inference then runs in the actor, on its own copy, with
   ``infer_threads`` torch threads, and never waits for an update.
 - A shared "board" (float64 tensor) carries what ``stats`` reports (updates, the last losses, the replay's
@@ -31,7 +33,7 @@ the learner owes more than ``slack_steps`` x N updates (``UPDATE_SLACK_STEPS`` s
 N = 0: as many updates as fit.
 
 ``run --actors N`` links more actors to the same learner (``LearnerProcess.attach``): each actor process gets an
-``ActorLink`` (its own pipe, the shared weights, board and lock, its board slot for ``inferring``) and makes a
+``ActorLink`` (its own pipe, the shared weights and board, its board slot for ``inferring``) and makes a
 ``LearnerClient`` from it, which has the same interface as this process's; the learner serves every pipe, and
 ``updates_per_step`` counts the samples stored by all of them (``stored`` on the board).
 
@@ -62,7 +64,8 @@ CONTEXT = "spawn"
 DEFAULT_PUBLISH_EVERY = 1  # updates between publications of the weights (copying them costs ~1 ms at width 0.25)
 START_TIMEOUT_S = 300.0  # s: a spawned learner imports torch and the package first (seconds; more on a busy machine)
 STOP_TIMEOUT_S = 60.0  # s: how long ``close`` waits for the learner to finish its update and exit
-LOCK_TIMEOUT_S = 5.0  # s: between liveness checks while waiting for the weights' lock
+EXIT_WAIT_S = 5.0  # s: how long a learner that closed its pipe is given to exit before its exit code is read
+PUBLISH_POLL_S = 0.001  # s between an actor's tries at copying the weights while the learner publishes them
 
 class LearnerProcessError(RuntimeError):
     """The learner process failed, or died; the message carries its traceback (or its exit code)."""
@@ -71,13 +74,12 @@ class LearnerProcessError(RuntimeError):
 @dataclass
 class ActorLink:
     """What an actor process needs to reach the learner (``LearnerProcess.attach``; picklable when the actor is
-    spawned): its own pipe, the shared weights, board and lock, its ``slot`` on the board (0..MAX_ACTORS-1), and
+    spawned): its own pipe, the shared weights and board, its ``slot`` on the board (0..MAX_ACTORS-1), and
     the learner's pacing (``start_steps``: the learner's updates when it started; the rest as ``LearnerProcess``)."""
 
     conn: object
     weights: dict
     board: torch.Tensor
-    lock: object
     slot: int
     start_steps: int
     train: bool
@@ -92,12 +94,12 @@ class LearnerClient:
     client of the process that starts the learner; an actor of ``run --actors N`` makes one from its ``ActorLink``
     (``from_link``). ``slot``: None for the owner, else the actor's board slot."""
 
-    def __init__(self, learner: Learner, conn, weights: dict, board: torch.Tensor, lock, *, slot: int | None = None,
+    def __init__(self, learner: Learner, conn, weights: dict, board: torch.Tensor, *, slot: int | None = None,
                  start_steps: int = 0, train: bool = True, infer_threads: int | None = None,
                  updates_per_step: int = 0, slack_steps: int = UPDATE_SLACK_STEPS, max_train_steps: int | None = None):
         self.learner, self.train, self.infer_threads = learner, train, infer_threads
         self.updates_per_step, self.slack_steps, self.max_train_steps = updates_per_step, slack_steps, max_train_steps
-        self._conn, self._weights, self._board, self._lock = conn, weights, board, lock
+        self._conn, self._weights, self._board = conn, weights, board
         self._inferring = _B["inferring"] if slot is None else len(BOARD) + slot
         self._start_steps = start_steps
         self._closed, self._error, self._error_raised = False, None, False
@@ -107,7 +109,7 @@ class LearnerClient:
 
     @classmethod
     def from_link(cls, learner: Learner, link: ActorLink, infer_threads: int | None = None) -> LearnerClient:
-        return cls(learner, link.conn, link.weights, link.board, link.lock, slot=link.slot,
+        return cls(learner, link.conn, link.weights, link.board, slot=link.slot,
                    start_steps=link.start_steps, train=link.train, infer_threads=infer_threads,
                    updates_per_step=link.updates_per_step, slack_steps=link.slack_steps,
                    max_train_steps=link.max_train_steps)
@@ -164,25 +166,26 @@ class LearnerClient:
 
     # ---------------------------------------------------------------- the pipe, the weights
     def _refresh_weights(self) -> None:
-        """Copy the published weights into this copy's model if their version changed since the last copy."""
+        """Copy the published weights into this copy's model if their version changed since the last copy. No lock:
+        a copy taken while the learner publishes (``publishing`` set, or the version changed across it) is taken
+        again, so an actor killed mid-copy leaves nothing held (the learner and the other actors go on)."""
         if int(self._board[_B["version"]]) == self._version:
             return
-        self._acquire()
-        try:
-            with torch.no_grad():
-                dst = self.learner.model.state_dict()
-                for k, t in self._weights.items():
-                    dst[k].copy_(t)
-            self._version = int(self._board[_B["version"]])
-            published = self._board[_B["published_steps"]].item()
-            if np.isfinite(published):
-                self.weights_steps = int(published)
-        finally:
-            self._lock.release()
-
-    def _acquire(self) -> None:
-        while not self._lock.acquire(timeout=LOCK_TIMEOUT_S):
-            self._check_alive()
+        with torch.no_grad():
+            dst = self.learner.model.state_dict()
+            while True:
+                version = self._board[_B["version"]].item()
+                if self._board[_B["publishing"]].item() == 0.0:
+                    published = self._board[_B["published_steps"]].item()
+                    for k, t in self._weights.items():
+                        dst[k].copy_(t)
+                    if self._board[_B["publishing"]].item() == 0.0 and self._board[_B["version"]].item() == version:
+                        break
+                self._check()  # the learner may have died mid-publication
+                time.sleep(PUBLISH_POLL_S)
+        self._version = int(version)
+        if np.isfinite(published):
+            self.weights_steps = int(published)
 
     def _wait_for_learner(self) -> None:
         """With N = ``updates_per_step`` > 0: wait while the learner owes more than ``slack_steps`` x N updates."""
@@ -298,7 +301,6 @@ class LearnerProcess(LearnerClient):
                              f"module-level function or functools.partial, got {learner.prepare!r}): {e}") from e
         ctx = mp.get_context(CONTEXT)
         self._ctx = ctx
-        lock = ctx.Lock()
         weights = {k: torch.empty_like(v, device="cpu").copy_(v).share_memory_()
                    for k, v in learner.model.state_dict().items()}
         board = torch.full((BOARD_SIZE,), float("nan"), dtype=torch.float64).share_memory_()
@@ -306,16 +308,16 @@ class LearnerProcess(LearnerClient):
         board[_B["train_steps"]] = float(learner.steps)
         board[_B["published_steps"]] = float(learner.steps)
         board[_B["stored"]] = 0.0
-        board[_B["inferring"]:] = 0.0
+        board[_B["publishing"]:] = 0.0  # and every "inferring"
         conn, child_conn = ctx.Pipe(duplex=True)
-        super().__init__(learner, conn, weights, board, lock, start_steps=learner.steps, train=train,
+        super().__init__(learner, conn, weights, board, start_steps=learner.steps, train=train,
                          infer_threads=infer_threads, updates_per_step=updates_per_step, slack_steps=slack_steps,
                          max_train_steps=max_train_steps)
         self._version = 0  # the copy is the weights published at the start
         cfg = {"train": train, "max_train_steps": max_train_steps, "threads": train_threads,
                "updates_per_step": updates_per_step, "publish_every": publish_every, "nice": nice}
         self._proc = ctx.Process(target=learner_main, name="learner",
-                                 args=(child_conn, blob, weights, board, lock, cfg), daemon=True)
+                                 args=(child_conn, blob, weights, board, cfg), daemon=True)
         self._proc.start()
         child_conn.close()
         try:
@@ -341,8 +343,15 @@ class LearnerProcess(LearnerClient):
         self._request("attach", mine)
         mine.close()  # the learner holds its own duplicate now
         self._board[len(BOARD) + slot] = 0.0
-        return ActorLink(theirs, self._weights, self._board, self._lock, slot, self._start_steps, self.train,
+        return ActorLink(theirs, self._weights, self._board, slot, self._start_steps, self.train,
                          self.updates_per_step, self.slack_steps, self.max_train_steps)
+
+    def detach(self, slot: int) -> None:
+        """An actor of board slot ``slot`` died: clear its ``inferring`` (it may have died inferring, and while one
+        is set the learner starts no update). Its pipe the learner drops by itself when it sees it close."""
+        if not 0 <= slot < MAX_ACTORS:
+            raise ValueError(f"actor slot {slot} is outside 0..{MAX_ACTORS - 1}")
+        self._board[len(BOARD) + slot] = 0.0
 
     def close(self) -> None:
         """Stop the learner (after its update in progress) and wait for it to exit; raises the learner's error if
@@ -367,7 +376,7 @@ class LearnerProcess(LearnerClient):
             raise self._error
 
     def _exit_note(self) -> str:
-        self._proc.join(timeout=LOCK_TIMEOUT_S)  # it closed its end: it is exiting
+        self._proc.join(timeout=EXIT_WAIT_S)  # it closed its end: it is exiting
         return f" (exit code {self._proc.exitcode})"
 
     def _check_alive(self) -> None:

@@ -27,9 +27,11 @@ from tossingbot.learning.learner import Learner
 from tossingbot.learning.replay import ReplayBuffer, Sample
 
 # Slots of the shared board (float64): NaN = no value yet. stored: samples stored since the learner started;
-# published_steps: the updates the published weights have had.
+# published_steps: the updates the published weights have had; publishing: 1 while the learner writes the shared
+# weights (a reader's copy taken meanwhile, or across a change of version, is taken again: no lock that a killed
+# reader could leave held); inferring: 1 while the owner infers (no update starts then).
 BOARD = ("version", "train_steps", "loss", "loss_grasp", "loss_throw", "replay_size", "grasp_successes", "threads",
-         "stored", "published_steps", "inferring")  # inferring: 1 while the owner infers (no update starts then)
+         "stored", "published_steps", "publishing", "inferring")
 MAX_ACTORS = 64  # slots after BOARD, one per actor: actor a's "inferring" is board[len(BOARD) + a]
 BOARD_SIZE = len(BOARD) + MAX_ACTORS
 YIELD_POLL_S = 0.005  # s between the learner's looks at "inferring" while the actor infers
@@ -56,7 +58,7 @@ def update_budget(start_steps: int, updates_per_step: int, stored: int, max_trai
     return budget if max_train_steps is None else min(budget, max_train_steps)
 
 
-def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cfg: dict) -> None:
+def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, cfg: dict) -> None:
     """The child's entry point: unpickle the learner and replay, serve requests, train until told to stop."""
     send = Sender()
     send.add(conn)
@@ -66,7 +68,7 @@ def learner_main(conn, blob: bytes, weights: dict, board: torch.Tensor, lock, cf
         if cfg["threads"] is not None:
             torch.set_num_threads(cfg["threads"])
         learner, replay = pickle.loads(blob)
-        server = LearnerServer(learner, replay, weights, board, lock, send, cfg)
+        server = LearnerServer(learner, replay, weights, board, threading.Lock(), send, cfg)
     except BaseException as e:
         send.all(("fatal", 0, exc_payload(e)))
         raise SystemExit(1) from None
@@ -115,7 +117,9 @@ def exc_payload(e: BaseException) -> tuple[BaseException | None, str]:
 
 
 class LearnerServer:
-    """The learner process's state: the Learner, the replay, the publication of the weights, the request loop."""
+    """The learner process's state: the Learner, the replay, the publication of the weights, the request loop.
+    ``lock``: a lock of this process's threads (the request reader's and the trainer's board writes and
+    publications); readers in other processes copy the weights without it (``publishing`` on the board)."""
 
     def __init__(self, learner: Learner, replay: ReplayBuffer, weights: dict, board: torch.Tensor, lock, send,
                  cfg: dict):
@@ -259,13 +263,16 @@ class LearnerServer:
         return out
 
     def _publish(self) -> None:
-        """Copy the weights into shared memory and increment the version (under the lock the actor copies with)."""
+        """Copy the weights into shared memory and increment the version, with ``publishing`` set meanwhile (a
+        reader that sees it, or sees the version change across its copy, copies again)."""
         state = self.learner.model.state_dict()
         with self.lock, torch.no_grad():
+            self.board[BOARD_INDEX["publishing"]] = 1.0
             for k, t in self.weights.items():
                 t.copy_(state[k])
             self.board[BOARD_INDEX["version"]] += 1.0
             self.board[BOARD_INDEX["published_steps"]] = float(self.learner.steps)
+            self.board[BOARD_INDEX["publishing"]] = 0.0
         self.unpublished = 0
 
     def _publish_if_needed(self) -> None:

@@ -19,7 +19,10 @@ Each record's ``learner.acted_with_train_steps`` is the number of updates of the
 
 Faults: an actor that dies of a signal (``kill -9``, a crash of its simulator) is restarted from its last logged
 loop state, with a line on stderr; after ``MAX_RESTARTS`` deaths it is dropped and the others go on (its share
-of the steps is not run). An actor that raises an error stops the run with its traceback. ``--resume`` works with
+of the steps is not run). What it sent before it died is logged first, so it is restarted from its latest
+state. An actor killed at any moment holds nothing the others wait on: each sends on its own pipe
+(``ActorInbox``) and copies the published weights without a lock. An actor that raises an error stops the run
+with its traceback; one that exits early without a word stops it too. ``--resume`` works with
 another N: actors that the checkpoint knows take up their state, new ones start a fresh loop (step 0 of their
 own).
 A learner that dies stops the run (the actors' next request fails); ``--resume`` continues it from its directory
@@ -30,7 +33,6 @@ learner's, under "learner").
 from __future__ import annotations
 
 import json
-import queue
 import sys
 import time
 import traceback
@@ -43,6 +45,7 @@ import torch.multiprocessing as mp
 from drivers import profile
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.learner_process import CONTEXT, MAX_ACTORS, ActorLink, LearnerClient, LearnerProcess
+from tossingbot.loop.actor_inbox import ActorInbox
 from tossingbot.loop.settings import RunSettings
 
 ACTOR_SEED_STRIDE = 1_000_003  # actor a's cell and loop are seeded with seed + a * ACTOR_SEED_STRIDE + its step
@@ -137,11 +140,12 @@ class DriverLog:
 
 
 def actor_main(actor: int, settings: RunSettings, learner: Learner, state: dict, quota: int, link: ActorLink,
-               inbox, logged) -> None:
+               outbox, logged) -> None:
     """An actor process: ``quota`` steps of the loop from ``state`` (its ``PickAndThrow.resume_state``, or just a
-    ``step``), storing samples through ``link`` and sending ``("step", actor, records, state)`` to ``inbox`` after
-    each step (records as dicts); ``("done", actor, None, None)`` at the end, ``("error", actor, traceback,
-    None)`` if it failed. ``logged``: the run's logged lines (a shared integer), the exploration schedule's step."""
+    ``step``), storing samples through ``link`` and sending ``("step", actor, records, state)`` on ``outbox`` (its
+    pipe of the driver's ``ActorInbox``) after each step (records as dicts); ``("done", actor, None, None)`` at the
+    end, ``("error", actor, traceback, None)`` if it failed. ``logged``: the run's logged lines (a shared
+    integer), the exploration schedule's step."""
     cell_io = client = None
     try:
         torch.set_num_threads(settings.infer_threads)
@@ -151,7 +155,7 @@ def actor_main(actor: int, settings: RunSettings, learner: Learner, state: dict,
         acted: dict[int, int] = {}
 
         def send(finished: list, next_step: int) -> None:
-            inbox.put(("step", actor, finished_records(finished, client, actor, acted), loop.resume_state(next_step)))
+            outbox.send(("step", actor, finished_records(finished, client, actor, acted), loop.resume_state(next_step)))
 
         end = k + quota
         while k < end:
@@ -160,15 +164,19 @@ def actor_main(actor: int, settings: RunSettings, learner: Learner, state: dict,
             send(loop.execute_step(dec, track_now=k == end - 1), k + 1)
             k += 1
         send(loop.finish(), k)
-        inbox.put(("done", actor, None, None))
+        outbox.send(("done", actor, None, None))
     except BaseException:
-        inbox.put(("error", actor, traceback.format_exc(), None))
+        try:
+            outbox.send(("error", actor, traceback.format_exc(), None))
+        except OSError:
+            pass  # the driver is gone
         raise SystemExit(1) from None
     finally:
         if cell_io is not None:
             cell_io.close()
         if client is not None:
             client.close()
+        outbox.close()
 
 
 def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, out_dir: Path, steps: int,
@@ -180,18 +188,19 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
     if not isinstance(owner, LearnerProcess):
         raise ValueError("--actors needs the learner in its own process (--learner process)")
     ctx = mp.get_context(CONTEXT)
-    inbox = ctx.Queue()
+    inbox = ActorInbox(ctx)
     log = DriverLog(out_dir, state, steps, n_actors, settings.checkpoint_every, progress)
     logged = ctx.Value("q", log.logged, lock=False)  # the actors' exploration step: log.logged, shared
     procs: dict[int, mp.Process] = {}
     restarts, finished, dropped = [0] * n_actors, set(), set()
 
     def spawn(a: int) -> None:
-        link = owner.attach(a)
+        link, outbox = owner.attach(a), inbox.open(a)
         p = ctx.Process(target=actor_main, name=f"actor-{a}", daemon=True,
-                        args=(a, settings, learner, log.states[a], log.left(a), link, inbox, logged))
+                        args=(a, settings, learner, log.states[a], log.left(a), link, outbox, logged))
         p.start()
-        link.conn.close()  # the actor has its own end now
+        link.conn.close()  # the actor has its own ends now
+        outbox.close()
         procs[a] = p
         (out_dir / "actors.json").write_text(json.dumps({**{str(b): q.pid for b, q in procs.items()},
                                                          "learner": owner.pid}))
@@ -200,6 +209,18 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
         with profile.section("checkpoint"):
             owner.checkpoint(out_dir / "checkpoint.pt", {"run_state": log.run_state(), **run_extra})
 
+    def handle(a: int, msg) -> None:
+        kind, _, payload, new_state = msg
+        if kind == "error":
+            raise RuntimeError(f"actor {a} failed:\n{payload}")
+        if kind == "done":
+            finished.add(a)
+            return
+        due = log.add(a, payload, new_state)
+        logged.value = log.logged
+        if due:
+            checkpoint()
+
     try:
         for a in range(n_actors):
             if log.left(a) > 0:
@@ -207,11 +228,18 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
             else:
                 finished.add(a)
         while len(finished | dropped) < n_actors:
-            for a, p in list(procs.items()):  # deaths first: a dead actor sends nothing more
-                # exit code 0: it finished ("done" is on its way); > 0: it failed (its "error" is on its way)
-                if a in finished or a in dropped or p.exitcode is None or p.exitcode >= 0:
+            for a, p in list(procs.items()):  # exits first, each after what it sent before it
+                if a in finished or a in dropped or p.exitcode is None:
                     continue
                 p.join()
+                for msg in inbox.drain(a):
+                    handle(a, msg)
+                if a in finished:
+                    continue
+                if p.exitcode >= 0:  # it exited on its own without a word ("error" would have raised)
+                    raise RuntimeError(f"actor {a} exited (exit code {p.exitcode}) with {log.left(a)} of its "
+                                       f"steps not run")
+                owner.detach(a)  # it may have died inferring
                 restarts[a] += 1
                 if restarts[a] > MAX_RESTARTS:
                     dropped.add(a)
@@ -221,20 +249,8 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
                     print(f"actor {a} died (exit code {p.exitcode}): restarted at its step {log.states[a]['step']}",
                           file=sys.stderr)
                     spawn(a)
-            try:
-                kind, a, payload, new_state = inbox.get(timeout=POLL_S)
-            except queue.Empty:
-                continue
-            if kind == "error":
-                raise RuntimeError(f"actor {a} failed:\n{payload}")
-            if kind == "done":
-                finished.add(a)
-                procs[a].join()
-                continue
-            due = log.add(a, payload, new_state)
-            logged.value = log.logged
-            if due:
-                checkpoint()
+            for a, msg in inbox.get(timeout=POLL_S):
+                handle(a, msg)
         checkpoint()
         if dropped == set(range(n_actors)):
             raise RuntimeError("every actor died too often; the run stops (its checkpoint is kept)")
@@ -243,6 +259,7 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
             if p.is_alive():
                 p.terminate()
             p.join(timeout=10)
+        inbox.close()
     return log.records
 
 

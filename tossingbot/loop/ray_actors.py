@@ -76,7 +76,7 @@ class RayLearner:
         self.board[_B["version"]] = 0.0
         self.board[_B["train_steps"]] = self.board[_B["published_steps"]] = float(learner.steps)
         self.board[_B["stored"]] = 0.0
-        self.board[_B["inferring"]:] = 0.0
+        self.board[_B["publishing"]:] = 0.0  # and every "inferring"
         self.start_steps = learner.steps
         self.server = LearnerServer(learner, replay, self.weights, self.board, self.lock,
                                     lambda reply, msg: reply.set(msg), cfg)
