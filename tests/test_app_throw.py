@@ -181,6 +181,32 @@ def test_the_bin_is_reset_after_greedy_grasps_the_network_itself_gave_no_chance(
         LoopConfig(reset_after_hopeless=0)
 
 
+def test_a_bin_with_nothing_graspable_is_reset_at_the_decision_with_bin_reset_ungraspable():
+    """``bin_reset`` "ungraspable": a heightmap with no executable grasp on anything above the floor (a cube in a
+    far corner, beyond the arm's top-down reach) refills the bin at once, and the decision is made on the fresh
+    heightmap; with "empty" (the default) the loop grasps at the floor."""
+    cell = load_cell()
+    for rule in ("empty", "ungraspable"):
+        cell_io = SimCellIO(cell, seed=3, objects=["cube"], n_objects=1)
+        cell_io.sim_cell.clear_objects()
+        cell_io.sim_cell.place_object("cube", (0.42, -0.82))
+        loop, owner = make_loop(cell, cell_io, bin_reset=rule)
+        try:
+            assert not loop.grasps.graspable(loop.capture().height)
+            dec = loop.decide(0)
+            (body,) = cell_io.sim_cell.objects
+            moved = np.linalg.norm(cell_io.sim_cell.object_pose(body)[0][:2] - [0.42, -0.82]) > 0.05
+            assert dec.reset == moved == (rule == "ungraspable")
+            assert loop.grasps.graspable(dec.heightmap.height) == (rule == "ungraspable")  # a fresh drop
+            if rule == "ungraspable":
+                assert dec.heightmap.height[dec.row, dec.col] > 0.01  # the grasp goes for the ball
+        finally:
+            owner.close()
+            cell_io.close()
+    with pytest.raises(ValueError, match=r"bin_reset must be one of \('empty', 'ungraspable'\), got 'never'"):
+        LoopConfig(bin_reset="never")
+
+
 class StallingRobot:
     """Fault injection: the real simulated robot, except that the first servo stream stalls."""
 

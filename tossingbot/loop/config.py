@@ -12,6 +12,7 @@ LANDINGS = ("overlap", "wait")  # LoopConfig.landing
 FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
 DECIDES = ("ahead", "direct", "home")  # LoopConfig.decide
 GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
+BIN_RESETS = ("empty", "ungraspable")  # LoopConfig.bin_reset
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,11 @@ class LoopConfig:
     # left lies against a wall or in a corner); 0: off (the paper resets only an empty bin)
     reset_below_probability: float = 0.0
     reset_after_hopeless: int = 3
+    # bin_reset: "empty": the bin is refilled when it is empty (the paper's rule) or after a run of failures;
+    # "ungraspable": also as soon as a heightmap shows nothing the primitive can grasp: no executable grasp
+    # (GraspSpace.feasible, any rotation) on a pixel higher than explore_min_height (what is left lies against a wall
+    # or in a corner, where the open fingers do not fit)
+    bin_reset: str = "empty"
     retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
     #                        not chosen again (a deterministic test policy would repeat the failure)
     scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
@@ -69,6 +75,8 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.fall_frames must be one of {FALL_FRAMES}, got {self.fall_frames!r}")
         if self.grasp_wrist not in GRASP_WRISTS:
             raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
+        if self.bin_reset not in BIN_RESETS:
+            raise ValueError(f"LoopConfig.bin_reset must be one of {BIN_RESETS}, got {self.bin_reset!r}")
         if self.decide not in DECIDES:
             raise ValueError(f"LoopConfig.decide must be one of {DECIDES}, got {self.decide!r}")
         if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):

@@ -64,6 +64,12 @@ class GraspSpace:
                                      ws.z_bottom + ws.wall_height, self.gripper, self.cfg.wall_margin)
         return clear & self.reachable
 
+    def graspable(self, height: np.ndarray, feasible: np.ndarray | None = None) -> bool:
+        """Whether some executable grasp (``feasible``, any rotation; computed if not given) lies on a pixel
+        higher than ``explore_min_height``: something in the bin the primitive can reach."""
+        feasible = self.feasible(height) if feasible is None else feasible
+        return bool((feasible & (height > self.cfg.explore_min_height)[None]).any())
+
     def untried(self, height: np.ndarray) -> np.ndarray:
         """(R, H, W): False near grasps that failed on this same scene (the heightmap has not changed since)."""
         cfg = self.cfg

@@ -164,7 +164,8 @@ class PickAndThrow:
 
     def decide(self, k: int, epsilon_step: int | None = None) -> Decision:
         """Algorithm 1's choices for step ``k``, before anything moves: refill the bin if it is empty, capture the
-        heightmap, choose the target box and its physics condition, infer the maps and choose a grasp.
+        heightmap, choose the target box and its physics condition, infer the maps and choose a grasp (with
+        ``cfg.bin_reset`` "ungraspable", a heightmap with nothing graspable refills the bin and is taken again).
         ``epsilon_step``: the step of the exploration schedule (default ``k``; an actor of ``run --actors N``
         passes the run's steps so far)."""
         w0 = time.perf_counter()
@@ -207,12 +208,31 @@ class PickAndThrow:
                 (grasp_prob, throw_out), w_done = ahead.inference.result()
             ahead_wall = w_done - ahead.wall_t0
             perception_wall = max(0.0, ahead_wall - (t_start - ahead.robot_t0)) + (time.perf_counter() - w_perc)
+        feasible = self.grasps.feasible(hm.height)
+        if cfg.bin_reset == "ungraspable" and not self.grasps.graspable(hm.height, feasible):
+            # nothing the fingers can reach is left (it lies against a wall or in a corner): refill now, rather
+            # than spend grasps on the floor until the failures' reset
+            with profile.section("refill"):
+                reset = cell_io.reset_if_empty(force=True,
+                                               **({"before": finish_landing} if self._pending is not None else {}))
+            if reset:
+                self.failures_in_a_row = self.hopeless_in_a_row = 0
+                self._come_to_rest()  # as after a refill at the top: the arm may have turned toward this grasp
+                if not self.view.clear(np.array(cell_io.robot.getTargetQ())):
+                    self._go_home({})
+                w_again = time.perf_counter()
+                t_start = cell_io.now()
+                with profile.section("capture"):
+                    hm = self.capture()
+                with profile.section("infer"):
+                    grasp_prob, throw_out = self.owner.infer(hm.color, hm.height, condition)
+                perception_wall += time.perf_counter() - w_again
+                feasible = self.grasps.feasible(hm.height)
         if len(grasp_prob) != len(self.thetas):
             raise ValueError(f"the model inferred {len(grasp_prob)} rotations; the loop was built for "
                              f"{len(self.thetas)} (pass n_rotations and theta_of_rotation of the model)")
         with profile.section("choose"):
-            r, i, j, g_explored = choose_grasp(grasp_prob, eps, rng,
-                                               self.grasps.feasible(hm.height) & self.grasps.untried(hm.height),
+            r, i, j, g_explored = choose_grasp(grasp_prob, eps, rng, feasible & self.grasps.untried(hm.height),
                                                hm.height > cfg.explore_min_height)
         if rng is not self.rng:
             self.rng.bit_generator.state = rng.bit_generator.state  # the draws made ahead, in decide's order

@@ -30,7 +30,7 @@ from tossingbot.learning.methods import METHODS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, CONDITIONS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
-from tossingbot.loop.config import DECIDES, FALL_FRAMES, GRASP_WRISTS, LANDINGS, LoopConfig
+from tossingbot.loop.config import BIN_RESETS, DECIDES, FALL_FRAMES, GRASP_WRISTS, LANDINGS, LoopConfig
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
@@ -62,6 +62,7 @@ SETTINGS_ADDED = {
     "throw_priority": 1.0,  # added 2026-12-20: a sample's replay priority was its loss, L_g + L_t
     "head_condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
     "reset_below_probability": 0.0,  # added 2026-12-22 (off: the bin reset when empty or after 20 failures, as before)
+    "bin_reset": "empty",  # added 2026-12-22: the bin was reset when empty or after 20 failures in a row
 }
 
 
@@ -181,6 +182,12 @@ class RunSettings:
                 "rule) or after " + str(LoopConfig.reset_after_failures) + " failed grasps in a row (VPG's); in the "
                 "shipped weights' 300-step test, 40 of the 300 steps were two such runs of 20 at a probability of "
                 "0.06; with P = 0.1 they ended after 3, and the test grasped no better (docs/RESULTS.md)"})
+    bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
+        "flag": "--bin-reset", "choices": BIN_RESETS,
+        "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
+                + str(LoopConfig.reset_after_failures) + " failed grasps in a row, VPG's) or ungraspable (also as soon "
+                "as a heightmap shows no executable grasp on anything higher than the floor: what is left lies "
+                "against a wall or in a corner, where the open fingers do not fit; no grasp is spent on the floor)"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
@@ -281,7 +288,7 @@ class RunSettings:
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
         for name, choices in (("landing", LANDINGS), ("fall_frames", FALL_FRAMES), ("decide", DECIDES),
-                              ("grasp_wrist", GRASP_WRISTS)):
+                              ("grasp_wrist", GRASP_WRISTS), ("bin_reset", BIN_RESETS)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"RunSettings.{name} must be one of {choices}, got {getattr(self, name)!r}")
         if isinstance(self.publish_every, bool) or not isinstance(self.publish_every, int) or self.publish_every < 1:
