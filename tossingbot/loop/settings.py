@@ -187,7 +187,9 @@ class RunSettings:
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
                 + str(LoopConfig.reset_after_failures) + " failed grasps in a row, VPG's) or ungraspable (also as soon "
                 "as a heightmap shows no executable grasp on anything higher than the floor: what is left lies "
-                "against a wall or in a corner, where the open fingers do not fit; no grasp is spent on the floor)"})
+                "against a wall or in a corner, where the open fingers do not fit; no grasp is spent on the floor). In "
+                "the shipped weights' 300-step test it cut the grasps at no object from 48 to 16 and grasped no better "
+                "(docs/RESULTS.md)"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
