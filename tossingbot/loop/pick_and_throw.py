@@ -180,11 +180,7 @@ class PickAndThrow:
 
         # the paper resets the bin when it is empty; like the authors' code (VPG), also after a run of failures,
         # when what is left lies where the primitive cannot grasp it (a far corner, against a wall)
-        with profile.section("refill"):
-            reset = cell_io.reset_if_empty(force=self._reset_due(),
-                                           **({"before": finish_landing} if self._pending is not None else {}))
-        if reset:
-            self.failures_in_a_row = self.hopeless_in_a_row = 0
+        reset = self._refill(self._reset_due(), finish_landing)
         t_start = cell_io.now()
         w_perc = time.perf_counter()
         ahead = self.ahead.take(k, reset)
@@ -212,11 +208,8 @@ class PickAndThrow:
         if cfg.bin_reset == "ungraspable" and not self.grasps.graspable(hm.height, feasible):
             # nothing the fingers can reach is left (it lies against a wall or in a corner): refill now, rather
             # than spend grasps on the floor until the failures' reset
-            with profile.section("refill"):
-                reset = cell_io.reset_if_empty(force=True,
-                                               **({"before": finish_landing} if self._pending is not None else {}))
+            reset = self._refill(True, finish_landing)
             if reset:
-                self.failures_in_a_row = self.hopeless_in_a_row = 0
                 self._come_to_rest()  # as after a refill at the top: the arm may have turned toward this grasp
                 if not self.view.clear(np.array(cell_io.robot.getTargetQ())):
                     self._go_home({})
@@ -291,6 +284,16 @@ class PickAndThrow:
         self._finish_landing()
         finished, self._finished = self._finished, []
         return finished
+
+    def _refill(self, force: bool, finish_landing) -> bool:
+        """``cell_io.reset_if_empty(force)``, a landing still tracked finished first (``finish_landing``) if the bin
+        is refilled; after a refill the failure counts start again. Whether the bin was refilled."""
+        with profile.section("refill"):
+            reset = self.cell_io.reset_if_empty(force=force,
+                                                **({"before": finish_landing} if self._pending is not None else {}))
+        if reset:
+            self.failures_in_a_row = self.hopeless_in_a_row = 0
+        return reset
 
     def _reset_due(self) -> bool:
         """Whether the bin is reset at the next decision even if objects are left: after
