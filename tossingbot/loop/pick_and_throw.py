@@ -162,6 +162,15 @@ class PickAndThrow:
         """The side camera's heightmap of the bin, now."""
         return capture_heightmap(self.cell_io, self.spec)
 
+    def _look(self, condition) -> tuple:
+        """Capture the heightmap and infer the network's maps at the physics ``condition``: (heightmap, grasp
+        maps, throw output)."""
+        with profile.section("capture"):
+            hm = self.capture()
+        with profile.section("infer"):
+            grasp_prob, throw_out = self.owner.infer(hm.color, hm.height, condition)
+        return hm, grasp_prob, throw_out
+
     def decide(self, k: int, epsilon_step: int | None = None) -> Decision:
         """Algorithm 1's choices for step ``k``, before anything moves: refill the bin if it is empty, capture the
         heightmap, choose the target box and its physics condition, infer the maps and choose a grasp (with
@@ -190,11 +199,8 @@ class PickAndThrow:
         if ahead is None and cfg.decide == "direct" and not self.view.clear(np.array(cell_io.robot.getTargetQ())):
             self._go_home({})  # the arm stayed where a throw ended, in the side camera's view
         if ahead is None:
-            with profile.section("capture"):
-                hm = self.capture()
             box, p, rel, condition = self.choose_target(rng)
-            with profile.section("infer"):
-                grasp_prob, throw_out = self.owner.infer(hm.color, hm.height, condition)
+            hm, grasp_prob, throw_out = self._look(condition)
             # the robot waits for perception and inference: wall time on this machine (the simulated clock stands
             # still)
             perception_wall = time.perf_counter() - w_perc
@@ -215,10 +221,7 @@ class PickAndThrow:
                     self._go_home({})
                 w_again = time.perf_counter()
                 t_start = cell_io.now()
-                with profile.section("capture"):
-                    hm = self.capture()
-                with profile.section("infer"):
-                    grasp_prob, throw_out = self.owner.infer(hm.color, hm.height, condition)
+                hm, grasp_prob, throw_out = self._look(condition)
                 perception_wall += time.perf_counter() - w_again
                 feasible = self.grasps.feasible(hm.height)
         if len(grasp_prob) != len(self.thetas):
