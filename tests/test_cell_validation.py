@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tossingbot.cell.config import CONFIG_DIR, DEFAULT_CELL, load_cell
+from tossingbot.cell.config import CONFIG_DIR, DEFAULT_CELL, ConfigError, load_cell
 from tossingbot.cell.generate import make_cell
 from tossingbot.cell.validation import MIN_SPEED_MARGIN, CellError, check_cell, validate_cell
 from tossingbot.cell.view_geometry import polygon_gap, rays_blocked, wall_slabs
@@ -50,6 +50,7 @@ def test_the_shipped_cells_pass_and_report_every_figure(name, arm):
         margins = sorted({round(r["speed_margin"], 3) for r in rep.boxes})
         assert margins == [0.285, 0.84]
     assert rep.side["pixel_margin"] > 10 and rep.side["workspace_in_view"] > 0.99
+    assert rep.side["floor_visible"] > 0.9 and min(rep.side["px_per_cell"]) > 0.9
 
 
 def test_a_real_cell_without_cameras_is_checked_for_reach_and_layout_only(arm):
@@ -103,6 +104,60 @@ def test_a_box_in_front_of_the_side_camera_is_refused(tmp_path, arm):
     rep = validate_cell(cell, arm=arm)
     assert any(re.match(r"box 3 at .*: its walls hide \d+ of the \d+ sampled points of the picking workspace .* from "
                         r"the side camera", e) for e in rep.errors), rep.errors
+
+
+def with_side(text: str, **keys) -> str:
+    head, sep, tail = text.partition("[cameras.side]")
+    for key, v in keys.items():
+        tail = re.sub(rf"^{key} = \[[^\]]*\]", f"{key} = {list(v)}", tail, count=1, flags=re.M)
+    return head + sep + tail
+
+
+@pytest.mark.parametrize("keys, message", [
+    ({"look_at": [0.0, -1.45, 0.45]}, r"'cameras.side.look_at' = \[0.0, -1.45, 0.45\] is 0.0000 m from "
+                                      r"'cameras.side.position' .* at least 0.001 m away"),
+    ({"up": [0.0, 0.0, 0.0]}, r"'cameras.side.up' = \[0.0, 0.0, 0.0\] must be a non-zero direction"),
+    ({"position": [0.0, -0.5, 1.2], "look_at": [0.0, -0.5, -0.2]},
+     r"'cameras.side.up' = \[0.0, 0.0, 1.0\] is parallel to the viewing direction \[0.0, 0.0, -1.0\]"),
+])
+def test_a_camera_without_a_viewing_frame_is_refused_at_load_naming_the_key(tmp_path, keys, message):
+    with pytest.raises(ConfigError, match=message):
+        load_cell(edited(tmp_path, with_side(DEFAULT_CELL.read_text(), **keys)))
+
+
+@pytest.mark.parametrize("keys, message", [
+    # under the table, looking up at its underside
+    ({"position": [0.0, -0.5, -1.3], "look_at": [0.0, -0.5, -0.2], "up": [0.0, 1.0, 0.0]},
+     r"camera side at \(0.000, -0.500, -1.300\) m: it must be above the bin's floor \(z -0.2 m\)"),
+    # grazing the bin from afar: its near wall hides most of the floor, and the floor shrinks to a few image rows
+    ({"position": [0.0, -2.0, 0.0]}, r"the bin's walls \(0.06 m high\) hide \d+% of the picking workspace .* at "
+                                     r"least 75% must be seen past them"),
+    ({"position": [0.0, -2.0, 0.0]}, r"a heightmap cell \(5.0 mm\) .* spans as little as [\d.]+ px along x and "
+                                     r"0.[0-4]\d px along y of its image \(minimum 0.5 px each\)"),
+])
+def test_a_side_camera_that_cannot_see_the_bin_floor_well_is_refused(tmp_path, arm, keys, message):
+    rep = validate_cell(load_cell(edited(tmp_path, with_side(DEFAULT_CELL.read_text(), **keys))), arm=arm)
+    assert any(re.search(message, e) for e in rep.errors), rep.errors
+
+
+def test_an_overhead_camera_under_the_table_is_refused(tmp_path, arm):
+    text = with_overhead(DEFAULT_CELL.read_text(), (1.0, 0.2, -1.9), (1.0, 0.2, -0.05), (1.0, 0.0, 0.0))
+    rep = validate_cell(load_cell(edited(tmp_path, text)), arm=arm)
+    assert rep.errors == ["camera overhead at (1.000, 0.200, -1.900) m: it must be above the table (z -0.2 m) to "
+                          "see the boxes' floors"]
+
+
+def test_a_bin_over_the_robot_base_or_off_the_table_top_is_refused(tmp_path, arm):
+    text = DEFAULT_CELL.read_text().replace("y = [-0.85, -0.15]", "y = [-0.60, 0.05]")
+    rep = validate_cell(load_cell(edited(tmp_path, text)), arm=arm)
+    assert any(re.match(r"workspace \(x .*\): the bin with its walls comes 0.000 m from the base axis, over the "
+                        r"robot's base \(radius 0.085 m\)", e) for e in rep.errors), rep.errors
+    text = DEFAULT_CELL.read_text().replace("z_bottom = -0.20 ", "z_bottom = -0.12 ")
+    cell = load_cell(edited(tmp_path, text))
+    assert cell.workspace.z_bottom == -0.12
+    assert any(e.startswith("workspace: z_bottom = -0.12 m is not the table's height -0.2 m")
+               for e in validate_cell(cell, arm=arm).errors)
+    assert not any("z_bottom" in e for e in validate_cell(cell, simulated=False, arm=arm).errors)  # a real bin's own
 
 
 def test_rays_through_a_wall_are_blocked_and_rays_over_it_are_not(cell):

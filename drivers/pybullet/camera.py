@@ -30,10 +30,16 @@ def camera_pose(spec: CameraSpec) -> np.ndarray:
     """4x4 camera-to-base transform (OpenCV camera frame) from position / look-at / up."""
     eye, target, up = (np.asarray(v, dtype=float) for v in (spec.position, spec.look_at, spec.up))
     z = target - eye
+    if np.linalg.norm(z) < 1e-9:
+        raise ValueError(f"camera {spec.name}: look_at {target.tolist()} is its position {eye.tolist()}: no "
+                         f"viewing direction")
     z /= np.linalg.norm(z)
+    if np.linalg.norm(up) < 1e-9:
+        raise ValueError(f"camera {spec.name}: up {up.tolist()} must be a non-zero direction")
     x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError(f"camera {spec.name}: 'up' {spec.up} is parallel to the viewing direction")
+    if np.linalg.norm(x) < 1e-9 * np.linalg.norm(up):
+        raise ValueError(f"camera {spec.name}: up {up.tolist()} is parallel to the viewing direction "
+                         f"{z.round(4).tolist()}")
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     T = np.eye(4)

@@ -160,6 +160,28 @@ def _sim_settings(path: Path, data: dict) -> dict:
     return out
 
 
+MIN_LOOK_DISTANCE = 1e-3  # m: a camera's look-at point at least this far from its position (a viewing direction)
+
+
+def _check_camera_axes(path: Path, key: str, cam: Camera) -> None:
+    """A camera's position, look-at and up must define a frame: look-at away from the position, up a direction
+    not along the view."""
+    view = cam.look_at - cam.position
+    dist = float(np.linalg.norm(view))
+    if dist < MIN_LOOK_DISTANCE:
+        raise ConfigError(f"{path}: '{key}.look_at' = {cam.look_at.tolist()} is {dist:.4f} m from '{key}.position' = "
+                          f"{cam.position.tolist()}: it must be at least {MIN_LOOK_DISTANCE} m away (it sets the "
+                          f"viewing direction)")
+    up = float(np.linalg.norm(cam.up))
+    if up < 1e-9:
+        raise ConfigError(f"{path}: '{key}.up' = {cam.up.tolist()} must be a non-zero direction")
+    sin = float(np.linalg.norm(np.cross(view / dist, cam.up / up)))
+    if sin < 1e-3:
+        raise ConfigError(f"{path}: '{key}.up' = {cam.up.tolist()} is parallel to the viewing direction "
+                          f"{(view / dist).round(4).tolist()} (from position to look_at): it must point away from "
+                          f"it (the image's up)")
+
+
 def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
     """Read and validate a cell TOML file."""
     path = Path(path)
@@ -218,6 +240,7 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
                             r.get(f"{k}.near", float, positive=True), r.get(f"{k}.far", float, positive=True))
         if cams[name].near >= cams[name].far:
             raise ConfigError(f"{path}: '{k}.near' must be below '{k}.far'")
+        _check_camera_axes(path, k, cams[name])
 
     gripper = r.get("gripper.name", str)
     try:

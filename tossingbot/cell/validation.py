@@ -35,7 +35,15 @@ The rules and their limits (the module constants below, the sample grids' in ``t
 - **Side camera.** A grid over the workspace's floor (``SIDE_GRID``), where the arm reaches it top-down
   (``planning.grasp.top_down_reach`` at the bin floor: the part of the heightmap a grasp can use), projects
   inside the side image with ``MIN_PIXEL_MARGIN``, between the clip planes, and no box's walls hide any of it.
-  (The shipped cell's side camera misses the bin's two near floor corners by 2 px: beyond the reach.)
+  (The shipped cell's side camera misses the bin's two near floor corners by 2 px: beyond the reach.) At least
+  ``MIN_SIDE_FLOOR_VISIBLE`` of those samples are seen past the bin's own low walls (the shipped cell: 91 %), and a
+  heightmap cell there spans at least ``MIN_SIDE_PX_PER_CELL`` px of the image along x and along y (the shipped
+  cell: 0.96 px at the least; a camera that grazes the bin leaves cells no depth pixel falls in).
+- **Cameras above what they see.** The overhead camera above the table, the side camera above the bin's floor
+  (a camera under the table would render its underside). A camera's look-at away from its position and its up
+  off the viewing direction are ``load_cell``'s to check.
+- **The bin.** Clear of the robot's base (``ROBOT_BASE_RADIUS`` about the base axis: the simulator's riser); in
+  the simulator, its floor (``workspace.z_bottom``) is the table top, within ``TOP_TOLERANCE``.
 
 Any number of boxes from 1 up. A real cell (``simulated=False``) has no simulated table, and its cameras
 come from devices and calibration files: the camera rules apply to the ``[cameras.*]`` sections it has.
@@ -50,8 +58,11 @@ import numpy as np
 
 from tossingbot.cell.config import Cell, ConfigError, box_opening_corners
 from tossingbot.cell.view_geometry import (
+    FLOOR_SAMPLE_HEIGHT,
     bin_rectangle,
+    bin_wall_slabs,
     camera_to_base,
+    cell_footprint_px,
     distance_to_boxes,
     opening_samples,
     outer_boxes,
@@ -73,6 +84,9 @@ MIN_WORKSPACE_GAP = 0.02  # m between a box's walls and the bin's walls
 MIN_TABLE_EDGE_GAP = 0.05  # m from a box's walls to the simulated table's edge
 MIN_PIXEL_MARGIN = 10.0  # px from every checked point's projection to the image border (outermost pixel centres)
 MIN_FLOOR_VISIBLE = 0.4  # fraction of a box's floor samples its own walls leave visible to the overhead camera
+MIN_SIDE_FLOOR_VISIBLE = 0.75  # fraction of the graspable floor samples the bin's walls leave visible to the side camera
+MIN_SIDE_PX_PER_CELL = 0.5  # px: the side image's extent of one heightmap cell, along x and along y, at least
+ROBOT_BASE_RADIUS = 0.085  # m: the robot's base (the simulator's riser) about the base axis, outside the bin
 DEPTH_SIGMAS = 4.0  # the tracker's depth-change threshold in sigmas of its filtered depth difference, at least
 
 
@@ -147,7 +161,9 @@ def thresholds() -> dict:
             "min_throw_clearance_m": MIN_THROW_CLEARANCE, "throw_pass_height_m": THROW_PASS_HEIGHT,
             "min_box_gap_m": MIN_BOX_GAP, "min_workspace_gap_m": MIN_WORKSPACE_GAP,
             "min_table_edge_gap_m": MIN_TABLE_EDGE_GAP, "min_pixel_margin_px": MIN_PIXEL_MARGIN,
-            "min_floor_visible": MIN_FLOOR_VISIBLE, "max_tracking_depth_m": max_tracking_depth()}
+            "min_floor_visible": MIN_FLOOR_VISIBLE, "min_side_floor_visible": MIN_SIDE_FLOOR_VISIBLE,
+            "min_side_px_per_cell": MIN_SIDE_PX_PER_CELL, "robot_base_radius_m": ROBOT_BASE_RADIUS,
+            "max_tracking_depth_m": max_tracking_depth()}
 
 
 def _fmt(p) -> str:
@@ -173,6 +189,11 @@ def validate_cell(cell: Cell, simulated: bool = True, arm=None) -> CellReport:
             rep.errors.append(f"box {k}: target z = {b.targets[k, 2]:.4f} m is not its top: a box standing on the "
                               f"table (table_height {cell.table_height} m + height {b.size[2]} m) has its top at "
                               f"z = {top:.4f} m (tolerance {TOP_TOLERANCE * 1e3:.0f} mm)")
+    if simulated and abs(cell.workspace.z_bottom - cell.table_height) > TOP_TOLERANCE:
+        rep.errors.append(f"workspace: z_bottom = {cell.workspace.z_bottom} m is not the table's height "
+                          f"{cell.table_height} m: the simulated bin's floor is the table top, so grasps would close "
+                          f"{cell.workspace.z_bottom - cell.table_height:+.3f} m from it (tolerance "
+                          f"{TOP_TOLERANCE * 1e3:.0f} mm)")
     from tossingbot.cell.arm import cell_arm
 
     arm = arm or cell_arm(cell)
@@ -269,6 +290,12 @@ def _check_layout(cell: Cell, rep: CellReport, simulated: bool) -> None:
     outer = outer_boxes(b)
     rects = [box_opening_corners(outer, k) for k in range(len(b.targets))]
     bin_rect = bin_rectangle(cell)
+    lo_b, hi_b = bin_rect.min(axis=0), bin_rect.max(axis=0)
+    to_axis = float(np.hypot(*np.clip(np.zeros(2), lo_b, hi_b)))  # the bin's nearest point to the base axis
+    if to_axis < ROBOT_BASE_RADIUS:
+        rep.errors.append(f"workspace (x {list(cell.workspace.x)}, y {list(cell.workspace.y)} m): the bin with its "
+                          f"walls comes {to_axis:.3f} m from the base axis, over the robot's base (radius "
+                          f"{ROBOT_BASE_RADIUS} m)")
     table = table_rectangle() if simulated else None
     for k, (row, rect) in enumerate(zip(rep.boxes, rects, strict=True)):
         where = f"box {k} at {_fmt(b.targets[k])} m"
@@ -299,9 +326,9 @@ def _check_layout(cell: Cell, rep: CellReport, simulated: bool) -> None:
 def _camera_pose(cell: Cell, name: str, rep: CellReport) -> np.ndarray | None:
     """The camera-to-base pose of the cell file's camera ``name``; None, with the error in ``rep``, if it has none."""
     try:
-        return camera_to_base(cell.cameras[name])
+        return camera_to_base(cell.cameras[name], name)
     except ValueError as e:
-        rep.errors.append(f"camera {name}: {e}")
+        rep.errors.append(str(e))
         return None
 
 
@@ -311,6 +338,10 @@ def _check_overhead(cell: Cell, rep: CellReport) -> None:
     if pose is None:
         return
     eye = pose[:3, 3]
+    if eye[2] <= cell.table_height + FLOOR_SAMPLE_HEIGHT:
+        rep.errors.append(f"camera overhead at {_fmt(eye)} m: it must be above the table (z {cell.table_height} m) "
+                          f"to see the boxes' floors")
+        return
     n = len(cell.boxes.targets)
     slabs = [wall_slabs(cell, k) for k in range(n)]
     depth_max = max_tracking_depth()
@@ -327,7 +358,7 @@ def _check_overhead(cell: Cell, rep: CellReport) -> None:
         ov = {"u": [float(u.min()), float(u.max())], "v": [float(v.min()), float(v.max())], "footprint_px": area,
               "pixel_margin": margin, "floor_depth": floor_depth}
         row["overhead"] = ov
-        if margin < MIN_PIXEL_MARGIN:
+        if not margin >= MIN_PIXEL_MARGIN:  # NaN too
             if math.isinf(margin):
                 rep.errors.append(f"{where}: its opening is behind the overhead camera (at {_fmt(eye)} m, looking "
                                   f"at {_fmt(cam.look_at)} m)")
@@ -373,6 +404,10 @@ def _check_side(cell: Cell, rep: CellReport, arm) -> None:
         return
     eye = pose[:3, 3]
     ws = cell.workspace
+    if eye[2] <= ws.z_bottom + 0.005:
+        rep.errors.append(f"camera side at {_fmt(eye)} m: it must be above the bin's floor (z {ws.z_bottom} m) to "
+                          f"see it")
+        return
     floor = workspace_samples(cell)
     try:
         reach = top_down_reach(arm, ws.z_bottom, cell.grasp_seed)
@@ -393,7 +428,7 @@ def _check_side(cell: Cell, rep: CellReport, arm) -> None:
     margin = pixel_margin(cam, u, v, z)
     rep.side.update(u=[float(u.min()), float(u.max())], v=[float(v.min()), float(v.max())], pixel_margin=margin,
                     depth=[float(z.min()), float(z.max())])
-    if margin < MIN_PIXEL_MARGIN:
+    if not margin >= MIN_PIXEL_MARGIN:  # NaN too
         view = "it is behind the camera" if math.isinf(margin) else (
             f"it spans u {u.min():.0f}..{u.max():.0f}, v {v.min():.0f}..{v.max():.0f} px of {cam.width} x "
             f"{cam.height} (margin {margin:.0f} px, minimum {MIN_PIXEL_MARGIN:.0f} px)")
@@ -409,3 +444,17 @@ def _check_side(cell: Cell, rep: CellReport, arm) -> None:
             rep.side["hidden_by"].append(k)
             rep.errors.append(f"box {k} at {_fmt(cell.boxes.targets[k])} m: its walls hide {blocked.sum()} of the "
                               f"{len(graspable)} sampled points of {what} from the side camera (at {_fmt(eye)} m)")
+    hidden = rays_blocked(eye, graspable, bin_wall_slabs(cell))
+    visible = float(1.0 - hidden.mean())
+    along_x, along_y = cell_footprint_px(cam, pose, graspable, ws.resolution)
+    px = [float(along_x.min()), float(along_y.min())]
+    rep.side.update(floor_visible=visible, px_per_cell=px)
+    if visible < MIN_SIDE_FLOOR_VISIBLE:
+        rep.errors.append(f"camera side (at {_fmt(eye)} m): the bin's walls ({ws.wall_height} m high) hide "
+                          f"{1 - visible:.0%} of {what}; at least {MIN_SIDE_FLOOR_VISIBLE:.0%} must be seen past "
+                          f"them: it looks in too obliquely")
+    if min(px) < MIN_SIDE_PX_PER_CELL:
+        rep.errors.append(f"camera side (at {_fmt(eye)} m): a heightmap cell ({ws.resolution * 1e3:.1f} mm) of {what} "
+                          f"spans as little as {px[0]:.2f} px along x and {px[1]:.2f} px along y of its image "
+                          f"(minimum {MIN_SIDE_PX_PER_CELL} px each): the heightmap would have cells no depth pixel "
+                          f"falls in")

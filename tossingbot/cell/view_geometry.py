@@ -21,12 +21,14 @@ SIDE_GRID = (29, 37)  # workspace floor samples (along y, along x): 2.5 cm apart
 SAMPLE_INSET = 0.003  # m: samples lie this far inside the opening (off the walls' inner faces)
 
 
-def camera_to_base(cam: Camera) -> np.ndarray:
-    """The 4x4 camera-to-base pose (OpenCV camera frame) of a cell file's camera (position, look-at, up)."""
+def camera_to_base(cam: Camera, name: str = "camera") -> np.ndarray:
+    """The 4x4 camera-to-base pose (OpenCV camera frame) of a cell file's camera (position, look-at, up);
+    ``name`` is what its errors call it."""
     from drivers.pybullet.camera import camera_pose
     from drivers.pybullet.spec import CameraSpec
 
-    return camera_pose(CameraSpec("camera", tuple(cam.position), tuple(cam.look_at), tuple(cam.up)))
+    return camera_pose(CameraSpec(name, tuple(map(float, cam.position)), tuple(map(float, cam.look_at)),
+                                  tuple(map(float, cam.up))))
 
 
 def project(cam: Camera, pose: np.ndarray, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -117,6 +119,32 @@ def rays_blocked(origin: np.ndarray, points: np.ndarray, slabs, end_slack: float
         enter, leave = t_lo.max(axis=1), t_hi.min(axis=1)
         hit |= (enter < leave) & (leave > 0) & (enter < 1 - end_slack)
     return hit
+
+
+def bin_wall_slabs(cell: Cell) -> list[tuple[np.ndarray, float, np.ndarray, np.ndarray]]:
+    """The bin's four low walls (``workspace.wall_height`` above its floor, ``BIN_WALL_THICKNESS`` thick, outside
+    the workspace bounds, as ``drivers.pybullet.scene`` builds them) as ``wall_slabs``' tuples; none without
+    walls."""
+    from drivers.pybullet.scene import BIN_WALL_THICKNESS
+
+    ws = cell.workspace
+    if ws.wall_height <= 0:
+        return []
+    (x0, x1), (y0, y1), t = ws.x, ws.y, BIN_WALL_THICKNESS
+    hl, hw, z0, z1 = (x1 - x0) / 2, (y1 - y0) / 2, ws.z_bottom, ws.z_bottom + ws.wall_height
+    local = [((-hl - t, hw, z0), (hl + t, hw + t, z1)), ((-hl - t, -hw - t, z0), (hl + t, -hw, z1)),
+             ((hl, -hw, z0), (hl + t, hw, z1)), ((-hl - t, -hw, z0), (-hl, hw, z1))]
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    return [(centre, 0.0, np.array(lo, float), np.array(hi, float)) for lo, hi in local]
+
+
+def cell_footprint_px(cam: Camera, pose: np.ndarray, points: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per point (n x 3, m): how many pixels of ``cam``'s image (at ``pose``) a step of ``step`` m along the
+    base frame's x and along its y spans there: (along x, along y), px."""
+    u, v, _ = project(cam, pose, points)
+    ux, vx, _ = project(cam, pose, points + [step, 0.0, 0.0])
+    uy, vy, _ = project(cam, pose, points + [0.0, step, 0.0])
+    return np.hypot(ux - u, vx - v), np.hypot(uy - u, vy - v)
 
 
 def opening_samples(cell: Cell, k: int) -> tuple[np.ndarray, np.ndarray]:

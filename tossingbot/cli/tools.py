@@ -129,12 +129,15 @@ def print_cell_report(rep: dict) -> None:
         print(f"  side camera: the workspace floor within the {side['grasp_reach']:.3f} m top-down reach spans u "
               f"{side['u'][0]:.0f}..{side['u'][1]:.0f}, v {side['v'][0]:.0f}..{side['v'][1]:.0f} px (margin "
               f"{side['pixel_margin']:.0f} px), depth {side['depth'][0]:.2f}..{side['depth'][1]:.2f} m; "
-              f"{percent(side['workspace_in_view'])} % of the whole floor in view")
+              f"{percent(side['workspace_in_view'])} % of the whole floor in view"
+              + (f"; {percent(side['floor_visible'])} % of it past the bin's walls, a heightmap cell >= "
+                 f"{side['px_per_cell'][0]:.2f} x {side['px_per_cell'][1]:.2f} px" if "px_per_cell" in side else ""))
     th = rep["thresholds"]
     print(f"  limits: speed margin >= {th['min_speed_margin']:.0%}, throw clearance >= "
           f"{_cm(th['min_throw_clearance_m'])} cm, gaps box-box >= {_cm(th['min_box_gap_m'])} cm, box-bin >= "
           f"{_cm(th['min_workspace_gap_m'])} cm, box-table edge >= {_cm(th['min_table_edge_gap_m'])} cm; images: "
-          f">= {th['min_pixel_margin_px']:.0f} px inside, floor seen >= {th['min_floor_visible']:.0%}, depth <= "
+          f">= {th['min_pixel_margin_px']:.0f} px inside, floor seen >= {th['min_floor_visible']:.0%} (side: "
+          f"{th['min_side_floor_visible']:.0%}, a heightmap cell >= {th['min_side_px_per_cell']} px), depth <= "
           f"{th['max_tracking_depth_m']:.2f} m")
     for note in rep["notes"]:
         print(f"  note: {note}")
