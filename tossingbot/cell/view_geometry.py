@@ -141,9 +141,10 @@ def bin_wall_slabs(cell: Cell) -> list[tuple[np.ndarray, float, np.ndarray, np.n
 def cell_footprint_px(cam: Camera, pose: np.ndarray, points: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Per point (n x 3, m): how many pixels of ``cam``'s image (at ``pose``) a step of ``step`` m along the
     base frame's x and along its y spans there: (along x, along y), px."""
+    points = np.asarray(points, dtype=float)
     u, v, _ = project(cam, pose, points)
-    ux, vx, _ = project(cam, pose, points + [step, 0.0, 0.0])
-    uy, vy, _ = project(cam, pose, points + [0.0, step, 0.0])
+    ux, vx, _ = project(cam, pose, points + np.array([step, 0.0, 0.0]))
+    uy, vy, _ = project(cam, pose, points + np.array([0.0, step, 0.0]))
     return np.hypot(ux - u, vx - v), np.hypot(uy - u, vy - v)
 
 
