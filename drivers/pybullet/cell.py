@@ -20,6 +20,7 @@ COLLIDING_LINKS = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_li
                    "gripper_body", "finger_left", "finger_right")
 AIR_DENSITY = 1.2  # kg/m^3
 DROP_MARGIN = 0.12  # m kept free between dropped objects and the workspace edge
+BELOW_TABLE = 0.05  # m: an object this far below the table top has fallen through it (not in the bin any more)
 
 
 def _load_arm(client: int, spec: SimCellSpec) -> int:
@@ -222,9 +223,15 @@ class SimCell:
         return np.array(p.getBaseVelocity(body, physicsClientId=self.client)[0])
 
     def objects_in_workspace(self) -> list[int]:
+        """The objects over the workspace's floor and not under the table (one that fell through it is gone)."""
         (x0, x1), (y0, y1) = self.spec.workspace_x, self.spec.workspace_y
-        return [b for b in self.objects if x0 <= self.object_pose(b)[0][0] <= x1
-                and y0 <= self.object_pose(b)[0][1] <= y1]
+        z0 = self.spec.table_height - BELOW_TABLE
+        out = []
+        for b in self.objects:
+            x, y, z = self.object_pose(b)[0]
+            if x0 <= x <= x1 and y0 <= y <= y1 and z >= z0:
+                out.append(b)
+        return out
 
     def box_of(self, point) -> int | None:
         """Simulator truth: the box whose footprint contains ``point`` (x, y), else None."""

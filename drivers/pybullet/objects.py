@@ -92,7 +92,8 @@ OBJECT_SETS: dict[str, tuple[str, ...]] = {
 
 
 def resolve_objects(names: list[str] | tuple[str, ...]) -> list[str]:
-    """Expand named sets and URDF paths into a list of object names / URDF paths."""
+    """Expand named sets and URDF paths into a list of object names / URDF paths; a URDF must load as an object
+    the gripper can pick (``check_object_urdf``)."""
     out: list[str] = []
     for n in names:
         if n in OBJECT_SETS:
@@ -100,12 +101,49 @@ def resolve_objects(names: list[str] | tuple[str, ...]) -> list[str]:
         elif str(n).endswith(".urdf"):
             if not Path(n).exists():
                 raise ValueError(f"object URDF {n} does not exist")
+            check_object_urdf(str(n))
             out.append(str(n))
         else:
             raise ValueError(f"unknown object or set {n!r}; known: {sorted(OBJECT_SETS)} or a .urdf path")
     return out
 
 
+
+
+_CHECKED_URDFS: dict[tuple[str, int, int], None] = {}  # (resolved path, mtime ns, size) of URDFs that passed
+
+
+def check_object_urdf(path: str) -> None:
+    """Refuse (``ValueError`` naming the file) a URDF that is not an object the bin can hold: one PyBullet cannot
+    load (not URDF, a mesh missing), with a link of mass <= 0 (kg; Bullet makes a massless base static, so it
+    would hang where it was dropped), or with no collision geometry (it would fall through the table). Loaded
+    once in a private DIRECT client; a file that passed is not loaded again until it changes."""
+    f = Path(path).resolve()
+    st = f.stat()
+    key = (str(f), st.st_mtime_ns, st.st_size)
+    if key in _CHECKED_URDFS:
+        return
+    client = p.connect(p.DIRECT)
+    try:
+        try:
+            body = p.loadURDF(str(f), physicsClientId=client)
+        except p.error:
+            raise ValueError(f"object URDF {path} cannot be loaded by PyBullet (not valid URDF, or a mesh it names "
+                             f"is missing)") from None
+        links = range(-1, p.getNumJoints(body, physicsClientId=client))
+        for link in links:
+            mass = p.getDynamicsInfo(body, link, physicsClientId=client)[0]
+            if not mass > 0:
+                name = "its base link" if link < 0 else \
+                    f"link {p.getJointInfo(body, link, physicsClientId=client)[12].decode()!r}"
+                raise ValueError(f"object URDF {path}: {name} has mass {mass} kg; every link needs a mass > 0 kg "
+                                 f"(a massless base is static in PyBullet: it would hang where it was dropped)")
+        if not any(p.getCollisionShapeData(body, link, physicsClientId=client) for link in links):
+            raise ValueError(f"object URDF {path} has no <collision> geometry: it would fall through the table and "
+                             f"the fingers could not hold it")
+    finally:
+        p.disconnect(client)
+    _CHECKED_URDFS[key] = None
 
 
 def create_object(client: int, name: str, position, orientation, rgba, friction: float = 1.0,

@@ -111,6 +111,28 @@ def test_run_refuses_another_cameras_file(side, tmp_path):
         sim_side_pose(str(other), load_cell())
 
 
+def test_a_calibration_with_other_intrinsics_or_a_pose_that_cannot_see_the_bin_is_refused(side, tmp_path):
+    import dataclasses
+
+    from tossingbot.cell.config import load_cell
+    from tossingbot.cell.drivers import sim_side_pose
+    from tossingbot.cell.validation import CellError, check_calibrated_side
+
+    _, _, out = side
+    cell, cal = load_cell(), CameraCalibration.load(out)
+    assert check_calibrated_side(cell, cal, str(out)).side["floor_visible"] > 0.9  # the estimate sees the bin
+    cal.intrinsics = dataclasses.replace(cal.intrinsics, fx=500.0)
+    with pytest.raises(CalibrationFileError, match=r"'intrinsics.fx' = 500.0 px is not the simulated side camera's "
+                                                   r"616.0 px \(tolerance 6.16 px\)"):
+        sim_side_pose(str(cal.save(tmp_path / "fx.json")), cell)
+    cal = CameraCalibration.load(out)
+    cal.camera_to_base = cal.camera_to_base.copy()
+    cal.camera_to_base[1, 3] = 2.0  # a rigid pose, behind the bin
+    with pytest.raises(CellError, match=r"calibration file away.json: the side camera where it puts it cannot be "
+                                        r"used .*\n  camera side \(at .*, 2.000, .*\): .* it is behind the camera"):
+        check_calibrated_side(cell, cal, "away.json")
+
+
 def _cell_text(without=("[driver",)) -> str:
     """configs/sim.toml without the tables whose headers start with any of ``without``."""
     keep, out = True, []

@@ -73,6 +73,51 @@ def test_the_bin_is_refilled_when_empty(sim):
     assert len(sim.objects_in_workspace()) == 4
 
 
+def test_an_object_that_fell_under_the_table_is_not_in_the_bin(sim):
+    sim.drop_objects(["cube"], 2)
+    body = next(iter(sim.objects))
+    p.resetBasePositionAndOrientation(body, [0.0, -0.5, -0.6], [0, 0, 0, 1], physicsClientId=sim.client)
+    assert body not in sim.objects_in_workspace() and len(sim.objects_in_workspace()) == 1
+
+
+URDF = """<robot name="{name}"><link name="body">
+  <inertial><mass value="{mass}"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial>
+  <visual><geometry><box size="0.04 0.04 0.04"/></geometry></visual>{collision}
+</link></robot>"""
+BOX = '<collision><geometry><box size="0.04 0.04 0.04"/></geometry></collision>'
+
+
+@pytest.mark.parametrize("text, message", [
+    (URDF.format(name="ok", mass=0.1, collision=BOX), None),
+    ("<robot name=", "cannot be loaded by PyBullet"),
+    (URDF.format(name="m0", mass=0.0, collision=BOX), r"its base link has mass 0.0 kg; every link needs a mass > 0"),
+    (URDF.format(name="nc", mass=0.1, collision=""), r"has no <collision> geometry"),
+    (URDF.format(name="mesh", mass=0.1, collision=BOX).replace('<box size="0.04 0.04 0.04"/></geometry></visual>',
+                                                               '<mesh filename="gone.obj"/></geometry></visual>'),
+     "cannot be loaded by PyBullet"),
+])
+def test_a_urdf_object_the_bin_cannot_hold_is_refused_naming_the_file(tmp_path, text, message):
+    from drivers.pybullet.objects import resolve_objects
+
+    path = tmp_path / "object.urdf"
+    path.write_text(text)
+    if message is None:
+        assert resolve_objects([str(path), "cube"]) == [str(path), "cube"]
+    else:
+        with pytest.raises(ValueError, match=rf"object URDF {path}.*{message}"):
+            resolve_objects([str(path)])
+
+
+def test_run_settings_refuse_unknown_objects_before_anything_is_built(tmp_path):
+    from tossingbot.loop.settings import RunSettings
+
+    with pytest.raises(ValueError, match=r"unknown object or set 'spoon'"):
+        RunSettings(objects=["seen", "spoon"])
+    (tmp_path / "flat.urdf").write_text(URDF.format(name="nc", mass=0.1, collision=""))
+    with pytest.raises(ValueError, match=r"has no <collision> geometry"):
+        RunSettings(objects=[str(tmp_path / "flat.urdf")])
+
+
 def test_bad_commands_are_rejected_and_nothing_moves(sim):
     q0 = np.array(sim.robot.getActualQ())
     for bad in ([np.nan] * 6, [0.0] * 5, [np.inf, 0, 0, 0, 0, 0]):

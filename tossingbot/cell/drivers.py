@@ -40,6 +40,10 @@ class CellIODriver:
     simulated: bool
 
 
+FOCAL_TOLERANCE = 0.01  # of the cell file's fx, fy: a calibration file's focal lengths in the simulator
+CENTRE_TOLERANCE = 2.0  # px: a calibration file's principal point from the cell file's, in the simulator
+
+
 def sim_side_pose(path: str | Path | None, cell: Cell) -> np.ndarray | None:
     """The side camera's camera-to-base pose (4x4, m) from a calibration file (None: the simulator's truth).
 
@@ -59,6 +63,15 @@ def sim_side_pose(path: str | Path | None, cell: Cell) -> np.ndarray | None:
     if cam is not None and (K.width, K.height) != (cam.width, cam.height):
         raise CalibrationFileError(f"calibration file {path!r}: field 'intrinsics' = {K.width} x {K.height} px: "
                                    f"the cell's side camera streams {cam.width} x {cam.height}")
+    if cam is not None:
+        for key, mine, cells, tol in (("fx", K.fx, cam.fx, FOCAL_TOLERANCE * cam.fx),
+                                      ("fy", K.fy, cam.fy, FOCAL_TOLERANCE * cam.fy),
+                                      ("cx", K.cx, cam.cx, CENTRE_TOLERANCE), ("cy", K.cy, cam.cy, CENTRE_TOLERANCE)):
+            if not abs(mine - cells) <= tol:
+                raise CalibrationFileError(
+                    f"calibration file {path!r}: field 'intrinsics.{key}' = {mine} px is not the simulated side "
+                    f"camera's {cells} px (tolerance {tol:.2f} px): the simulator renders with the cell file's "
+                    f"intrinsics, so the heightmaps would be built with the wrong ones")
     return cal.camera_to_base
 
 

@@ -52,11 +52,11 @@ come from devices and calibration files: the camera rules apply to the ``[camera
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from tossingbot.cell.config import Cell, ConfigError, box_opening_corners
+from tossingbot.cell.config import Camera, Cell, ConfigError, box_opening_corners
 from tossingbot.cell.view_geometry import (
     FLOOR_SAMPLE_HEIGHT,
     bin_rectangle,
@@ -211,6 +211,32 @@ def validate_cell(cell: Cell, simulated: bool = True, arm=None) -> CellReport:
         _check_overhead(cell, rep)
     if "side" in cell.cameras:
         _check_side(cell, rep, arm)
+    return rep
+
+
+def calibrated_side_camera(cell: Cell, calibration) -> Camera:
+    """The side camera as a calibration file (a ``CameraCalibration``) has it: its pose and intrinsics, with the
+    cell file's clip planes (a D415's 0.1-3 m where the cell file has no side camera)."""
+    T, K = np.asarray(calibration.camera_to_base, dtype=float), calibration.intrinsics
+    side = cell.cameras.get("side")
+    near, far = (side.near, side.far) if side is not None else (0.1, 3.0)
+    # position, look-at and up give back the pose itself: up is the image's -y (OpenCV's y points down)
+    return Camera(position=T[:3, 3].copy(), look_at=T[:3, 3] + T[:3, 2], up=-T[:3, 1], width=K.width,
+                  height=K.height, fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy, near=near, far=far)
+
+
+def check_calibrated_side(cell: Cell, calibration, path: str = "", arm=None) -> CellReport:
+    """The side-camera rules (module docstring) for the camera pose and intrinsics of a calibration file
+    (``path``, what the errors name), where a run's heightmaps come from: ``CellError`` if it cannot see the bin
+    as they need; the report (its ``side`` figures) else."""
+    from tossingbot.cell.arm import cell_arm
+
+    rep = CellReport(cell=str(cell.path), n_boxes=len(cell.boxes.targets), thresholds=thresholds())
+    _check_side(replace(cell, cameras={**cell.cameras, "side": calibrated_side_camera(cell, calibration)}), rep,
+                arm or cell_arm(cell))
+    if rep.errors:
+        raise CellError(f"calibration file {path}: the side camera where it puts it cannot be used for the "
+                        f"heightmaps of cell {cell.path}:\n  " + "\n  ".join(rep.errors))
     return rep
 
 

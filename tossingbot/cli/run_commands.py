@@ -97,12 +97,19 @@ def moved_files(settings, args: argparse.Namespace, where: str):
 
 def check_run_cell(settings) -> None:
     """Refuse a cell that cannot work (``tossingbot.cell.validation.check_cell``: reach, overlaps, the cameras'
-    views) before anything is built or moves; ``CellError`` names each problem."""
+    views; and the side camera's view where a calibration file puts it) before anything is built or moves;
+    ``CellError`` names each problem."""
     from tossingbot.cell.config import load_cell
     from tossingbot.cell.drivers import cell_io_driver
     from tossingbot.cell.validation import check_cell
 
-    check_cell(load_cell(settings.cell), simulated=cell_io_driver(settings.driver).simulated)
+    cell = load_cell(settings.cell)
+    check_cell(cell, simulated=cell_io_driver(settings.driver).simulated)
+    if settings.calibration:  # the heightmaps are built with the calibrated pose, not the cell file's
+        from calibration.calibration_file import CameraCalibration
+        from tossingbot.cell.validation import check_calibrated_side
+
+        check_calibrated_side(cell, CameraCalibration.load(settings.calibration), settings.calibration)
 
 
 def cmd_run(args: argparse.Namespace) -> int:

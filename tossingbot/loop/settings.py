@@ -302,6 +302,10 @@ class RunSettings:
             if not isinstance(getattr(self, k), int) or getattr(self, k) < 1:
                 raise ValueError(f"RunSettings.{k} must be an integer >= 1, got {getattr(self, k)!r}")
         driver.check(self.cell, self.calibration)  # e.g. 'ur' needs a calibration file and a [driver.ur] section
+        if self.driver == "sim":  # before anything is built: an unknown name, or a URDF the bin cannot hold
+            from drivers.pybullet.objects import resolve_objects
+
+            resolve_objects(self.objects)
 
 
 def label_rules(s: RunSettings) -> LabelRules:
