@@ -80,6 +80,14 @@ def test_corrupt_toml(tmp_path):
     ("dt = 0.002", "dt = 0.0023", "whole-Hz"),
     ("width = 640", "width = -640", "positive integer"),
     ("\nc_h = 0.04 ", "\nc_h = 'high' ", "must be numeric"),
+    ("\nc_d = 0.70", '\nc_d = "0.70"', r"'release.c_d' = '0.70' must be numeric .* not quoted or a boolean"),
+    ("\nc_d = 0.70", "\nc_d = true", r"'release.c_d' = True must be numeric"),
+    ("x = [-0.45, 0.45]", 'x = [-0.45, "0.45"]', r"'workspace.x' = \[-0.45, '0.45'\] must be numeric"),
+    ("wall_height", "wall_heigth", r"unknown key 'workspace.wall_heigth'; known in \[workspace\]: x, y, z_bottom"),
+    ("position = [0.0, -1.45, 0.45]", "fov = 60\nposition = [0.0, -1.45, 0.45]", r"unknown key 'cameras.side.fov'"),
+    ("\ntable_height", "\ntable_hieght", r"unknown key 'table_hieght'; known in the top level"),
+    ("resolution = 0.005", "resolution = 0.3", r"'workspace.resolution' = 0.3 m makes a 2 x 3 px heightmap .* at "
+                                              r"least 32 px along each side"),
 ])
 def test_bad_values_name_the_key_and_value(tmp_path, old, new, match):
     text = DEFAULT_CELL.read_text()

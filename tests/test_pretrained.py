@@ -72,6 +72,57 @@ def test_unreadable_or_foreign_weights_are_clear_errors(tmp_path, capsys):
         pretrained.model_config_of({})
 
 
+def test_nan_foreign_or_misshapen_weights_are_refused_before_anything_moves(run_dir, tmp_path, capsys):
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    name = next(k for k, v in state["model"].items() if v.is_floating_point())
+    nan = {**state, "model": {**state["model"], name: torch.full_like(state["model"][name], float("nan"))}}
+    torch.save(nan, tmp_path / "nan.pt")
+    assert main(["eval", "--checkpoint", str(tmp_path / "nan.pt"), "--steps", "1"]) == 2
+    assert f"weight '{name}' has" in capsys.readouterr().err
+    short = {**state, "model": {k: v for k, v in state["model"].items() if k != name}}
+    with pytest.raises(ValueError, match=r"its weights do not fit the network its config describes \(1 missing"):
+        pretrained.model_of_checkpoint(short, "short.pt")
+    torch.save([1, 2], tmp_path / "list.pt")
+    with pytest.raises(ValueError, match=r"list.pt holds a list, not a checkpoint's dict"):
+        load_checkpoint(tmp_path / "list.pt")
+
+
+def test_a_run_directory_is_never_overwritten_or_emptied_by_a_wrong_command(run_dir, tmp_path, capsys):
+    import shutil
+
+    from tossingbot.loop.log import truncate_log
+
+    r = tmp_path / "r"
+    shutil.copytree(run_dir, r)
+    before = {p.name: p.read_bytes() for p in r.iterdir() if p.is_file()}
+    # a fresh run into it
+    assert main(["run", "--steps", "1", "--out", str(r), "--seed", "7", "--from-scratch", *FAST]) == 2
+    assert "already holds a run (1 logged steps, checkpoint.pt, replay/): --resume it" in capsys.readouterr().err
+    # exporting the weights over the checkpoint
+    assert main(["export-weights", str(r / "checkpoint.pt"), "--out", str(r / "checkpoint.pt")]) == 2
+    assert "is the checkpoint itself" in capsys.readouterr().err
+    # resuming from exported weights, or without a checkpoint
+    assert main(["export-weights", str(r / "checkpoint.pt"), "--out", str(tmp_path / "w.pt")]) == 0
+    shutil.copy(r / "checkpoint.pt", tmp_path / "keep.pt")
+    shutil.copy(tmp_path / "w.pt", r / "checkpoint.pt")
+    assert main(["run", "--resume", str(r), "--steps", "1"]) == 2
+    assert "has no run state (exported weights" in capsys.readouterr().err
+    (r / "checkpoint.pt").unlink()
+    assert main(["run", "--resume", str(r), "--steps", "1"]) == 2
+    assert "but no checkpoint.pt to resume it from" in capsys.readouterr().err
+    shutil.copy(tmp_path / "keep.pt", r / "checkpoint.pt")
+    assert {p.name: p.read_bytes() for p in r.iterdir() if p.is_file()} == before
+    # a log torn in the middle is corrupt, not trimmed; a torn last line is trimmed
+    log = tmp_path / "steps.jsonl"
+    log.write_text('{"step": 0}\n{"step": 1, "gra\n{"step": 2}\n')
+    with pytest.raises(ValueError, match=r"line 2 of 3 is not a step record"):
+        truncate_log(log, 3)
+    assert log.read_text() == '{"step": 0}\n{"step": 1, "gra\n{"step": 2}\n'
+    log.write_text('{"step": 0}\n{"step": 1}\n{"step": 2, "gr')
+    truncate_log(log, 2)
+    assert log.read_text() == '{"step": 0}\n{"step": 1}\n'
+
+
 def test_plot_compares_runs_with_the_papers_measure(run_dir, tmp_path):
     import numpy as np
 

@@ -69,6 +69,22 @@ def test_torn_index_line_and_orphan_sample_are_ignored(tmp_path):
     again = ReplayBuffer(tmp_path)
     assert again.ids == [0, 1, 2]
     assert again.add(sample(3)) == 3
+    again.update_priority(3, 0.5)
+    with open(tmp_path / "priorities.jsonl", "a") as f:
+        f.write('{"id": 3, "prio')  # a crash mid-line of the priorities too
+    assert again.add(sample(4)) == 4  # its line is not glued to the torn one: it is there after a reopen
+    again.update_priority(4, 0.25)
+    third = ReplayBuffer(tmp_path)
+    assert third.ids == [0, 1, 2, 3, 4] and third.get(4).meta == {"step": 4}
+    assert third._priority[3] == 0.5 and third._priority[4] == 0.25
+
+
+def test_an_unreadable_sample_is_an_error_naming_its_file(tmp_path):
+    rb = ReplayBuffer(tmp_path)
+    rb.add(sample(0))
+    (tmp_path / "samples" / "000000000.npz").write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(ValueError, match=r"replay sample .*000000000.npz cannot be read"):
+        ReplayBuffer(tmp_path).get(0)
 
 
 def test_kill_minus_9_loses_at_most_the_step_in_flight(tmp_path):

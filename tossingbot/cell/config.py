@@ -99,6 +99,45 @@ class Cell:
     sim: dict = field(default_factory=dict)  # the optional [sim] keys given (SIM_KEYS); the simulator's defaults else
 
 
+def _numbers(node) -> bool:
+    """Whether ``node`` is a TOML number or a (nested) list of them: not a string, not a boolean."""
+    if isinstance(node, list):
+        return all(_numbers(x) for x in node)
+    return isinstance(node, int | float) and not isinstance(node, bool)
+
+
+# The keys of each table of a cell file ("cameras.*": each camera's; [sim] has SIM_KEYS; [driver.*]: the driver's own
+# reader, tossingbot.cell.ur_config): another key is a misspelling, refused rather than left to its default.
+CELL_KEYS: dict[str, tuple[str, ...]] = {
+    "": ("name", "table_height", "workspace", "release", "boxes", "limits", "cameras", "gripper", "control", "robot",
+         "sim", "driver"),
+    "workspace": ("x", "y", "z_bottom", "resolution", "wall_height"),
+    "release": ("c_d", "c_h", "velocity_margin", "gravity"),
+    "boxes": ("targets", "yaw", "size", "wall"),
+    "limits": ("profile",),
+    "cameras.*": ("position", "look_at", "up", "width", "height", "fx", "fy", "cx", "cy", "near", "far"),
+    "gripper": ("name",),
+    "control": ("dt",),
+    "robot": ("home", "grasp_seed", "post_grasp_height"),
+}
+
+
+def _check_keys(path: Path, data: dict) -> None:
+    tables = [("", data)] + [(t, data.get(t)) for t in CELL_KEYS if t and t != "cameras.*"]
+    tables += [(f"cameras.{n}", c) for n, c in (data.get("cameras") or {}).items()] \
+        if isinstance(data.get("cameras"), dict) else []
+    for name, table in tables:
+        if table is None:
+            continue
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: '{name}' = {table!r} must be a table")
+        known = CELL_KEYS["cameras.*" if name.startswith("cameras.") else name]
+        for key in table:
+            if key not in known:
+                where, table_name = (f"{name}.{key}", f"[{name}]") if name else (key, "the top level")
+                raise ConfigError(f"{path}: unknown key '{where}'; known in {table_name}: {', '.join(known)}")
+
+
 class _Reader:
     def __init__(self, path: Path, data: dict):
         self.path, self.data = path, data
@@ -118,6 +157,8 @@ class _Reader:
             if not isinstance(node, int) or isinstance(node, bool) or node <= 0:
                 raise ConfigError(f"{where} must be a positive integer")
             return node
+        if not _numbers(node):  # np.asarray would read "0.7" as 0.7 and true as 1.0
+            raise ConfigError(f"{where} must be numeric (a number, or a list of numbers), not quoted or a boolean")
         try:
             arr = np.asarray(node, dtype=float)
         except (TypeError, ValueError):
@@ -160,6 +201,7 @@ def _sim_settings(path: Path, data: dict) -> dict:
     return out
 
 
+MIN_HEIGHTMAP_PIXELS = 32  # px along each side of the workspace's heightmap: a smaller one is a typo in the resolution
 MIN_LOOK_DISTANCE = 1e-3  # m: a camera's look-at point at least this far from its position (a viewing direction)
 
 
@@ -193,6 +235,7 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
         raise ConfigError(f"cell file {path} cannot be read: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"cell file {path} is not valid TOML: {e}") from None
+    _check_keys(path, data)
     r = _Reader(path, data)
 
     x, y = r.get("workspace.x", float, (2,)), r.get("workspace.y", float, (2,))
@@ -204,6 +247,11 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
     ws = Workspace((float(x[0]), float(x[1])), (float(y[0]), float(y[1])), r.get("workspace.z_bottom", float),
                    r.get("workspace.resolution", float, positive=True), wall_height)
 
+    if min(ws.shape) < MIN_HEIGHTMAP_PIXELS:
+        rows, cols = ws.shape
+        raise ConfigError(f"{path}: 'workspace.resolution' = {ws.resolution} m makes a {rows} x {cols} px "
+                          f"heightmap of the workspace ({y[1] - y[0]:.3f} x {x[1] - x[0]:.3f} m); it needs at least "
+                          f"{MIN_HEIGHTMAP_PIXELS} px along each side (the shipped cells: 5 mm, 140 x 180 px)")
     rel = Release(r.get("release.c_d", float, positive=True), r.get("release.c_h", float),
                   r.get("release.velocity_margin", float), r.get("release.gravity", float, positive=True))
     if not 0 <= rel.velocity_margin < 1:

@@ -19,12 +19,23 @@ def _not_training(f: Field) -> bool:
     return not f.metadata.get("training", False)
 
 
+def steps_count(text: str) -> int:
+    """``--steps``: an integer >= 1 (argparse names the option and the value otherwise)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {n}")
+    return n
+
+
 def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> None:
     """The options of a loop run: ``--steps``, where its network starts, and the ``RunSettings`` fields (those
     marked ``training`` only where the run trains)."""
     from tossingbot.loop.settings import RunSettings
 
-    p.add_argument("--steps", type=int, default=steps)
+    p.add_argument("--steps", type=steps_count, default=steps, help=f"steps to run, >= 1 (default {steps})")
     p.add_argument("--checkpoint", help="start from this checkpoint (default: the shipped weights for --method)")
     p.add_argument("--from-scratch", dest="from_scratch", action="store_true",
                    help="start from a freshly initialised network, not the shipped weights")

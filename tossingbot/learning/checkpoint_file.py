@@ -32,6 +32,10 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     try:
-        return torch.load(path, map_location=device, weights_only=False)
+        state = torch.load(path, map_location=device, weights_only=False)
     except Exception as e:  # torch raises several types for a corrupt file
         raise ValueError(f"checkpoint {path} cannot be read: {e}") from None
+    if not isinstance(state, dict):
+        raise ValueError(f"checkpoint {path} holds a {type(state).__name__}, not a checkpoint's dict (written by "
+                         f"`tossingbot run` or `export-weights`)")
+    return state

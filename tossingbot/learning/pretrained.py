@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
+import torch
+
 from tossingbot.learning.checkpoint_file import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
 from tossingbot.learning.methods import get_method
 from tossingbot.learning.model import MODEL_CONFIG_ADDED, ModelConfig, TossingNet, build_model
@@ -51,12 +53,34 @@ def model_of_checkpoint(state: dict, source: str = "checkpoint", device: str = "
     """A fresh network built as checkpoint ``state``'s was trained (``model_config_of``), on ``device``, seeded if
     ``seed`` is given; its weights are the caller's to load (``Learner.load_state_dict``)."""
     cfg = model_config_of(state, source)
-    return build_model(device, cfg.width, seed=seed, **{k: v for k, v in asdict(cfg).items() if k != "width"})
+    model = build_model(device, cfg.width, seed=seed, **{k: v for k, v in asdict(cfg).items() if k != "width"})
+    weights = state.get("model")
+    if not isinstance(weights, dict):
+        raise ValueError(f"{source} has no 'model' weights (a dict of tensors), got {type(weights).__name__}")
+    for name, t in weights.items():
+        if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{source}: weight {name!r} has {int((~torch.isfinite(t)).sum())} non-finite values "
+                             f"(NaN or inf) of {t.numel()}: a diverged or damaged checkpoint")
+    missing, unexpected = [], []
+    try:
+        model.load_state_dict(weights)  # only to check they fit: the caller loads them (Learner.load_state_dict)
+    except RuntimeError:
+        own = model.state_dict()
+        missing = [k for k in own if k not in weights]
+        unexpected = [k for k in weights if k not in own]
+        shapes = [k for k in own if k in weights and tuple(own[k].shape) != tuple(weights[k].shape)]
+        raise ValueError(f"{source}: its weights do not fit the network its config describes ("
+                         f"{len(missing)} missing, e.g. {missing[:3]}; {len(unexpected)} unexpected, e.g. "
+                         f"{unexpected[:3]}; {len(shapes)} of another shape, e.g. {shapes[:3]})") from None
+    return model
 
 
 def export_weights(checkpoint: str | Path, out: str | Path) -> dict:
     """Write the shippable part of a run's ``checkpoint`` to ``out`` (atomically); returns what was written
     (without the weights) for the caller to report."""
+    if Path(out).resolve() == Path(checkpoint).resolve():
+        raise ValueError(f"export-weights: --out {out} is the checkpoint itself: the run's optimiser and run state "
+                         f"would be lost; write the weights elsewhere")
     state = load_checkpoint(checkpoint)
     if state.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"checkpoint {checkpoint}: version {state.get('version')} != {CHECKPOINT_VERSION}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -64,8 +65,14 @@ class Sample:
 
 
 def _fsync_append(path: Path, line: str) -> None:
+    """Append ``line`` durably; after a torn last line (a crash mid-write) on a line of its own, not glued to it."""
+    torn = False
+    if path.exists() and path.stat().st_size:
+        with open(path, "rb") as f:
+            f.seek(-1, os.SEEK_END)
+            torn = f.read(1) != b"\n"
     with open(path, "a", encoding="utf-8") as f:
-        f.write(line + "\n")
+        f.write(("\n" if torn else "") + line + "\n")
         f.flush()
         os.fsync(f.fileno())
 
@@ -137,8 +144,12 @@ class ReplayBuffer:
 
     def get(self, sid: int) -> Sample:
         rec = self._meta[sid]
-        with np.load(self.root / "samples" / f"{sid:09d}.npz") as z:
-            color, height = z["color"], z["height"]
+        path = self.root / "samples" / f"{sid:09d}.npz"
+        try:
+            with np.load(path) as z:
+                color, height = z["color"], z["height"]
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+            raise ValueError(f"replay sample {path} cannot be read ({type(e).__name__}: {e})") from None
         return Sample(color=color, height=height, rotation=rec["rotation"], row=rec["row"], col=rec["col"],
                       condition=rec["condition"], grasp_label=rec["grasp_label"], throw_label=rec["throw_label"],
                       meta=rec["meta"], id=sid, throw_condition=rec.get("throw_condition"))

@@ -7,16 +7,23 @@ from pathlib import Path
 
 
 def truncate_log(path: Path, start: int) -> None:
-    """Drop the lines of steps ``>= start`` (and torn lines) from a log, atomically: ``--resume`` re-runs them."""
+    """Drop the lines of steps ``>= start`` (and a torn last line, from a kill) from a log, atomically:
+    ``--resume`` re-runs them. A torn or foreign line anywhere else is a corrupt log: ``ValueError`` naming it,
+    and the log is left as it is."""
     if not path.exists():
         return
     keep = []
-    for line in path.read_text(encoding="utf-8").splitlines():
+    lines = [x for x in path.read_text(encoding="utf-8").splitlines() if x.strip()]
+    for n, line in enumerate(lines, 1):
         try:
-            if json.loads(line)["step"] < start:
-                keep.append(line)
-        except (json.JSONDecodeError, KeyError):
-            continue  # a torn line from a kill
+            step = json.loads(line)["step"]
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            if n == len(lines):
+                continue  # a torn last line from a kill
+            raise ValueError(f"{path}: line {n} of {len(lines)} is not a step record ({e}); the log is corrupt and "
+                             f"was left as it is") from None
+        if step < start:
+            keep.append(line)
     tmp = path.with_suffix(".tmp")
     tmp.write_text("".join(x + "\n" for x in keep), encoding="utf-8")
     tmp.replace(path)

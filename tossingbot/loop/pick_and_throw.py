@@ -224,6 +224,9 @@ class PickAndThrow:
                 hm, grasp_prob, throw_out = self._look(condition)
                 perception_wall += time.perf_counter() - w_again
                 feasible = self.grasps.feasible(hm.height)
+        if not np.all(np.isfinite(grasp_prob)):  # a diverged network: nothing moves on its maps
+            raise ValueError(f"step {k}: the network's grasp maps have {int((~np.isfinite(grasp_prob)).sum())}"
+                                     f" non-finite values (NaN or inf): its weights have diverged; nothing moved")
         if len(grasp_prob) != len(self.thetas):
             raise ValueError(f"the model inferred {len(grasp_prob)} rotations; the loop was built for "
                              f"{len(self.thetas)} (pass n_rotations and theta_of_rotation of the model)")

@@ -74,6 +74,19 @@ def build_io(s: RunSettings, cell, seed: int) -> CellIO:
                          drag_coefficient=s.drag, calibration=s.calibration)
 
 
+def _held_run(out_dir: Path) -> str:
+    """What of a run ``out_dir`` holds ('12 logged steps, checkpoint.pt, replay/'), or '' if none of it."""
+    found = []
+    log = out_dir / "steps.jsonl"
+    if log.exists() and log.stat().st_size:
+        found.append(f"{sum(1 for x in log.read_text(encoding='utf-8').splitlines() if x.strip())} logged steps")
+    if (out_dir / "checkpoint.pt").exists():
+        found.append("checkpoint.pt")
+    if (out_dir / "replay").is_dir() and any((out_dir / "replay").iterdir()):
+        found.append("replay/")
+    return ", ".join(found)
+
+
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
         quiet: bool = False, video: str | None = None, continue_run: bool = False, actors: int | None = None,
         ray_address: str | None = None, changed_settings: dict | None = None) -> list:
@@ -91,14 +104,19 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         raise ValueError(f"actors must be an integer >= 1, got {actors!r}")
     if continue_run and (resume or not checkpoint):
         raise ValueError("continue_run needs the weights to continue from (checkpoint) and excludes resume")
-    if continue_run and (out_dir / "steps.jsonl").exists() and (out_dir / "steps.jsonl").stat().st_size:
-        raise ValueError(f"{out_dir} already holds a run's log; continue into a new directory")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    held = _held_run(out_dir)
+    if continue_run and held:
+        raise ValueError(f"{out_dir} already holds a run ({held}); continue into a new directory")
+    if not resume and not continue_run and held:
+        raise ValueError(f"{out_dir} already holds a run ({held}): --resume it, or choose another --out; nothing "
+                         f"was written")
     if resume:
         settings = load_settings(out_dir)
         checkpoint = str(out_dir / "checkpoint.pt") if (out_dir / "checkpoint.pt").exists() else None
-    else:
-        save_settings(settings, out_dir)
+        if checkpoint is None and held:
+            raise ValueError(f"{out_dir} holds a run ({held}) but no checkpoint.pt to resume it from: nothing was "
+                             f"changed; start it again into a new directory (or --continue-from its exported "
+                             f"weights)")
     if video and not cell_io_driver(settings.driver).simulated:
         raise ValueError(f"--video {video}: videos are rendered by the simulator (driver 'sim'), "
                          f"not with driver {settings.driver!r}")
@@ -122,8 +140,15 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     learner = Learner(model, functools.partial(normalise, stats=stats),  # picklable: the learner process gets it
                       trainer_config(settings), settings.device)
     start, state = 0, None
+    if resume and ck is not None and "run_state" not in ck:
+        raise ValueError(f"{checkpoint} has no run state (exported weights, not a run's checkpoint): it cannot be "
+                         f"resumed; nothing was changed (--continue-from it into a new directory)")
     if ck is not None:
         learner.load_state_dict(ck)
+    if not resume:  # every input has loaded: only now is the directory written
+        out_dir.mkdir(parents=True, exist_ok=True)
+        save_settings(settings, out_dir)
+    if ck is not None:
         if not quiet:
             print(f"starting from {checkpoint} ({ck.get('run_steps', (ck.get('run_state') or {}).get('step', '?'))} "
                   f"steps, width {model.config.width})", file=sys.stderr)

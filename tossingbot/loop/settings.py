@@ -298,6 +298,11 @@ class RunSettings:
         check_owner_settings(infer_threads=self.infer_threads, train_threads=self.threads,
                              updates_per_step=self.updates_per_step)
         check_nice(self.learner_nice)
+        for k, least in (("checkpoint_every", 1), ("anneal_steps", 1)):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                raise ValueError(f"RunSettings.{k} must be an integer >= {least} (steps), got {v!r}")
+        check_device(self.device)
         for k in ("pop_updates", "pop_scenes"):
             if not isinstance(getattr(self, k), int) or getattr(self, k) < 1:
                 raise ValueError(f"RunSettings.{k} must be an integer >= 1, got {getattr(self, k)!r}")
@@ -306,6 +311,22 @@ class RunSettings:
             from drivers.pybullet.objects import resolve_objects
 
             resolve_objects(self.objects)
+
+
+def check_device(device: str) -> None:
+    """``ValueError`` naming ``device`` unless torch knows it and this machine has it ('cpu', 'cuda', 'cuda:1')."""
+    import torch
+
+    try:
+        d = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"RunSettings.device (--device) = {device!r} is not a torch device: 'cpu', 'cuda' or "
+                         f"'cuda:N'") from None
+    if d.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"RunSettings.device (--device) = {device!r}: this machine has no CUDA device (use 'cpu')")
+    if d.type not in ("cpu", "cuda"):
+        raise ValueError(f"RunSettings.device (--device) = {device!r}: the network runs on 'cpu' or 'cuda', not "
+                         f"{d.type!r}")
 
 
 def label_rules(s: RunSettings) -> LabelRules:
