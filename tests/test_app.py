@@ -128,7 +128,8 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
     assert int(load_checkpoint(again / "checkpoint.pt")["train_steps"]) >= trained
     capsys.readouterr()
     assert main(["run", "--continue-from", str(weights), "--out", str(again), "--steps", "1"]) != 0
-    assert "already holds a run's log" in capsys.readouterr().err
+    assert ("already holds a run (1 logged steps, checkpoint.pt, replay/); continue into a new directory"
+            in capsys.readouterr().err)
     assert main(["run", "--continue-from", str(weights), "--resume", str(again), "--steps", "1"]) != 0
     assert "--continue-from excludes" in capsys.readouterr().err
 
