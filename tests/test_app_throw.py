@@ -241,6 +241,51 @@ def test_a_driver_fault_during_the_grasp_is_logged_and_not_learned_from():
         cell_io.close()
 
 
+def test_a_protective_stop_mid_throw_is_recovered_and_not_learned_from(monkeypatch):
+    import tossingbot.loop.pick_and_throw as pt
+
+    cell = load_cell()
+    cell_io = cell_with_one_ball(cell)
+    throwing = {"on": False, "ticks": 0, "release": None}
+    plan_throw = pt.plan_throw
+
+    def planned(*args, **kwargs):
+        plan = plan_throw(*args, **kwargs)
+        throwing.update(on=True, release=plan.trajectory.events["release"])
+        return plan
+
+    class StopMidThrow:
+        """The real simulated robot, stopped by its controller halfway to the release of the first throw."""
+
+        def __init__(self, robot):
+            self._robot = robot
+
+        def __getattr__(self, name):
+            return getattr(self._robot, name)
+
+        def servoJ(self, *args):
+            if throwing["on"]:
+                throwing["ticks"] += 1
+                if throwing["ticks"] == throwing["release"] // 2:
+                    throwing["on"] = False
+                    self._robot.triggerProtectiveStop()
+            return self._robot.servoJ(*args)
+
+    monkeypatch.setattr(pt, "plan_throw", planned)
+    cell_io.robot = StopMidThrow(cell_io.robot)
+    loop, owner = make_loop(cell, cell_io)
+    try:
+        rec, sample = loop.step(0)
+        assert rec.grasp_success and rec.error.startswith("throw failed") and rec.throw["driver_fault"]
+        assert sample is None  # the grasp held and the throw never ended: neither head gets a label from it
+        assert not cell_io.robot.isProtectiveStopped() and not cell_io.gripper.is_holding()
+        rec, _ = loop.step(1)  # the loop carries on
+        assert rec.error is None
+    finally:
+        owner.close()
+        cell_io.close()
+
+
 def test_a_grasp_that_failed_is_not_repeated_on_an_unchanged_scene():
     from tossingbot.loop.config import LoopConfig
     from tossingbot.loop.grasp_space import scene_changed

@@ -504,8 +504,9 @@ class PickAndThrow:
             t_phase["return"] = cell_io.now() - t1
         except (PlanningError, DriverError) as e:
             rec.error = f"throw failed: {e}"
-            # a planning failure is the chosen speed's outcome; a driver fault (a stall, a stop) is nobody's label
-            rec.throw["driver_fault"] = isinstance(e, DriverError) and not isinstance(e, ProtectiveStop)
+            # a planning failure is the chosen speed's outcome; a driver fault (a stall, a protective stop: a
+            # collision, a person, the controller) is nobody's label: the grasp held, and the throw never ended
+            rec.throw["driver_fault"] = isinstance(e, DriverError)
             self._recover()
             cell_io.gripper.open(blocking=False)
             return None
