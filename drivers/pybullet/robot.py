@@ -39,6 +39,8 @@ UR_RTDE_MAX_JOINT_ACCELERATION = 40.0  # rad/s^2
 POSITION_GAIN = 0.6  # PyBullet motor gains (dimensionless, per physics step), tuned for 1 kHz physics
 VELOCITY_GAIN = 1.0
 SETTLE_TOLERANCE = 1e-4  # rad: a blocking move returns when every joint is this close to its target
+IK_POSITION_TOLERANCE = 1e-3  # m: a moveL goal the IK solution's TCP misses by more is out of reach (refused)
+IK_ROTATION_TOLERANCE = 1e-2  # rad: the same for the TCP's orientation
 SETTLE_TIMEOUT = 2.0  # s
 
 
@@ -210,6 +212,12 @@ class SimRobot:
         start = np.array(self.getActualTCPPose())
         q_goal = self._ik(pose, self._target_q)
         self._check_limits(q_goal, "moveL")
+        miss, turn = self._tcp_miss(q_goal, pose)
+        if miss > IK_POSITION_TOLERANCE or turn > IK_ROTATION_TOLERANCE:
+            raise CommandRejected(f"moveL pose {np.round(pose, 4).tolist()} is out of reach: the nearest joint "
+                                  f"solution puts the TCP {miss * 1e3:.1f} mm and {np.degrees(turn):.2f} deg from it "
+                                  f"(tolerance {IK_POSITION_TOLERANCE * 1e3:.0f} mm, "
+                                  f"{np.degrees(IK_ROTATION_TOLERANCE):.2f} deg); nothing moved")
         length = float(np.linalg.norm(pose[:3] - start[:3]))
         self._linear = (start, pose, Trapezoid(np.zeros(6), np.full(6, max(length, 1e-9)), speed, acceleration))
         self._move = None
@@ -494,6 +502,22 @@ class SimRobot:
                                            maxNumIterations=200, residualThreshold=1e-8,
                                            physicsClientId=self._c)
         return np.array(sol[:6])
+
+    def _tcp_miss(self, q: np.ndarray, pose: np.ndarray) -> tuple[float, float]:
+        """How far (m, rad) the TCP at joints ``q`` is from ``pose``: forward kinematics on the physics client with
+        the world saved and restored around it (nothing moves; positions, velocities and contacts are put back)."""
+        state = p.saveState(physicsClientId=self._c)
+        try:
+            for j, v in zip(self._joints, q, strict=True):
+                p.resetJointState(self._body, j, float(v), physicsClientId=self._c)
+            st = p.getLinkState(self._body, self._tcp, computeForwardKinematics=True, physicsClientId=self._c)
+        finally:
+            p.restoreState(state, physicsClientId=self._c)
+            p.removeState(state, physicsClientId=self._c)
+        miss = float(np.linalg.norm(np.array(st[4]) - pose[:3]))
+        want = quaternion_from_axis_angle(pose[3:])
+        turn = 2.0 * float(np.arccos(min(1.0, abs(float(np.dot(st[5], want))))))
+        return miss, turn
 
     def _apply_targets(self, q: np.ndarray, qd: np.ndarray) -> None:
         p.setJointMotorControlArray(self._body, self._joints, p.POSITION_CONTROL, targetPositions=q.tolist(),

@@ -127,6 +127,10 @@ def test_bad_commands_are_rejected_and_nothing_moves(sim):
         sim.robot.servoJ(q0.tolist(), 0, 0, 0.002, 0.5, 300)
     with pytest.raises(CommandRejected, match="speed"):
         sim.robot.moveJ(q0, speed=5.0)
+    far = [5.0, 0.0, 0.3, 0.0, 3.14, 0.0]  # 5 m away: a real controller refuses it, and so must the simulated one
+    with pytest.raises(CommandRejected, match=r"moveL pose \[5.0, 0.0, 0.3, 0.0, 3.14, 0.0\] is out of reach: .* "
+                                              r"mm and .* deg from it \(tolerance 1 mm, 0.57 deg\); nothing moved"):
+        sim.robot.moveL(far, 0.25, 1.2)
     sim.robot.wait(0.2)
     assert np.max(np.abs(np.array(sim.robot.getActualQ()) - q0)) < 1e-4
     assert not sim.robot.isProtectiveStopped()
