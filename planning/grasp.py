@@ -22,7 +22,7 @@ import toppra
 
 from planning.errors import InvalidInput, Unreachable
 from planning.kinematics import ArmModel, ik
-from planning.limits import JointLimits
+from planning.limits import JointLimits, check_start_motion
 from planning.segments import ruckig_state_to_state, toppra_path
 from planning.tool import RG2, GripperGeometry
 from planning.trajectory import DEFAULT_DT, JointTrajectory, concatenate, hold
@@ -129,6 +129,9 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
     for name, a in (("q_start", q_start), ("start_qd", qd0), ("start_qdd", qdd0)):
         if a.shape != (6,) or not np.all(np.isfinite(a)):
             raise InvalidInput(f"{name} must be 6 finite numbers, got {a.tolist()}")
+    check_start_motion(limits, qd0, qdd0)
+    if isinstance(dt, bool) or not isinstance(dt, int | float | np.floating) or not (np.isfinite(dt) and 0 < dt <= 0.1):
+        raise InvalidInput(f"dt must be a control period in (0, 0.1] s, got {dt!r}")
     for name, v in (("theta", theta), ("approach_height", approach_height), ("lift_height", lift_height),
                     ("max_tcp_speed", max_tcp_speed), ("max_tcp_acceleration", max_tcp_acceleration)):
         if not np.isfinite(v):

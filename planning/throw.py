@@ -33,7 +33,7 @@ import toppra
 from planning.ballistics import GRAVITY, BallisticRelease, plan_release
 from planning.errors import InfeasibleThrow, InvalidInput, TrajectoryGenerationFailed
 from planning.kinematics import ArmModel, fk
-from planning.limits import JointLimits
+from planning.limits import JointLimits, check_start_motion
 from planning.release import (
     DEFAULT_VELOCITY_MARGIN,
     ReleaseConfiguration,
@@ -167,6 +167,8 @@ def throw_release_state(arm: ArmModel, inp: ThrowInput, target, q_seed: np.ndarr
     cfg = inp.release_configuration(arm)
     rel = plan_release(target, inp.c_d, inp.c_h, inp.gravity)
     if speed is not None:
+        if isinstance(speed, bool) or not isinstance(speed, int | float | np.floating | np.integer):
+            raise InvalidInput(f"release speed must be a number of m/s (or None: the ballistic speed), got {speed!r}")
         if not (np.isfinite(speed) and speed > 0):
             raise InvalidInput(f"release speed must be finite and > 0 m/s, got {speed!r}")
         scale = float(speed) / rel.speed
@@ -224,6 +226,7 @@ def plan_throw(arm: ArmModel, inp: ThrowInput, target, start_q, start_qd=None, s
         j = int(np.argmax(bad))
         raise InvalidInput(f"start_q[{j}] = {q0[j]:.4f} rad is outside [{limits.position_min[j]:.4f}, "
                            f"{limits.position_max[j]:.4f}]")
+    check_start_motion(limits, qd0, qdd0)
     rel, q_r, qd_r, cfg = throw_release_state(arm, inp, target, q0, speed)
 
     if backend == "ruckig":

@@ -51,7 +51,13 @@ def test_grasp_out_of_reach_raises(arm, cell):
 @pytest.mark.parametrize("kwargs,match", [({"position": [0, np.nan, 0]}, "grasp position"),
                                           ({"theta": np.inf}, "theta"),
                                           ({"lift_height": -0.1}, "lift_height"),
-                                          ({"close_time": -1.0}, "close_time")])
+                                          ({"close_time": -1.0}, "close_time"),
+                                          ({"dt": float("nan")}, r"dt must be a control period in \(0, 0.1\] s"),
+                                          ({"dt": 0.0}, r"dt must be a control period"),
+                                          ({"start_qd": [9.0, 0, 0, 0, 0, 0]},
+                                           r"start_qd\[0\] = 9.0000 rad/s is beyond the joint's limit \+-3.1416"),
+                                          ({"start_qdd": [0, 0, 0, 0, 0, 1e3]},
+                                           r"start_qdd\[5\] = 1000.0000 rad/s\^2 is beyond the joint's limit")])
 def test_grasp_bad_inputs(arm, cell, kwargs, match):
     args = {"position": [0.0, -0.5, -0.18], "theta": 0.0}
     args.update(kwargs)

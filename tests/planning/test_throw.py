@@ -117,6 +117,9 @@ def test_overspeed_raises_with_the_maximum_feasible_speed(arm, cell):
     ({"start_qd": [0.1, 0, 0, 0, 0, 0]}, {"backend": "toppra"}, InvalidInput, "plans from rest"),
     ({}, {"release_latency": 5.0}, InvalidInput, "longer than the motion"),
     ({"speed": float("nan")}, {}, InvalidInput, "release speed"),
+    ({"speed": "fast"}, {}, InvalidInput, r"release speed must be a number of m/s .* got 'fast'"),
+    ({"start_qd": [1e6, 0, 0, 0, 0, 0]}, {}, InvalidInput, r"start_qd\[0\] = 1000000.0000 rad/s is beyond the joint's"),
+    ({"start_qdd": [1000, 0, 0, 0, 0, 0]}, {}, InvalidInput, r"start_qdd\[0\] = 1000.0000 rad/s\^2 is beyond"),
 ])
 def test_bad_inputs_raise_documented_errors(arm, cell, kwargs, fields, err, match):
     args = {"target": cell.boxes.targets[0], "start_q": post_grasp_state(cell, arm)}
