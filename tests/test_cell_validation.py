@@ -215,6 +215,10 @@ def test_make_cell_and_check_cell_on_the_command_line(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "INVALID" in cap.out
     assert re.search(r"check-cell: error: cell .*bad\.toml is not usable:\n  box 2 at", cap.err), cap.err
+    for n in ("0", "15", "500"):
+        assert main(["make-cell", "--seed", "3", "--boxes", n, "--out", str(tmp_path / "n.toml")]) == 2
+        assert f"a generated cell has 1 to 14 boxes (two rings of at most 7), got {n}" in capsys.readouterr().err
+    assert not (tmp_path / "n.toml").exists()
 
 
 @pytest.fixture

@@ -40,6 +40,7 @@ def test_plan_throw_from_a_given_start_with_toppra(tmp_path, cell):
     (["--target", "3.0", "0", "0"], "maximum feasible release speed"),
     (["--target", "0.3", "0.3", "0"], "release circle"),
     (["--target", "nan", "1", "0"], "finite"),
+    (["--target", "1.2", "0.1", "-0.5"], "target z = -0.5000 m is below the table top (z = -0.2000 m"),
     (["--box", "0", "--from", "0", "0", "9", "0", "0", "0"], "outside"),
 ])
 def test_plan_throw_errors_exit_2_with_the_reason(argv, match, capsys):

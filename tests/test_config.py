@@ -88,6 +88,10 @@ def test_corrupt_toml(tmp_path):
     ("\ntable_height", "\ntable_hieght", r"unknown key 'table_hieght'; known in the top level"),
     ("resolution = 0.005", "resolution = 0.3", r"'workspace.resolution' = 0.3 m makes a 2 x 3 px heightmap .* at "
                                               r"least 32 px along each side"),
+    ("home = [2.8966, -2.2149, 2.2958", "home = [2.8966, -2.2149, 7.2958",
+     r"'robot.home'\[2\] = 7.2958 rad is outside joint 2's range \[-3.1416, 3.1416\] rad of 'ur5'"),
+    ("grasp_seed = [1.5708", "grasp_seed = [-9.0",
+     r"'robot.grasp_seed'\[0\] = -9.0 rad is outside joint 0's range \[-6.2832, 6.2832\] rad"),
 ])
 def test_bad_values_name_the_key_and_value(tmp_path, old, new, match):
     text = DEFAULT_CELL.read_text()

@@ -196,6 +196,19 @@ def test_the_learning_settings_reach_the_run_and_old_runs_resume_with_what_they_
     assert all(getattr(back, k) == SETTINGS_ADDED[k] for k in asdict(fresh) if k not in old)
 
 
+@pytest.mark.parametrize("content, match", [(None, r"run.json is missing: .* is not a run directory"),
+                                            ("[1, 2]", r"run.json holds a JSON list, not the object of run settings"),
+                                            ('{"lr": ', r"run.json is not JSON"),
+                                            ('{"format_version": 99}', r"format_version 99 is not one this version")])
+def test_a_missing_or_corrupt_run_json_is_named(tmp_path, content, match):
+    from tossingbot.loop.settings import load_settings
+
+    if content is not None:
+        (tmp_path / "run.json").write_text(content)
+    with pytest.raises(ValueError, match=match):
+        load_settings(tmp_path)
+
+
 def test_the_grasp_wrist_setting_reaches_the_loop_and_is_checked():
     from tossingbot.cli import build_parser
     from tossingbot.cli.run_commands import settings_from_args

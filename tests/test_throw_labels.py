@@ -168,3 +168,11 @@ def test_the_grasp_table_counts_the_steps_from_its_first_to_its_last(cell_):
     assert [b["throws"] for b in throw_label_report(recs, cell_, first_step=4)["by_grasp"]] == [2]  # 4, 5
     with pytest.raises(ValueError, match="the grasp table's last step 0 is before its first 1"):
         throw_label_report(recs, cell_, first_step=1, last_step=0)
+
+
+def test_a_urdf_objects_grasps_are_binned_from_its_centre_of_mass(cell_):
+    recs = [throw(cell_, k, 2, 0.0, 0.1, True) | {"truth": {"object": "/objects/mug.urdf",
+                                                            "grasp_in_object": [0.01 + 0.07 * (k % 2), 0, 0]}}
+            for k in range(4)]
+    rep = throw_label_report(recs, cell_, window=10)
+    assert [(b["object"], b["throws"]) for b in rep["by_grasp"]] == [("/objects/mug.urdf", 2)] * 2

@@ -76,6 +76,7 @@ class SimCell:
         for base_link in (-1, links["base_link"], links["shoulder_link"]):
             p.setCollisionFilterPair(self.body, self.scene["riser"][0], base_link, -1, 0, physicsClientId=c)
         self.objects: dict[int, str] = {}
+        self._link_masses: dict[int, np.ndarray] = {}  # kg of the base and each link, for multi-link objects only
         self.drag_coefficient = float(drag_coefficient)
         if spec.plate is not None:  # the calibration board: its image on the plate's face; it collides like the arm
             _texture_plate(c, spec, self.body, links["calibration_plate"])
@@ -142,11 +143,16 @@ class SimCell:
         body = create_object(self.client, name, list(position), quat, rgba,
                              sleep_threshold=spec.sleep_threshold if spec.object_sleeping else None)
         self.objects[body] = name
+        n_links = p.getNumJoints(body, physicsClientId=self.client)
+        if n_links:  # a multi-link URDF: its centre of mass is over every link, not the base link's
+            self._link_masses[body] = np.array([p.getDynamicsInfo(body, k, physicsClientId=self.client)[0]
+                                                for k in range(-1, n_links)])
         self.mirror.object_added(body, name, list(position), quat, rgba)
         return body
 
     def remove_object(self, body: int) -> None:
         p.removeBody(body, physicsClientId=self.client)
+        self._link_masses.pop(body, None)
         if self.objects.pop(body, None) is not None:
             self.mirror.object_removed(body)
         if self.spec.object_sleeping:  # an object resting on the removed one must not stay asleep in mid-air
@@ -198,8 +204,15 @@ class SimCell:
         return body
 
     def object_pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
-        """(position of the centre of mass (m), quaternion xyzw) in the base frame."""
+        """(position of the centre of mass (m), quaternion xyzw) in the base frame. The orientation is the base
+        link's; for a multi-link URDF the position is the centre of mass of all its links."""
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        masses = self._link_masses.get(body)
+        if masses is not None:
+            coms = [pos] + [s[0] for s in p.getLinkStates(body, list(range(len(masses) - 1)),
+                                                          computeForwardKinematics=True,
+                                                          physicsClientId=self.client)]
+            pos = masses @ np.array(coms) / masses.sum()
         return np.array(pos), np.array(quat)
 
     def object_rotation(self, body: int) -> np.ndarray:
@@ -208,7 +221,8 @@ class SimCell:
 
     def point_in_object(self, body: int, point) -> np.ndarray:
         """A base-frame point (m) in the object's own frame: the frame its shape's parts are given in
-        (``objects.SHAPES``; the body frame sits at the centre of mass, offset from it by ``center_of_mass``)."""
+        (``objects.SHAPES``; the body frame sits at the centre of mass, offset from it by ``center_of_mass``); for
+        a URDF object, its centre of mass (of all links) in its base link's orientation."""
         pos, _ = self.object_pose(body)
         local = self.object_rotation(body).T @ (np.asarray(point, dtype=float) - pos)
         name = self.objects[body]

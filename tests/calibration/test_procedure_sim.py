@@ -1,6 +1,7 @@
 """The whole procedure in the simulator against its true camera pose, a user's cell file, and a short run of the
 app on the estimated pose. One calibration per module (about 12 s each on two cores)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -131,6 +132,30 @@ def test_a_calibration_with_other_intrinsics_or_a_pose_that_cannot_see_the_bin_i
     with pytest.raises(CellError, match=r"calibration file away.json: the side camera where it puts it cannot be "
                                         r"used .*\n  camera side \(at .*, 2.000, .*\): .* it is behind the camera"):
         check_calibrated_side(cell, cal, "away.json")
+
+
+def test_check_cell_reads_the_drivers_section_and_checks_a_calibration_file(side, tmp_path, capsys):
+    from tossingbot.cli import main
+
+    _, _, out = side
+    sim = str(CONFIG_DIR / "sim.toml")
+    assert main(["check-cell", sim, "--calibration", str(out)]) == 0
+    assert "its pose sees the bin" in capsys.readouterr().out
+    cal = CameraCalibration.load(out)
+    cal.intrinsics = dataclasses.replace(cal.intrinsics, fx=500.0)
+    assert main(["check-cell", sim, "--calibration", str(cal.save(tmp_path / "fx.json"))]) == 2
+    assert "'intrinsics.fx' = 500.0 px is not the simulated side camera's" in capsys.readouterr().err
+    assert main(["check-cell", str(CONFIG_DIR / "ur5.toml"), "--driver", "ur"]) == 0
+    assert "[driver.ur]: controller 192.168.1.10, gripper rg2, cameras: RealSense side 000000000001" \
+        in capsys.readouterr().out
+    bad = tmp_path / "ur.toml"
+    bad.write_text((CONFIG_DIR / "ur5.toml").read_text().replace('host = "192.168.1.10"', 'host = ""'))
+    assert main(["check-cell", str(bad), "--driver", "ur"]) == 2
+    assert "'host' = '' must be the UR controller's address" in capsys.readouterr().err
+    none = tmp_path / "none.toml"
+    none.write_text(_cell_text())
+    assert main(["check-cell", str(none), "--driver", "ur"]) == 2
+    assert "no [driver.ur] section" in capsys.readouterr().err
 
 
 def _cell_text(without=("[driver",)) -> str:

@@ -108,6 +108,29 @@ def test_a_urdf_object_the_bin_cannot_hold_is_refused_naming_the_file(tmp_path, 
             resolve_objects([str(path)])
 
 
+TWO_LINKS = """<robot name="dumbbell">
+  <link name="base"><inertial><mass value="0.1"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/>
+    </inertial>{box}</link>
+  <link name="head"><inertial><mass value="0.3"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/>
+    </inertial>{box}</link>
+  <joint name="fix" type="fixed"><parent link="base"/><child link="head"/><origin xyz="0.12 0 0"/></joint>
+</robot>"""
+
+
+def test_a_multi_link_objects_centre_of_mass_is_over_all_its_links(sim, tmp_path):
+    path = tmp_path / "dumbbell.urdf"
+    path.write_text(TWO_LINKS.format(box=BOX))
+    body = sim.add_object(str(path), [0.1, -0.5, 0.1], yaw=np.pi / 2)
+    base = np.array(p.getBasePositionAndOrientation(body, physicsClientId=sim.client)[0])
+    com, _ = sim.object_pose(body)
+    # 0.3 kg of the 0.4 kg is 0.12 m along the base's x axis, turned to the base frame's y by the yaw
+    np.testing.assert_allclose(com - base, [0.0, 0.09, 0.0], atol=1e-6)
+    np.testing.assert_allclose(sim.point_in_object(body, com), 0.0, atol=1e-9)
+    np.testing.assert_allclose(sim.point_in_object(body, base), [-0.09, 0.0, 0.0], atol=1e-6)
+    sim.remove_object(body)
+    assert body not in sim._link_masses
+
+
 def test_run_settings_refuse_unknown_objects_before_anything_is_built(tmp_path):
     from tossingbot.loop.settings import RunSettings
 

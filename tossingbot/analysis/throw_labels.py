@@ -177,7 +177,7 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
     """The labels of the observed throws binned by where the fingers held the object: the distance (m) of
     ``truth.grasp_in_object`` from the object's centre of mass in its x-y plane, bins ``edges``. It says what a
     residual must learn per grasp: where physics lands one kind of grasp short, the labels there are large.
-    Objects without a centre of mass in ``centres_of_mass`` (URDF files) are skipped."""
+    Objects without a centre of mass in ``centres_of_mass`` are skipped."""
     edges = np.asarray(edges, dtype=float)
     if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0) or edges[0] < 0:
         raise ValueError(f"grasp bin edges must be >= 0 m and increasing, got {edges.tolist()}")
@@ -242,8 +242,11 @@ def throw_label_report(records: list[dict], cell, window: int = 500, first_step:
         raise ValueError(f"the grasp table's last step {last_step} is before its first {first_step}")
     args = (cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity)
     rows = throw_labels(records, *args, window)
-    coms = {name: np.asarray(shape.center_of_mass) for name, shape in SHAPES.items()}
     chosen = [r for r in records if r["step"] >= first_step and (last_step is None or r["step"] <= last_step)]
+    # a URDF object's grasps are logged from its centre of mass (drivers.pybullet.cell.SimCell.point_in_object)
+    coms = {str((r.get("truth") or {}).get("object")): np.zeros(3) for r in chosen
+            if str((r.get("truth") or {}).get("object")).endswith(".urdf")}
+    coms.update({name: np.asarray(shape.center_of_mass) for name, shape in SHAPES.items()})
     grasps = labels_by_grasp(chosen, *args, coms)
     return {"method": records[0].get("method"), "steps": len(records), "window": window,
             "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planning.errors import InvalidInput
 from planning.grasp import top_down_orientation
 from planning.kinematics import ArmModel, fk, ik, load_ur5
 from planning.release import ReleaseConfiguration
@@ -50,7 +51,12 @@ def throw_input(cell: Cell, release_latency: float | None = None, backend: str =
 def plan_cell_throw(cell: Cell, target, start_q=None, backend: str = "ruckig", release_latency: float | None = None,
                     speed: float | None = None, arm: ArmModel | None = None) -> ThrowPlan:
     """Plan a throw to ``target`` (m, base frame) from ``start_q`` (rad; default: the post-grasp state) with the
-    cell's ``throw_input`` (``release_latency`` in s, default the gripper's; ``speed`` in m/s, default ballistic)."""
+    cell's ``throw_input`` (``release_latency`` in s, default the gripper's; ``speed`` in m/s, default ballistic).
+    A target below the cell's table top is refused (``InvalidInput``)."""
+    t = np.asarray(target, dtype=float)
+    if t.shape == (3,) and np.all(np.isfinite(t)) and t[2] < cell.table_height:
+        raise InvalidInput(f"target z = {t[2]:.4f} m is below the table top (z = {cell.table_height:.4f} m in "
+                           f"{cell.name!r}): the object would land on the table first")
     arm = arm or cell_arm(cell)
     q0 = post_grasp_state(cell, arm) if start_q is None else np.asarray(start_q, dtype=float)
     return plan_throw(arm, throw_input(cell, release_latency=release_latency, backend=backend), target, q0,

@@ -299,10 +299,13 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
     if not math.isclose(1.0 / dt, round(1.0 / dt), rel_tol=1e-9):
         raise ConfigError(f"{path}: 'control.dt' = {dt} s must be the period of a whole-Hz control rate")
     home = r.get("robot.home", float, (6,))
-    bad = (home < limits.position_min) | (home > limits.position_max)
-    if np.any(bad):
-        raise ConfigError(f"{path}: 'robot.home' = {home.tolist()} is outside the joint limits of '{limits.name}'")
     grasp_seed = r.get("robot.grasp_seed", float, (6,))
+    for key, q in (("robot.home", home), ("robot.grasp_seed", grasp_seed)):
+        bad = (q < limits.position_min) | (q > limits.position_max)
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            raise ConfigError(f"{path}: '{key}'[{j}] = {q[j]} rad is outside joint {j}'s range "
+                              f"[{limits.position_min[j]:.4f}, {limits.position_max[j]:.4f}] rad of '{limits.name}'")
     return Cell(home=home, grasp_seed=grasp_seed,
                 post_grasp_height=r.get("robot.post_grasp_height", float, positive=True),
                 name=r.get("name", str), path=path, table_height=r.get("table_height", float), workspace=ws,

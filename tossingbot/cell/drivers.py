@@ -33,11 +33,14 @@ class CellIODriver:
         check: ``check(cell_path, calibration)``: raises ``ValueError`` (``ConfigError``) when a run's settings
             cannot work with this driver, before anything connects.
         simulated: whether its cell IO is a ``SimCellIO`` (with ``sim_cell``, the simulator: videos need one).
+        describe: ``describe(cell_path)`` -> a line saying what the cell file tells this driver (``check-cell``),
+            or None where it needs nothing beyond the cell; raises ``ConfigError`` where the file lacks it.
     """
 
     build: Callable[..., CellIO]
     check: Callable[[str | Path, str | None], None]
     simulated: bool
+    describe: Callable[[str | Path], str | None] = lambda cell_path: None
 
 
 FOCAL_TOLERANCE = 0.01  # of the cell file's fx, fy: a calibration file's focal lengths in the simulator
@@ -84,7 +87,12 @@ def _build_sim(cell: Cell, *, seed: int, objects: Sequence[str], n_objects: int,
 
 
 def _check_sim(cell_path: str | Path, calibration: str | None) -> None:
-    """The simulator needs nothing beyond the cell file (a calibration file is optional)."""
+    """The simulator needs nothing beyond the cell file; a calibration file, when given, must have the simulated
+    side camera's intrinsics (``sim_side_pose``)."""
+    if calibration:
+        from tossingbot.cell.config import load_cell
+
+        sim_side_pose(calibration, load_cell(cell_path))
 
 
 def _build_ur(cell: Cell, *, seed: int, objects: Sequence[str], n_objects: int, noise: bool = False,
@@ -108,9 +116,21 @@ def _check_ur(cell_path: str | Path, calibration: str | None) -> None:
         raise ValueError(f"calibration file {calibration!r} (RunSettings.calibration) does not exist")
 
 
+def _describe_ur(cell_path: str | Path) -> str:
+    """The cell file's ``[driver.ur]`` section, validated, in one line."""
+    from tossingbot.cell.ur_config import load_ur_config
+
+    ur = load_ur_config(cell_path)
+    cams = (f"RealSense side {ur.side_serial}, overhead {ur.overhead_serial} (calibration {ur.overhead_calibration}"
+            f"{'' if ur.overhead_calibration.is_file() else ', NOT FOUND'})" if ur.cameras == "realsense"
+            else f"the emulator's sim service on port {ur.sim_port}")
+    return (f"[driver.ur]: controller {ur.host}, gripper {ur.gripper}, cameras: {cams}; settle {ur.settle_time} s, "
+            f"stall after {ur.stall_periods} control periods")
+
+
 CELL_IO_DRIVERS: dict[str, CellIODriver] = {
     "sim": CellIODriver(build=_build_sim, check=_check_sim, simulated=True),
-    "ur": CellIODriver(build=_build_ur, check=_check_ur, simulated=False),
+    "ur": CellIODriver(build=_build_ur, check=_check_ur, simulated=False, describe=_describe_ur),
 }
 """Driver name -> its cell IO (``--driver``)."""
 

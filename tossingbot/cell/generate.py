@@ -29,6 +29,7 @@ from tossingbot.cell.config import DEFAULT_CELL, Boxes, Cell, box_opening_corner
 from tossingbot.cell.validation import CellReport, max_tracking_depth, validate_cell
 
 MAX_BOXES = 12  # a random box count is drawn from 1..MAX_BOXES
+RING_BOXES = 7  # boxes on one ring at most; a layout has one or two rings
 AZIMUTH_RANGE = (-0.30, math.pi + 0.30)  # rad: the layout's middle azimuth (the bin lies between -2.8 and -0.3 rad)
 INNER_RING = (0.98, 1.12)  # m from the base axis, the inner ring's radius (of two)
 SINGLE_RING = (0.98, 1.40)  # m, the radius of a single ring
@@ -61,7 +62,7 @@ def _rings(n: int, rng: np.random.Generator) -> list[int]:
     """How many boxes on the inner and the outer ring."""
     if n <= 3 or (n <= 6 and rng.random() < 0.4):
         return [n]
-    inner = int(rng.integers((n + 1) // 2, min(n - 1, 7) + 1))
+    inner = int(rng.integers((n + 1) // 2, min(n - 1, RING_BOXES) + 1))
     return [inner, n - inner]
 
 
@@ -123,8 +124,9 @@ def draw_layout(cell: Cell, n_boxes: int, seed: int) -> tuple[Layout, CellReport
     ``PIXEL_MARGIN`` and ``FLOOR_VISIBLE``; ``ValueError`` after ``ATTEMPTS`` draws."""
     from tossingbot.cell.arm import cell_arm
 
-    if not (isinstance(n_boxes, int) and 1 <= n_boxes):
-        raise ValueError(f"a cell needs at least 1 box, got {n_boxes!r}")
+    if isinstance(n_boxes, bool) or not (isinstance(n_boxes, int) and 1 <= n_boxes <= 2 * RING_BOXES):
+        raise ValueError(f"a generated cell has 1 to {2 * RING_BOXES} boxes (two rings of at most {RING_BOXES}), "
+                         f"got {n_boxes!r}")
     rng = np.random.default_rng(seed)
     arm = cell_arm(cell)
     last = "no draw fitted"

@@ -28,7 +28,8 @@ class Truth:
         rest_point: where the object came to rest, [x, y, z] (m, base frame), or None (no object held).
         object: the held object's name (``drivers.pybullet.objects``), or None.
         grasp_in_object: the TCP (fingertip midpoint) at the grasp, in the object's own frame (m; the frame its
-            shape's parts are given in, ``drivers/pybullet/objects.py``): the Fig. 9-10 histograms.
+            shape's parts are given in, ``drivers/pybullet/objects.py``; for a URDF object, the frame at its centre
+            of mass over all links, in its base link's orientation): the Fig. 9-10 histograms.
         crossing_point: where the object's centre of mass first came down through the boxes' top height once
             the gripper was commanded open after the grasp (the release), [x, y, z] (m, base frame; interpolated
             between control periods), or None (it never did): the landing the residual label should see, against

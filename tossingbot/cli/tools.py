@@ -149,12 +149,23 @@ def cmd_check_cell(args: argparse.Namespace) -> int:
     from tossingbot.cell.validation import CellError, validate_cell
 
     cell = load_cell(args.file)
-    rep = validate_cell(cell, simulated=cell_io_driver(args.driver).simulated)
+    driver = cell_io_driver(args.driver)
+    rep = validate_cell(cell, simulated=driver.simulated)
     data = rep.to_dict()
     print_cell_report(data)
     write_json(args.json, data)
     if not rep.ok:
         raise CellError(f"cell {cell.path} is not usable:\n  " + "\n  ".join(rep.errors))
+    line = driver.describe(args.file)  # what the driver reads from the file ([driver.ur]), checked
+    if line:
+        print(line)
+    if args.calibration:  # the run's checks of a side-camera calibration against this cell
+        from calibration.calibration_file import CameraCalibration
+        from tossingbot.cell.validation import check_calibrated_side
+
+        driver.check(args.file, args.calibration)
+        check_calibrated_side(cell, CameraCalibration.load(args.calibration), args.calibration)
+        print(f"side-camera calibration {args.calibration}: its pose sees the bin")
     return 0
 
 
@@ -237,7 +248,10 @@ def add_tool_commands(sub) -> None:
                                    "the figures per box; exits 2 naming each problem.")
     p.add_argument("file", help="the cell TOML file")
     p.add_argument("--driver", default="sim", help="the cell IO that will run it (sim: the simulator's table and "
-                                                    "both cameras must be in the file; default sim)")
+                                                    "both cameras must be in the file; ur: its [driver.ur] section "
+                                                    "is read and checked too; default sim)")
+    p.add_argument("--calibration", metavar="FILE", help="a side-camera calibration file: check it as `run "
+                                                         "--calibration FILE` would (intrinsics, the bin in view)")
     p.add_argument("--json", metavar="PATH", help="write the report here")
     p.set_defaults(func=cmd_check_cell)
 
@@ -246,7 +260,7 @@ def add_tool_commands(sub) -> None:
                                    "that sees every opening; the rest is copied from --base. The cell is validated "
                                    "(check-cell's rules) before it is written.")
     p.add_argument("--seed", type=int, required=True, help="one seed, one cell")
-    p.add_argument("--boxes", type=int, default=None, metavar="N", help="box count (default: drawn from 1..12)")
+    p.add_argument("--boxes", type=int, default=None, metavar="N", help="box count, 1..14 (default: drawn from 1..12)")
     p.add_argument("--out", required=True, metavar="FILE", help="where to write the cell TOML")
     p.add_argument("--base", default=str(DEFAULT_CELL), help="the cell the rest is copied from (default "
                                                               "configs/sim.toml)")

@@ -357,10 +357,14 @@ def load_settings(out_dir: Path) -> RunSettings:
     """The settings a run was started with (its ``run.json``), for ``--resume``. A setting added since the run
     started takes the value the run trained with, not today's default."""
     path = Path(out_dir) / "run.json"
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: {out_dir} is not a run directory (a run writes run.json when it starts)")
     try:
         saved = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path} is not JSON ({e.msg}, line {e.lineno})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is not JSON ({e})") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"{path} holds a JSON {type(saved).__name__}, not the object of run settings a run writes")
     version = saved.pop("format_version", 1)
     return settings_from_saved(saved, version, str(path))
 
