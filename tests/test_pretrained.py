@@ -34,6 +34,27 @@ def test_export_keeps_the_weights_and_drops_the_optimiser(run_dir, tmp_path):
     assert pretrained.export_weights(slim, again)["run_steps"] == 1
 
 
+def test_export_with_the_optimiser_keeps_it_for_a_continued_run(run_dir, tmp_path, capsys):
+    from tossingbot.learning.learner import Learner
+    from tossingbot.learning.model import build_model
+
+    full, kept = load_checkpoint(run_dir / "checkpoint.pt"), tmp_path / "w.pt"
+    assert main(["export-weights", str(run_dir / "checkpoint.pt"), "--out", str(kept), "--with-optimizer"]) == 0
+    assert "with the optimiser's state" in capsys.readouterr().out
+    state = load_checkpoint(kept)
+    assert state["optimizer"]["state"].keys() == full["optimizer"]["state"].keys()
+    learner = Learner(build_model("cpu", 0.0625, seed=0, **{k: state["model_config"][k] for k in (
+        "num_rotations", "rotation_span")}), lambda x: x, device="cpu")
+    learner.load_state_dict(state)  # the momentum buffers are the run's
+    k = next(iter(full["optimizer"]["state"]))
+    buf = learner.opt.state_dict()["state"][k]["momentum_buffer"]
+    assert torch.equal(buf, full["optimizer"]["state"][k]["momentum_buffer"])
+    slim = tmp_path / "slim.pt"
+    pretrained.export_weights(run_dir / "checkpoint.pt", slim)
+    assert main(["export-weights", str(slim), "--out", str(tmp_path / "x.pt"), "--with-optimizer"]) == 2
+    assert "holds no optimiser state" in capsys.readouterr().err
+
+
 def test_eval_from_exported_weights_rebuilds_the_network_and_checks_the_width(run_dir, tmp_path, capsys):
     slim = tmp_path / "w.pt"
     pretrained.export_weights(run_dir / "checkpoint.pt", slim)

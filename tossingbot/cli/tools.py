@@ -95,9 +95,10 @@ def cmd_record_heightmap_stats(args: argparse.Namespace) -> int:
 def cmd_export_weights(args: argparse.Namespace) -> int:
     from tossingbot.learning.pretrained import export_weights
 
-    info = export_weights(args.checkpoint, args.out)
+    info = export_weights(args.checkpoint, args.out, with_optimizer=args.with_optimizer)
     print(f"wrote {info['path']} ({info['bytes'] / 1e6:.1f} MB): width {info['width']}, {info['run_steps']} steps, "
-          f"{info['train_steps']} training updates, method {info['settings'].get('method')}")
+          f"{info['train_steps']} training updates, method {info['settings'].get('method')}"
+          + (", with the optimiser's state" if info["optimizer"] else ""))
     write_json(args.json, info)
     return 0
 
@@ -234,9 +235,12 @@ def add_tool_commands(sub) -> None:
     p = sub.add_parser("export-weights", help="strip a run's checkpoint to the weights that ship (no optimiser state)",
                        description="Keep the weights, model config, steps and settings of a run's checkpoint.pt; "
                                    "tossingbot/learning/checkpoints/<method>-seen.pt is what run and eval load "
-                                   "by default.")
+                                   "by default. The replay buffer and run state stay in the run's directory.")
     p.add_argument("checkpoint", help="a run's checkpoint.pt")
     p.add_argument("--out", required=True, help="where to write the weights")
+    p.add_argument("--with-optimizer", action="store_true",
+                   help="keep the optimiser's state too (twice the size), which `run --continue-from` restores: "
+                        "for a long run's committed weights, not for shipped ones")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_export_weights)
 

@@ -75,9 +75,10 @@ def model_of_checkpoint(state: dict, source: str = "checkpoint", device: str = "
     return model
 
 
-def export_weights(checkpoint: str | Path, out: str | Path) -> dict:
+def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool = False) -> dict:
     """Write the shippable part of a run's ``checkpoint`` to ``out`` (atomically); returns what was written
-    (without the weights) for the caller to report."""
+    (without the weights) for the caller to report. ``with_optimizer`` keeps the optimiser's state too (SGD's
+    momentum: as large again as the weights), so that ``run --continue-from`` the file restores it."""
     if Path(out).resolve() == Path(checkpoint).resolve():
         raise ValueError(f"export-weights: --out {out} is the checkpoint itself: the run's optimiser and run state "
                          f"would be lost; write the weights elsewhere")
@@ -93,5 +94,11 @@ def export_weights(checkpoint: str | Path, out: str | Path) -> dict:
             "run_steps": int((state.get("run_state") or {}).get("step", state.get("run_steps", 0))),
             "parameters": state.get("parameters"),
             **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
+    if with_optimizer:
+        if "optimizer" not in state:
+            raise ValueError(f"checkpoint {checkpoint} holds no optimiser state (exported without it?): "
+                             f"--with-optimizer needs a run's checkpoint.pt or weights exported with it")
+        slim["optimizer"] = state["optimizer"]
     save_checkpoint(out, slim)
-    return {k: v for k, v in slim.items() if k != "model"} | {"path": str(out), "bytes": Path(out).stat().st_size}
+    return {k: v for k, v in slim.items() if k not in ("model", "optimizer")} | {
+        "path": str(out), "bytes": Path(out).stat().st_size, "optimizer": "optimizer" in slim}
