@@ -243,6 +243,8 @@ def test_the_learning_rates_reach_the_trainer_and_are_checked():
     assert default.throw_priority == SETTINGS_ADDED["throw_priority"] == 1.0
     arm, changed = relabelled(RunSettings(), build_parser().parse_args(["run", "--throw-priority", "10"]))
     assert changed == {"throw_priority": [1.0, 10.0]}
+    arm, changed = relabelled(RunSettings(), build_parser().parse_args(["run", "--bin-reset", "ungraspable"]))
+    assert arm.bin_reset == "ungraspable" and changed == {"bin_reset": ["empty", "ungraspable"]}
     for bad in (-1.0, float("nan")):
         with pytest.raises(ValueError, match=r"throw_priority must be a finite weight >= 0 .* got -1.0|got nan"):
             RunSettings(throw_priority=bad)
