@@ -226,8 +226,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="continue a run whose directory is lost from its checkpoint.pt or exported weights, into "
                         "--out: the settings, network, optimiser (if the file has it) and step count (the epsilon "
                         "schedule goes on) from the file, a fresh replay buffer (--out/continued_from.json says so); "
-                        "supervision options given (--off-box-label, --throw-loss, ...) change the recorded ones, for "
-                        "an ablation arm from the same weights")
+                        "supervision, learning-rate and bin-reset options given (--off-box-label, --throw-loss, "
+                        "--bin-reset, ...) change the recorded ones, for an ablation arm from the same weights")
     p.add_argument("--actors", type=int, metavar="N",
                    help="simulated cells, each in its own process, feeding the one learner (default 1: the loop "
                         "in this process; on --resume, as many as the run had; another N continues it)")
