@@ -178,6 +178,8 @@ def write_board(spec: CharucoBoardSpec, path: str | Path, dpi: float = 300.0) ->
     Print at 100 % ("actual size") and check one square with a ruler: it must measure ``square_length``.
     """
     path = Path(path)
+    if path.suffix.lower() not in (".png", ".pdf"):
+        raise ValueError(f"board file must end in .png or .pdf, got {path.name!r}")
     if not (np.isfinite(dpi) and dpi >= 50):
         raise ValueError(f"dpi must be >= 50, got {dpi!r}")
     pps = max(8, int(round(spec.square_length / 0.0254 * dpi)))
@@ -186,12 +188,10 @@ def write_board(spec: CharucoBoardSpec, path: str | Path, dpi: float = 300.0) ->
     suffix = path.suffix.lower()
     if suffix == ".png":
         path.write_bytes(_png_with_dpi(img, pps / spec.square_length))
-    elif suffix == ".pdf":
+    else:
         w, h = (img.shape[1] / pps) * spec.square_length, (img.shape[0] / pps) * spec.square_length
         path.write_bytes(_pdf(img, w, h, f"{spec.label()}. Print at 100 % scale; a square must measure "
                                          f"{spec.square_length * 1000:.1f} mm."))
-    else:
-        raise ValueError(f"board file must end in .png or .pdf, got {path.name!r}")
     return path
 
 

@@ -31,9 +31,10 @@ def records(rng):
     for k in range(60):
         name = ("hammer", "ball")[k % 2]
         g = [rng.normal(0.1 if name == "hammer" else 0.0, 0.01), rng.normal(0, 0.005), 0.0]
-        out.append({"step": k, "grasp_success": k % 5 != 0, "throw_success": k % 3 == 0,
+        out.append({"step": k, "grasp": {"explored": False}, "grasp_success": k % 5 != 0, "throw_success": k % 3 == 0,
                     "truth": {"object": name, "grasp_in_object": g, "box": None, "rest_point": None}})
-    out.append({"step": 60, "grasp_success": False, "throw_success": False, "truth": None})
+    out.append({"step": 60, "grasp": {"explored": False}, "grasp_success": False, "throw_success": False,
+                "truth": None})
     return out
 
 

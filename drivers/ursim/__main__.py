@@ -57,9 +57,12 @@ def main(argv: list[str] | None = None, robot_factory: Callable | None = None) -
 
     factory = _factory(args.robot_factory) if args.robot_factory else robot_factory
     robot = factory(cell_path=args.cell, seed=args.seed)
-    serve(robot, args.host, rtde_port=args.rtde_port, dashboard_port=args.dashboard_port,
-          script_port=args.script_port, sim_port=args.sim_port or None,
-          ready=lambda: print(f"ursim ready {args.host}", flush=True))
+    try:
+        serve(robot, args.host, rtde_port=args.rtde_port, dashboard_port=args.dashboard_port,
+              script_port=args.script_port, sim_port=args.sim_port or None,
+              ready=lambda: print(f"ursim ready {args.host}", flush=True))
+    except OSError as e:  # the address is not this machine's, or a port is taken
+        raise SystemExit(f"python -m drivers.ursim: error: {e}") from None
     return 0
 
 

@@ -30,6 +30,8 @@ def throw_fit(run_dir: str | Path, samples: int = 200, bins: tuple[float, ...] =
     run_dir = Path(run_dir)
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
+    if not (run_dir / "replay").is_dir():  # a ReplayBuffer would make an empty one: a report writes nothing
+        raise ValueError(f"{run_dir} holds no replay/ (not a run directory, or a run from before its first sample)")
     settings = load_settings(run_dir)
     stats = HeightmapStats.load(settings.stats)
     ck = load_checkpoint(run_dir / "checkpoint.pt")

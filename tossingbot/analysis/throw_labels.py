@@ -243,6 +243,10 @@ def throw_label_report(records: list[dict], cell, window: int = 500, first_step:
     args = (cell.boxes.targets, cell.release.c_d, cell.release.c_h, cell.release.gravity)
     rows = throw_labels(records, *args, window)
     chosen = [r for r in records if r["step"] >= first_step and (last_step is None or r["step"] <= last_step)]
+    if not chosen:
+        raise ValueError(f"no logged step in the grasp table's steps {first_step}.."
+                         f"{'the last' if last_step is None else last_step} (the log holds steps "
+                         f"{records[0]['step']}..{records[-1]['step']})")
     # a URDF object's grasps are logged from its centre of mass (drivers.pybullet.cell.SimCell.point_in_object)
     coms = {str((r.get("truth") or {}).get("object")): np.zeros(3) for r in chosen
             if str((r.get("truth") or {}).get("object")).endswith(".urdf")}

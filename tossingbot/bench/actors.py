@@ -21,6 +21,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from tossingbot.bench import check_count
 from tossingbot.bench.loop import _machine
 
 DEFAULT_ACTORS = (1, 2)
@@ -82,6 +83,10 @@ def bench_actors(args: argparse.Namespace) -> dict:
     from tossingbot.cli.run_commands import checkpoint_to_load
     from tossingbot.loop.settings import RunSettings
 
+    check_count("--steps", args.steps)
+    check_count("--warmup", args.warmup, 0)
+    for n in args.actors:
+        check_count("--actors", n)
     settings = RunSettings(objects=args.objects, seed=args.seed, cell=args.cell,
                            updates_per_step=args.updates_per_step, **({"width": args.width} if args.width else {}))
     checkpoint = checkpoint_to_load(argparse.Namespace(checkpoint=args.checkpoint, from_scratch=args.from_scratch),

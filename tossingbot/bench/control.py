@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from drivers.streaming import StreamLimits, stream_trajectory
+from tossingbot.bench import check_count
 from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import build_sim_cell
 
@@ -59,6 +60,7 @@ def sim_rtf(cell: Cell, seconds: float = 5.0, n_objects: int = 12) -> dict:
 
 
 def bench_control(cell: Cell, periods: int = 2500, emulator_host: str | None = None) -> dict:
+    check_count("--periods", periods)
     out = {"bench": "control", "cell": str(cell.path),
            "machine": {"platform": platform.platform(), "python": platform.python_version()}}
     out["simulator"] = sim_rtf(cell)

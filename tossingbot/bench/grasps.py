@@ -10,6 +10,7 @@ import numpy as np
 
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.objects import resolve_objects
+from tossingbot.bench import check_count, check_length
 from tossingbot.bench.single_throw import place_and_grasp
 from tossingbot.cell.arm import cell_arm
 from tossingbot.cell.config import Cell, load_cell
@@ -30,6 +31,8 @@ def grasp_trial(cell: Cell, object_name: str, seed: int, approach_speed: float =
 
 def bench_grasps(cell: Cell, objects: list[str], trials: int = 20, seed: int = 0,
                  approach_speed: float = LoopConfig.approach_speed) -> dict:
+    check_count("--trials", trials)
+    check_length("--approach-speed", approach_speed, positive=True)
     out = {"bench": "grasps", "trials": trials, "seed": seed, "cell": str(cell.path), "approach_speed": approach_speed,
            "objects": {}}
     for name in objects:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
 import time
 from collections.abc import Callable, Sequence
 
@@ -30,6 +31,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from tossingbot.bench import check_count, check_length
 from tossingbot.learning.model import CPU_DEFAULT_WIDTH, PAPER_WIDTH, TossingNet, build_model, parameter_count
 
 PAPER_INFERENCE_S = 0.220  # Sec. VII "Pick-and-Place Efficiency": "220ms for inference" (their GPU: a Titan X, Sec. VI)
@@ -121,6 +123,17 @@ def bench_inference(widths: Sequence[float] = (CPU_DEFAULT_WIDTH, PAPER_WIDTH),
     """
     if devices is None:
         devices = ("cpu", "cuda") if torch.cuda.is_available() else ("cpu",)
+    for d in devices:
+        if not (d == "cpu" or re.fullmatch(r"cuda(:\d+)?", str(d))):
+            raise ValueError(f"--devices {d!r}: use cpu, cuda or cuda:N")
+        if d != "cpu" and not torch.cuda.is_available():
+            raise ValueError(f"--devices {d}: this machine's torch sees no CUDA device")
+    check_count("--repeats", repeats)
+    check_count("--rotations", rotations)
+    for w in widths:
+        check_length("--widths", w, positive=True)
+    for t in threads or ():
+        check_count("--threads", t)
     for p in precisions:
         if p not in ("fp32", "bf16"):
             raise ValueError(f"precision {p!r}: use 'fp32' or 'bf16'")
@@ -209,7 +222,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_from_args(args: argparse.Namespace) -> dict:
     widths = tuple(args.widths) if args.widths else (CPU_DEFAULT_WIDTH, PAPER_WIDTH)
-    threads = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
+    try:
+        threads = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
+    except ValueError:
+        raise ValueError(f"--threads {args.threads!r} must be comma-separated integers, e.g. 1,2") from None
     return bench_inference(widths=widths, devices=tuple(args.devices) if args.devices else None,
                            repeats=args.repeats, threads=threads, rotations=args.rotations,
                            precisions=("fp32", "bf16") if args.bf16 else ("fp32",))

@@ -13,6 +13,7 @@ import numpy as np
 
 from drivers.interface import DriverError
 from planning.errors import PlanningError
+from tossingbot.bench import check_count, check_length
 from tossingbot.cell.config import load_cell
 from tossingbot.perception.landing import LandingThresholds, LandingTracker, during_times, flight_time
 
@@ -346,6 +347,8 @@ def run_from_args(args: argparse.Namespace) -> dict:
     def progress(k: int, n: int, row: dict) -> None:
         print(f"\r{k}/{n} throws", end="", file=sys.stderr, flush=True)
 
+    check_count("--throws", args.throws)  # before a generated cell is written or a simulator built
+    check_length("--aim-spread", args.aim_spread)
     options = {"noise": args.noise, "objects": tuple(args.objects), "aim_spread": args.aim_spread,
                "capture_during": not args.no_during}
     if args.cells is not None:

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
+from tossingbot.bench import check_count
 from tossingbot.cell.config import load_cell
 
 # Configurations by name. "before-2026-12-18": the loop as it ran before the fast-loop settings (and the learner
@@ -245,6 +246,9 @@ def bench_loop(args: argparse.Namespace) -> dict:
 
     from tossingbot.cli.run_commands import checkpoint_to_load
 
+    check_count("--steps", args.steps)
+    check_count("--block", args.block)
+    check_count("--warmup", args.warmup, 0)
     configs = [parse_config(args.config)] + ([parse_config(args.compare)] if args.compare else [])
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="tossingbot-bench-loop-"))
     work.mkdir(parents=True, exist_ok=True)

@@ -22,6 +22,7 @@ from planning.grasp import top_down_orientation
 from planning.kinematics import fk, ik, jacobian
 from planning.release import optimal_release
 from planning.throw import BACKENDS, plan_throw
+from tossingbot.bench import check_count
 from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell, load_cell
 
@@ -60,6 +61,7 @@ def _stats(x: list[float]) -> dict:
 
 
 def bench_planners(cell: Cell, n: int = 200, seed: int = 0) -> dict:
+    check_count("--n", n)
     rng = np.random.default_rng(seed)
     arm = cell_arm(cell)
     t0 = time.perf_counter()

@@ -16,7 +16,7 @@ from tossingbot.cell.config import ConfigError
 from tossingbot.cli.analysis_commands import add_analysis_commands
 from tossingbot.cli.bench_commands import add_bench_commands
 from tossingbot.cli.calibrate import add_calibrate_command
-from tossingbot.cli.options import CommandParser
+from tossingbot.cli.options import CommandParser, check_output_file
 from tossingbot.cli.run_commands import add_run_commands
 from tossingbot.cli.tools import add_tool_commands
 
@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_output_file(getattr(args, "json", None))  # before anything runs: a report never replaces a run's file
         return args.func(args)
     except (PlanningError, ConfigError, DriverError, FileNotFoundError, ValueError) as e:  # bad input: no traceback
         print(f"tossingbot {args.command}: error: {e}", file=sys.stderr)

@@ -8,7 +8,16 @@ import json
 from pathlib import Path
 
 from tossingbot.cell.config import ConfigError, load_cell
-from tossingbot.cli.options import write_json
+from tossingbot.cli.options import check_output_file, positive_int, write_json
+
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")  # what --out of a plotting command may be (matplotlib's formats)
+
+
+def _check_figure_path(path: str) -> None:
+    """Refuse a figure ``--out`` that is not a .png/.pdf/.svg file or is a run's own file, before any work."""
+    if Path(path).suffix.lower() not in FIGURE_SUFFIXES:
+        raise ConfigError(f"--out {path} must end in {', '.join(FIGURE_SUFFIXES)} (the figure's format)")
+    check_output_file(path, "--out")
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -16,6 +25,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from tossingbot.analysis.progress import read_progress_windows
     from tossingbot.loop.log import read_log
 
+    _check_figure_path(args.out)
     labels = args.labels or [_default_label(d) for d in args.runs]
     if len(labels) != len(args.runs):
         raise ConfigError(f"--labels gives {len(labels)} names for {len(args.runs)} runs")
@@ -28,6 +38,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
                 raise ConfigError(str(e)) from e
         else:
             runs[label] = read_log(Path(d))
+            if not runs[label]:
+                raise ConfigError(f"{d}: steps.jsonl holds no step: nothing to plot")
     plot_compare(runs, args.out, j=args.window, key=args.key, title=args.title, windowed=windowed)
     print(f"wrote {args.out}: " + ", ".join([f"{k} ({len(v)} steps)" for k, v in runs.items()]
                                             + [f"{k} ({len(v)} windows)" for k, v in windowed.items()]))
@@ -80,7 +92,13 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
     from tossingbot.loop.log import read_log
 
     def report(d: str) -> dict:
-        saved_settings = json.loads((Path(d) / "run.json").read_text())
+        path = Path(d) / "run.json"
+        try:
+            saved_settings = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"{path} cannot be read as JSON ({e})") from None
+        if not isinstance(saved_settings, dict) or not isinstance(saved_settings.get("cell"), str):
+            raise ValueError(f"{path} is not a run's settings (a JSON object naming its 'cell')")
         return throw_label_report(read_log(Path(d)), load_cell(saved_settings.get("cell")), args.window,
                                   args.grasps_from, args.grasps_until)
 
@@ -97,6 +115,7 @@ def cmd_grasp_histograms(args: argparse.Namespace) -> int:
     from tossingbot.analysis.grasp_histograms import plot_grasp_histograms
     from tossingbot.loop.log import read_log
 
+    _check_figure_path(args.out)
     counts = plot_grasp_histograms(read_log(Path(args.run)), args.out, title=args.title)
     print(f"wrote {args.out}: " + "; ".join(f"{k}: " + ", ".join(f"{n} {c}" for c, n in v.items())
                                               for k, v in counts.items()))
@@ -115,9 +134,10 @@ def add_analysis_commands(sub) -> None:
                         "continuation): the committed form of a run whose log is gone, drawn per window")
     p.add_argument("--labels", nargs="+", help="legend names (default: the directory or file names)")
     p.add_argument("--key", choices=("throw_success", "grasp_success"), default="throw_success")
-    p.add_argument("--window", type=int, default=1000, help="attempts in the measure (default 1000, the paper's j)")
+    p.add_argument("--window", type=positive_int, default=1000,
+                   help="attempts in the measure (default 1000, the paper's j)")
     p.add_argument("--title", default="")
-    p.add_argument("--out", required=True, help="PNG file")
+    p.add_argument("--out", required=True, help="the figure: a .png, .pdf or .svg file")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("progress", help="a run's greedy grasp and throw success per window of training steps",
@@ -125,8 +145,8 @@ def add_analysis_commands(sub) -> None:
                                    "throws the network chose (exploration left out), and over all steps; and the "
                                    "paper's Fig. 8 measure at the last step.")
     p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl)")
-    p.add_argument("--window", type=int, default=200, help="steps per window (default 200)")
-    p.add_argument("--j", type=int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
+    p.add_argument("--window", type=positive_int, default=200, help="steps per window (default 200)")
+    p.add_argument("--j", type=positive_int, default=1000, help="attempts in the Fig. 8 measure (default 1000)")
     p.add_argument("--until", type=int, metavar="STEP",
                    help="only the steps before STEP (to compare runs at the same step count)")
     p.add_argument("--from", type=int, metavar="STEP", dest="since",
@@ -141,7 +161,7 @@ def add_analysis_commands(sub) -> None:
                                    "hits and misses apart, and the mean offset the method added to physics; then "
                                    "the same by where the fingers held the object (simulated runs).")
     p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl and run.json)")
-    p.add_argument("--window", type=int, default=500, help="steps per window (default 500)")
+    p.add_argument("--window", type=positive_int, default=500, help="steps per window (default 500)")
     p.add_argument("--grasps-from", dest="grasps_from", type=int, default=0, metavar="STEP",
                    help="the table by grasp (distance from the object's centre of mass) counts steps from STEP on "
                         "(default 0)")
@@ -155,7 +175,8 @@ def add_analysis_commands(sub) -> None:
                                    "executed pixels, against their labels (m/s), by label size; batch norm with "
                                    "its running statistics (test mode) and with the sample's own (training mode).")
     p.add_argument("runs", nargs="+", help="run directories (each with checkpoint.pt, replay/ and run.json)")
-    p.add_argument("--samples", type=int, default=200, help="the newest throw-labelled samples (default 200)")
+    p.add_argument("--samples", type=positive_int, default=200,
+                   help="the newest throw-labelled samples (default 200)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_throw_fit)
 
@@ -163,7 +184,7 @@ def add_analysis_commands(sub) -> None:
                        description="2-D histograms of the grasps of a simulated run in each object's frame: all "
                                    "successful grasps, those that led to successful throws, and to failed ones.")
     p.add_argument("run", help="run directory (with steps.jsonl)")
-    p.add_argument("--out", required=True, help="PNG file")
+    p.add_argument("--out", required=True, help="the figure: a .png, .pdf or .svg file")
     p.add_argument("--title", default="")
     p.add_argument("--json", metavar="PATH", help="write the counts per object here")
     p.set_defaults(func=cmd_grasp_histograms)

@@ -11,13 +11,13 @@ from functools import partial
 
 from tossingbot.bench.registry import BENCHES, Bench
 from tossingbot.cell.config import DEFAULT_CELL
-from tossingbot.cli.options import add_json_option, write_json
+from tossingbot.cli.options import add_json_option, seed_int, write_json
 
 
 def _bench_options(bench: Bench, p: argparse.ArgumentParser) -> None:
     bench.add_arguments(p)
     if "seed" in bench.shared:
-        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--seed", type=seed_int, default=0)
     if "cell" in bench.shared:
         p.add_argument("--cell", default=str(DEFAULT_CELL))
     add_json_option(p)

@@ -30,7 +30,7 @@ import numpy as np
 import tomllib
 
 from tossingbot.cell.config import DEFAULT_CELL, Cell, ConfigError, load_cell
-from tossingbot.cli.options import write_json
+from tossingbot.cli.options import seed_int, write_json
 
 if TYPE_CHECKING:  # the heavy imports (OpenCV, Pinocchio, PyBullet) wait until a calibration runs
     from calibration.procedure import CalibrationOutcome, CalibrationScene, Motion
@@ -293,7 +293,7 @@ def add_calibrate_command(sub) -> None:
     p.add_argument("--cell", default=str(DEFAULT_CELL), help="cell TOML (its camera pose is the nominal one)")
     p.add_argument("--noise", action="store_true", help="simulator: camera noise model on (D415-like depth noise)")
     p.add_argument("--poses", type=int, default=20, help="number of robot poses (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="pose selection (and simulator) seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="pose selection (and simulator) seed")
     p.add_argument("--out", metavar="CALIBRATION_FILE",
                    help="write the calibration JSON (the ChArUco estimate; the depth one with --method depth)")
     p.add_argument("--host", help="ur: the controller's address (default: the cell's [driver.ur] host)")

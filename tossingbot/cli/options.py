@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Callable
 from dataclasses import MISSING, Field, fields
 from pathlib import Path
@@ -86,14 +87,78 @@ class CommandParser(argparse.ArgumentParser):
         return super().format_help()
 
 
+def _integer(text: str, lo: int, what: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({what})") from None
+    if v < lo:
+        raise argparse.ArgumentTypeError(f"{v} is below {lo} ({what})")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a count, a window), the error naming the value and the limit."""
+    return _integer(text, 1, "a count: at least 1")
+
+
+def non_negative_int(text: str) -> int:
+    """An argparse type: an integer >= 0 (warm-up steps, say)."""
+    return _integer(text, 0, "at least 0")
+
+
+def _real(text: str, lo: float, strict: bool, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number ({what})") from None
+    if not (math.isfinite(v) and (v > lo if strict else v >= lo)):
+        raise argparse.ArgumentTypeError(f"{v} is not {what}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    return _real(text, 0.0, True, "a finite number > 0")
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    return _real(text, 0.0, False, "a finite number >= 0")
+
+
+def seed_int(text: str) -> int:
+    """An argparse type: a random seed, an integer >= 0 (numpy's generators take no negative seed)."""
+    return _integer(text, 0, "a seed: an integer >= 0")
+
+
 def add_json_option(parser: argparse.ArgumentParser) -> None:
     """``--json PATH``: where ``write_json`` writes the command's report."""
     parser.add_argument("--json", metavar="PATH")
 
 
+#: the files of a run directory (``tossingbot run``) that a report must never replace
+RUN_FILES = ("steps.jsonl", "run.json", "checkpoint.pt", "continued_from.json", "pretraining.json")
+
+
+def check_output_file(path: str | None, option: str = "--json") -> None:
+    """Refuse (``ValueError`` naming the option and the path) a report's output that is a directory, or one of the
+    files of a run directory (``RUN_FILES``, where the directory holds a ``steps.jsonl`` or ``run.json``): a
+    report written there would replace the run's own data. Called before the command runs."""
+    if not path:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {path} is a directory; give a file path")
+    if p.name in RUN_FILES and ((p.parent / "steps.jsonl").exists() or (p.parent / "run.json").exists()):
+        raise ValueError(f"{option} {path} is a run's own {p.name}: the report would replace it; write it elsewhere")
+
+
 def write_json(path: str | None, data: dict) -> None:
-    """Write ``data`` to ``path`` (the ``--json`` option) atomically, if given, and say so."""
+    """Write ``data`` to ``path`` (the ``--json`` option) atomically, if given, and say so (its directory is made
+    if missing; ``check_output_file`` refuses a directory or a run's own file)."""
     if path:
+        check_output_file(path)
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_suffix(p.suffix + ".tmp")

@@ -8,7 +8,7 @@ import argparse
 import numpy as np
 
 from tossingbot.cell.config import DEFAULT_CELL, load_cell
-from tossingbot.cli.options import percent, write_json
+from tossingbot.cli.options import percent, positive_int, seed_int, write_json
 
 
 def cmd_plan_throw(args: argparse.Namespace) -> int:
@@ -70,6 +70,7 @@ def cmd_ursim(args: argparse.Namespace) -> int:
     from drivers.ursim.sim_service import DEFAULT_SIM_PORT
     from tossingbot.cell.sim_spec import build_sim_robot
 
+    _check_loopback(args.host)
     robot = build_sim_robot(args.cell, seed=args.seed)
     print(f"UR controller emulator on {args.host} (RTDE 30004, dashboard 29999, script 30003; sim service "
           f"{DEFAULT_SIM_PORT}: camera frames, bin refills); Ctrl-C to stop", flush=True)
@@ -77,7 +78,25 @@ def cmd_ursim(args: argparse.Namespace) -> int:
         serve(robot, args.host, sim_port=DEFAULT_SIM_PORT)
     except KeyboardInterrupt:
         pass
+    except OSError as e:  # the address is not this machine's, or a port is taken
+        raise ValueError(str(e)) from None
     return 0
+
+
+def _check_loopback(host: str) -> None:
+    """Refuse (``ValueError``) an address that is not a loopback one: the emulator takes URScript from anyone who
+    connects, so ``tossingbot ursim`` serves this machine only (``python -m drivers.ursim --host`` for others)."""
+    import ipaddress
+    import socket
+
+    try:
+        address = ipaddress.ip_address(socket.gethostbyname(host))
+    except (OSError, ValueError):
+        raise ValueError(f"--host {host!r} is not an address this machine can listen on") from None
+    if not address.is_loopback:
+        raise ValueError(f"--host {host} ({address}) is not a loopback address (127.0.0.0/8): the emulator runs any "
+                         f"URScript sent to it, so `tossingbot ursim` serves this machine only; `python -m "
+                         f"drivers.ursim --host {host} --robot-factory ...` serves another interface on purpose")
 
 
 def cmd_record_heightmap_stats(args: argparse.Namespace) -> int:
@@ -207,7 +226,7 @@ def add_tool_commands(sub) -> None:
     p.add_argument("--object", default="ball", help="object name (ball, cube, rod, hammer, screwdriver, dumbbell, "
                                                      "bracket, disc) or a URDF path")
     p.add_argument("--box", type=int, default=0, metavar="K", help="target box index")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--backend", choices=("ruckig", "toppra"), default="ruckig")
     p.add_argument("--drag", type=float, default=0.0, metavar="CD", help="aerodynamic drag coefficient (0 = off)")
     p.add_argument("--cell", default=str(DEFAULT_CELL))
@@ -219,15 +238,15 @@ def add_tool_commands(sub) -> None:
                                    "ur_rtde library can drive the simulated UR5. Ctrl-C to stop.")
     p.add_argument("--host", default="127.0.0.2", help="loopback address to listen on (default 127.0.0.2)")
     p.add_argument("--cell", default=str(DEFAULT_CELL))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.set_defaults(func=cmd_ursim)
 
     p = sub.add_parser("record-heightmap-stats", help="heightmap normalisation statistics from simulated bins",
                        description="Drop 12 random objects into the simulated bin N times, build the side camera's "
                                    "heightmaps and record their per-channel mean and std (Sec. III-A).")
-    p.add_argument("--n", type=int, default=100, help="number of images (default 100, as in the paper)")
+    p.add_argument("--n", type=positive_int, default=100, help="number of images (default 100, as in the paper)")
     p.add_argument("--objects", nargs="+", default=["seen"])
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--cell", default=str(DEFAULT_CELL))
     p.add_argument("--json", required=True, metavar="PATH", help="where to write the statistics")
     p.set_defaults(func=cmd_record_heightmap_stats)
@@ -263,7 +282,7 @@ def add_tool_commands(sub) -> None:
                        description="Draw N boxes in reach around the arm, outside the bin, and an overhead camera "
                                    "that sees every opening; the rest is copied from --base. The cell is validated "
                                    "(check-cell's rules) before it is written.")
-    p.add_argument("--seed", type=int, required=True, help="one seed, one cell")
+    p.add_argument("--seed", type=seed_int, required=True, help="one seed, one cell")
     p.add_argument("--boxes", type=int, default=None, metavar="N", help="box count, 1..14 (default: drawn from 1..12)")
     p.add_argument("--out", required=True, metavar="FILE", help="where to write the cell TOML")
     p.add_argument("--base", default=str(DEFAULT_CELL), help="the cell the rest is copied from (default "

@@ -270,6 +270,8 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         get_method(self.method)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"RunSettings.seed = {self.seed!r} must be an integer >= 0 (--seed)")
         check_grasp_labels(self.grasp_label, self.explored_miss_label)
         if self.throw_loss not in THROW_LOSSES:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
