@@ -80,7 +80,7 @@ def _one(settings, n: int, steps: int, warmup: int, out: Path, checkpoint: str |
 
 
 def bench_actors(args: argparse.Namespace) -> dict:
-    from tossingbot.cli.run_commands import checkpoint_to_load
+    from tossingbot.learning.pretrained import weights_to_load
     from tossingbot.loop.settings import RunSettings
 
     check_count("--steps", args.steps)
@@ -89,8 +89,7 @@ def bench_actors(args: argparse.Namespace) -> dict:
         check_count("--actors", n)
     settings = RunSettings(objects=args.objects, seed=args.seed, cell=args.cell,
                            updates_per_step=args.updates_per_step, **({"width": args.width} if args.width else {}))
-    checkpoint = checkpoint_to_load(argparse.Namespace(checkpoint=args.checkpoint, from_scratch=args.from_scratch),
-                                    settings.method)
+    checkpoint = weights_to_load(settings.method, args.checkpoint, args.from_scratch)
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench-actors-"))
     rows = []
     load0 = os.getloadavg()

@@ -244,7 +244,7 @@ def _machine() -> dict:
 def bench_loop(args: argparse.Namespace) -> dict:
     import torch
 
-    from tossingbot.cli.run_commands import checkpoint_to_load
+    from tossingbot.learning.pretrained import weights_to_load
 
     check_count("--steps", args.steps)
     check_count("--block", args.block)
@@ -254,7 +254,7 @@ def bench_loop(args: argparse.Namespace) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     tags = ["A", "B"][:len(configs)]
     settings = [_settings(c, args, work, t) for c, t in zip(configs, tags, strict=True)]
-    checkpoints = [checkpoint_to_load(args, s.method) for s in settings]
+    checkpoints = [weights_to_load(s.method, args.checkpoint, args.from_scratch) for s in settings]
     n_blocks = -(-args.steps // args.block)
     blocks: list[list[dict]] = [[] for _ in configs]
     load_before = os.getloadavg()

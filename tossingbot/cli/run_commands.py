@@ -56,18 +56,11 @@ def settings_from_args(args: argparse.Namespace):
 
 
 def checkpoint_to_load(args: argparse.Namespace, method: str) -> str | None:
-    """--checkpoint, else the shipped weights for ``method`` (tossingbot.learning.pretrained) unless --from-scratch
-    (or --resume: the run's own checkpoint)."""
-    if args.checkpoint:
-        if args.from_scratch:
-            raise ConfigError("--checkpoint and --from-scratch exclude each other")
-        return args.checkpoint
-    if args.from_scratch or getattr(args, "resume", None):
-        return None
-    from tossingbot.learning.pretrained import default_weights
+    """--checkpoint, else the shipped weights for ``method`` unless --from-scratch (or --resume: the run's own
+    checkpoint): ``tossingbot.learning.pretrained.weights_to_load``."""
+    from tossingbot.learning.pretrained import weights_to_load
 
-    path = default_weights(method)
-    return str(path) if path else None
+    return weights_to_load(method, args.checkpoint, bool(args.from_scratch), bool(getattr(args, "resume", None)))
 
 
 MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibration"}

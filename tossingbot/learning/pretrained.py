@@ -31,6 +31,21 @@ def default_weights(method: str) -> Path | None:
     return path if path.is_file() else None
 
 
+def weights_to_load(method: str, checkpoint: str | None = None, from_scratch: bool = False,
+                    resume: bool = False) -> str | None:
+    """What a run or test of ``method`` starts from: ``checkpoint`` (--checkpoint), else the shipped weights
+    (``default_weights``) unless ``from_scratch`` or ``resume`` (the run's own checkpoint); None: a fresh network.
+    ``ValueError`` for a checkpoint with ``from_scratch``."""
+    if checkpoint:
+        if from_scratch:
+            raise ValueError("--checkpoint and --from-scratch exclude each other")
+        return str(checkpoint)
+    if from_scratch or resume:
+        return None
+    path = default_weights(method)
+    return str(path) if path else None
+
+
 def model_config_of(state: dict, source: str = "checkpoint") -> ModelConfig:
     """The ``ModelConfig`` a checkpoint was trained with; raises ``ValueError`` naming what is wrong. A field the
     checkpoint does not record takes the value it was trained with (``MODEL_CONFIG_ADDED``: 16 rotations over
