@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import toppra
 
-from planning.errors import InvalidInput, Unreachable
+from planning.errors import InvalidInput, TrajectoryGenerationFailed, Unreachable
 from planning.kinematics import ArmModel, ik
 from planning.limits import JointLimits, check_start_motion
 from planning.segments import ruckig_state_to_state, toppra_path
@@ -40,6 +40,7 @@ class GraspPlan:
     q_grasp: np.ndarray
     q_lifted: np.ndarray
     theta: float
+    approach_speed: float = 0.0  # m/s: the TCP speed into the descent (lower than asked where the arm cannot stop)
 
 
 def top_down_orientation(theta: float) -> np.ndarray:
@@ -115,7 +116,8 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
     for the same picture, which a throw of an asymmetric object feels). ``GraspPlan.theta`` is the angle executed.
 
     ``approach_speed`` (m/s, <= ``max_tcp_speed``): the TCP speed, straight down, at which the move to the pre-grasp
-    pose runs into the descent (0: it stops there first).
+    pose runs into the descent (0: it stops there first). Where the joints cannot stop the TCP within the descent
+    from that speed (near the reach limit), half of it, then 0, is used (``GraspPlan.approach_speed``).
 
     ``close_time`` (s) defaults to the gripper's ``close_time``. Raises ``Unreachable`` when a pose on the
     primitive has no IK solution, ``InvalidInput`` for non-finite or out-of-range arguments.
@@ -163,7 +165,16 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
         raise Unreachable(f"pre-grasp pose above {np.round(x, 4).tolist()} is unreachable: {errors[0]}")
     th, q_pre = best
 
-    approach = cartesian_line(arm, limits, q_pre, x, dt, max_tcp_speed, max_tcp_acceleration, approach_speed)
+    # near the reach limit the joints may not stop the TCP within the descent from approach_speed: enter it
+    # slower, at worst from rest (TOPP-RA says the moving start is not controllable)
+    for v in ((approach_speed, approach_speed / 2, 0.0) if approach_speed > 0 else (0.0,)):
+        try:
+            approach = cartesian_line(arm, limits, q_pre, x, dt, max_tcp_speed, max_tcp_acceleration, v)
+            break
+        except TrajectoryGenerationFailed:
+            if v == 0.0:
+                raise
+    approach_speed = v
     if np.any(qd0 != 0) or np.any(qdd0 != 0) or approach_speed > 0:
         transfer = ruckig_state_to_state(q_start, qd0, qdd0, q_pre, approach.qd[0], limits, dt)
         transfer.validate(limits, check_jerk=True)
@@ -178,7 +189,7 @@ def plan_grasp(arm: ArmModel, limits: JointLimits, q_start, position, theta: flo
     traj = concatenate(concatenate(concatenate(transfer, approach), closing), lift)
     traj.events["lift_end"] = len(traj.q) - 1
     traj.validate(limits)
-    return GraspPlan(traj, q_pre, q_grasp, traj.q[-1].copy(), float(th))
+    return GraspPlan(traj, q_pre, q_grasp, traj.q[-1].copy(), float(th), float(approach_speed))
 
 
 def fingers_inside_walls(x: np.ndarray, y: np.ndarray, z: np.ndarray, thetas: np.ndarray,

@@ -136,3 +136,15 @@ def test_a_grasp_that_runs_into_its_descent_passes_the_pre_grasp_moving_down(arm
     assert tr.duration < stop.trajectory.duration - 0.05
     with pytest.raises(InvalidInput, match="approach_speed"):
         plan_grasp(arm, cell.limits, cell.home, x, 0.3, approach_speed=0.6)
+
+
+def test_a_descent_the_arm_cannot_stop_in_at_the_approach_speed_is_entered_slower(arm, cell):
+    # a grasp high in the bin's far corner (from a training run's log): from 0.5 m/s the joints cannot stop the
+    # TCP within the 15 cm descent (TOPP-RA: not controllable); half the speed can
+    x, theta = np.array([-0.1975, -0.8325, -0.0591]), 1.9635
+    g = plan_grasp(arm, cell.limits, cell.home, x, theta, ik_seed=cell.grasp_seed, approach_speed=0.5)
+    g.trajectory.validate(cell.limits)
+    assert g.approach_speed == 0.25
+    np.testing.assert_allclose(fk(arm, g.q_grasp)[:3, 3], x, atol=1e-9)
+    assert plan_grasp(arm, cell.limits, cell.home, np.array([0.0, -0.5, -0.18]), 0.3, ik_seed=cell.grasp_seed,
+                      approach_speed=0.5).approach_speed == 0.5
