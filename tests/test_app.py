@@ -161,3 +161,24 @@ def test_a_lost_run_continues_from_its_weights_with_a_fresh_replay(tmp_path, cap
                                                            seed=7))
     assert (arm.off_box_label, arm.throw_loss, arm.seed) == ("crossing", settings.throw_loss, 1)
     assert changed == {"off_box_label": [settings.off_box_label, "crossing"]}
+
+
+def test_a_run_stopped_before_its_first_checkpoint_resumes_from_the_weights_it_began_with(tmp_path, monkeypatch):
+    import tossingbot.loop.run as run_module
+    from tossingbot.learning.checkpoint_file import load_checkpoint
+
+    out = tmp_path / "run"
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt  # as a kill before the first step's checkpoint
+
+    monkeypatch.setattr(run_module, "run_loop", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        main(["run", "--steps", "3", "--out", str(out), "--seed", "2", "--learner", "thread", *FAST])
+    begun = load_checkpoint(out / "checkpoint.pt")
+    assert begun["run_state"] == {"step": 0, "begun": True} and begun["train_steps"] == 0
+    monkeypatch.undo()
+    assert main(["run", "--resume", str(out), "--steps", "1", "--learner", "thread"]) == 0
+    assert [r["step"] for r in log_lines(out)] == [0]
+    after = load_checkpoint(out / "checkpoint.pt")
+    assert after["run_state"]["step"] == 1 and "begun" not in after["run_state"]

@@ -24,7 +24,7 @@ import torch
 from tossingbot.cell.config import load_cell
 from tossingbot.cell.drivers import build_cell_io, cell_io_driver
 from tossingbot.cell.io import CellIO
-from tossingbot.learning.checkpoint_file import load_checkpoint
+from tossingbot.learning.checkpoint_file import load_checkpoint, save_checkpoint
 from tossingbot.learning.exploration import NO_EXPLORATION, Exploration
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.learner_process import build_owner
@@ -139,7 +139,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                             **fresh_model_config(settings, stats))
     learner = Learner(model, functools.partial(normalise, stats=stats),  # picklable: the learner process gets it
                       trainer_config(settings), settings.device)
-    start, state = 0, None
+    start, state, begun = 0, None, {}
     if resume and ck is not None and "run_state" not in ck:
         raise ValueError(f"{checkpoint} has no run state (exported weights, not a run's checkpoint): it cannot be "
                          f"resumed; nothing was changed (--continue-from it into a new directory)")
@@ -153,14 +153,16 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
             print(f"starting from {checkpoint} ({ck.get('run_steps', (ck.get('run_state') or {}).get('step', '?'))} "
                   f"steps, width {model.config.width})", file=sys.stderr)
         state = ck.get("run_state") if resume else None
-        start = (state["logged"] if "actors" in state else state["step"]) if state else 0  # actors: lines logged
+        if state is not None and state.get("begun"):  # the checkpoint the run began with: no step since it
+            begun, state = state, None  # (the steps logged after it are run again)
+        start = (state["logged"] if "actors" in state else state["step"]) if state else int(begun.get("step", 0))
         if continue_run:
             start = int(ck.get("run_steps", (ck.get("run_state") or {}).get("step", 0)))
             (out_dir / "continued_from.json").write_text(json.dumps({
                 "weights": str(checkpoint), "run_steps": start, "train_steps": int(ck["train_steps"]),
                 "optimizer": "optimizer" in ck, "replay": "fresh", "settings_changed": changed_settings or {}},
                 indent=1))
-    saved_actors = (state or {}).get("n_actors")
+    saved_actors = (state or begun).get("n_actors")
     n_actors = actors if actors is not None else (saved_actors or 1)
     multi = n_actors > 1 or saved_actors is not None or ray_address is not None
     if multi:
@@ -194,6 +196,9 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
              "parameters": parameter_count(model)}
     if pretraining is not None or (ck is not None and "physics_pretraining" in ck):
         extra["physics_pretraining"] = pretraining if pretraining is not None else ck["physics_pretraining"]
+    if not resume:  # a run's directory holds a checkpoint from its start: killed before its first, it resumes
+        begun = {"step": start, "begun": True, **({"n_actors": n_actors} if multi else {})}
+        save_checkpoint(out_dir / "checkpoint.pt", {**learner.state_dict(), "run_state": begun, **extra})
     progress = None if quiet else _progress(steps, time.perf_counter())
     if ray_address is not None:
         from tossingbot.loop.ray_actors import run_ray
