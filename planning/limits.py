@@ -106,11 +106,11 @@ def limits_profile(name: str) -> JointLimits:
 START_TOLERANCE = 1e-3  # of a limit: a planned state a time-optimal segment left at its limit is a valid start
 
 
-def check_start_motion(limits: JointLimits, qd, qdd, names: tuple[str, str] = ("start_qd", "start_qdd")) -> None:
+def check_start_motion(limits: JointLimits, qd, qdd) -> None:
     """``InvalidInput`` naming the joint, its value and the limit when a start velocity (rad/s) or acceleration
     (rad/s^2) is beyond ``limits`` (a planner cannot start from a state the arm may not be in)."""
-    for name, a, lim, unit in ((names[0], qd, limits.velocity, "rad/s"), (names[1], qdd, limits.acceleration,
-                                                                          "rad/s^2")):
+    for name, a, lim, unit in (("start_qd", qd, limits.velocity, "rad/s"),
+                               ("start_qdd", qdd, limits.acceleration, "rad/s^2")):
         a = np.asarray(a, dtype=float)
         over = np.abs(a) > lim * (1 + START_TOLERANCE)
         if np.any(over):

@@ -110,7 +110,7 @@ def resolve_objects(names: list[str] | tuple[str, ...]) -> list[str]:
 
 
 
-_CHECKED_URDFS: dict[tuple[str, int, int], None] = {}  # (resolved path, mtime ns, size) of URDFs that passed
+_CHECKED_URDFS: set[tuple[str, int, int]] = set()  # (resolved path, mtime ns, size) of URDFs that passed
 
 
 def check_object_urdf(path: str) -> None:
@@ -143,7 +143,7 @@ def check_object_urdf(path: str) -> None:
                              f"the fingers could not hold it")
     finally:
         p.disconnect(client)
-    _CHECKED_URDFS[key] = None
+    _CHECKED_URDFS.add(key)
 
 
 def create_object(client: int, name: str, position, orientation, rgba, friction: float = 1.0,

@@ -248,8 +248,8 @@ def throw_label_report(records: list[dict], cell, window: int = 500, first_step:
                          f"{'the last' if last_step is None else last_step} (the log holds steps "
                          f"{records[0]['step']}..{records[-1]['step']})")
     # a URDF object's grasps are logged from its centre of mass (drivers.pybullet.cell.SimCell.point_in_object)
-    coms = {str((r.get("truth") or {}).get("object")): np.zeros(3) for r in chosen
-            if str((r.get("truth") or {}).get("object")).endswith(".urdf")}
+    names = {str((r.get("truth") or {}).get("object")) for r in chosen}
+    coms = {name: np.zeros(3) for name in names if name.endswith(".urdf")}
     coms.update({name: np.asarray(shape.center_of_mass) for name, shape in SHAPES.items()})
     grasps = labels_by_grasp(chosen, *args, coms)
     return {"method": records[0].get("method"), "steps": len(records), "window": window,

@@ -156,9 +156,8 @@ def check_output_file(path: str | None, option: str = "--json") -> None:
 
 def write_json(path: str | None, data: dict) -> None:
     """Write ``data`` to ``path`` (the ``--json`` option) atomically, if given, and say so (its directory is made
-    if missing; ``check_output_file`` refuses a directory or a run's own file)."""
+    if missing; ``tossingbot.cli.main`` has refused a directory or a run's own file with ``check_output_file``)."""
     if path:
-        check_output_file(path)
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_suffix(p.suffix + ".tmp")

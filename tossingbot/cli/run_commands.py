@@ -12,22 +12,18 @@ from dataclasses import Field
 from pathlib import Path
 
 from tossingbot.cell.config import ConfigError
-from tossingbot.cli.options import add_dataclass_options, add_json_option, dataclass_from_args, percent, write_json
+from tossingbot.cli.options import (
+    add_dataclass_options,
+    add_json_option,
+    dataclass_from_args,
+    percent,
+    positive_int,
+    write_json,
+)
 
 
 def _not_training(f: Field) -> bool:
     return not f.metadata.get("training", False)
-
-
-def steps_count(text: str) -> int:
-    """``--steps``: an integer >= 1 (argparse names the option and the value otherwise)."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {n}")
-    return n
 
 
 def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> None:
@@ -35,7 +31,7 @@ def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> N
     marked ``training`` only where the run trains)."""
     from tossingbot.loop.settings import RunSettings
 
-    p.add_argument("--steps", type=steps_count, default=steps, help=f"steps to run, >= 1 (default {steps})")
+    p.add_argument("--steps", type=positive_int, default=steps, help=f"steps to run, >= 1 (default {steps})")
     p.add_argument("--checkpoint", help="start from this checkpoint (default: the shipped weights for --method)")
     p.add_argument("--from-scratch", dest="from_scratch", action="store_true",
                    help="start from a freshly initialised network, not the shipped weights")
