@@ -113,7 +113,8 @@ def test_moveJ_reaches_its_target_within_a_milliradian(robot):
     q1 = [h + d for h, d in zip(HOME, (0.25, -0.15, 0.2, 0.1, -0.2, 0.3), strict=True)]
     robot.moveJ(q1, 1.05, 1.4)
     assert err(robot.getActualQ(), q1) < 1e-3
-    assert err(robot.getTargetQ(), q1) < 1e-6
+    # the receive connection may still hold the period before the move's last one
+    assert until(robot, lambda: err(robot.getTargetQ(), q1) < 1e-6)
 
 
 def test_asynchronous_moveJ_returns_at_once_reports_progress_and_arrives(robot):
