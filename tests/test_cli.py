@@ -162,11 +162,16 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     from dataclasses import fields
 
     from tossingbot.cli.run_commands import settings_from_args
-    from tossingbot.loop.settings import RunSettings
+    from tossingbot.loop.settings import TEST_RESET_BELOW_PROBABILITY, RunSettings
 
     ap = build_parser()
     assert settings_from_args(ap.parse_args(["run"])) == RunSettings()
-    assert settings_from_args(ap.parse_args(["eval"])) == RunSettings()
+    # test mode resets the bin at a trained network's word; training keeps the paper's rule (off)
+    assert RunSettings().reset_below_probability == 0.0
+    for command in (["eval"], ["bench", "mpph"]):
+        assert settings_from_args(ap.parse_args(command)) == RunSettings(
+            reset_below_probability=TEST_RESET_BELOW_PROBABILITY)
+        assert settings_from_args(ap.parse_args([*command, "--reset-below-probability", "0"])) == RunSettings()
     training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
     assert training == ["--lr", "--throw-lr", "--throw-priority", "--anneal-steps", "--checkpoint-every",
                         "--updates-per-step", "--publish-every", "--learner-nice", "--pop-updates", "--pop-scenes"]

@@ -35,6 +35,9 @@ from tossingbot.loop.config import BIN_RESETS, DECIDES, FALL_FRAMES, GRASP_WRIST
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
 
+# test mode's default --reset-below-probability (eval, bench mpph; training keeps 0, the paper's rule): a trained
+# network's "nothing here I would grasp" ends a run of grasps at leftovers against the walls (docs/RESULTS.md)
+TEST_RESET_BELOW_PROBABILITY = 0.1
 RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
 # Version 3 (2026-12-18): updates_per_step counts all updates per stored step (0: as many as fit); before, a
 # value N > 0 meant N synchronous updates after each step on top of the background training (0 the same).
@@ -178,10 +181,14 @@ class RunSettings:
         "flag": "--reset-below-probability", "type": float, "metavar": "P",
         "help": "also reset the bin after " + str(LoopConfig.reset_after_hopeless) + " failed greedy grasps in a row "
                 "whose predicted success was below P (0..1): the network sees nothing it would grasp, what is left "
-                "lies against a wall or in a corner. Default 0: off, the bin is reset when it is empty (the paper's "
-                "rule) or after " + str(LoopConfig.reset_after_failures) + " failed grasps in a row (VPG's); in the "
-                "shipped weights' 300-step test, 40 of the 300 steps were two such runs of 20 at a probability of "
-                "0.06; with P = 0.1 they ended after 3, and the test grasped no better (docs/RESULTS.md)"})
+                "lies against a wall or in a corner. Default in training 0: off, the bin is reset when it is empty "
+                "(the paper's rule) or after " + str(LoopConfig.reset_after_failures) + " failed grasps in a row (a "
+                "safety net; the authors' VPG code resets after more than 10 grasps in a row that leave the scene "
+                "unchanged), since a network in training does not know yet what it cannot grasp. Default in test "
+                "mode (eval, bench mpph) " + str(TEST_RESET_BELOW_PROBABILITY) + ", since 2026-12-23: a trained "
+                "network's word; without it the seen-mix model at 10,000 steps spent 60 of 300 test steps in "
+                "three runs of 20 grasps at the floor and grasped 53.0 %, with it 75.3 % (docs/RESULTS.md); give 0 "
+                "for the paper's rule"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
