@@ -94,6 +94,9 @@ def test_throw_labels_names_a_bad_run_json_and_a_grasp_table_past_the_log(run, c
     (["bench", "planners", "--seed", "-1"], "argument --seed: -1 is below 0 (a seed: an integer >= 0)"),
     (["bench", "grasps", "--trials", "0"], "--trials = 0 must be an integer >= 1"),
     (["bench", "grasps", "--trials", "-2"], "--trials = -2 must be an integer >= 1"),
+    (["bench", "grasps", "--offsets", "0.8"], "--offsets: 0.8 must be a number within +-0.5 m of the centre of mass"),
+    (["bench", "grasps", "--min-grasp-heights", "0.006", "nan"],
+     "--min-grasp-heights: nan must be in [0.002, 0.05] m above the bin floor"),
     (["bench", "inference", "--repeats", "0"], "--repeats = 0 must be an integer >= 1"),
     (["bench", "inference", "--threads", "0"], "--threads = 0 must be an integer >= 1"),
     (["bench", "inference", "--threads", "two"], "--threads 'two' must be comma-separated integers"),
@@ -104,6 +107,8 @@ def test_throw_labels_names_a_bad_run_json_and_a_grasp_table_past_the_log(run, c
     (["record-heightmap-stats", "--n", "0", "--json", "s.json"], "argument --n: 0 is below 1"),
     (["make-cell", "--seed", "-3", "--out", "c.toml"], "argument --seed: -3 is below 0"),
     (["run", "--seed", "-1", "--steps", "1", "--out", "r"], "RunSettings.seed = -1 must be an integer >= 0"),
+    (["run", "--min-grasp-height", "0.1", "--steps", "1", "--out", "r"],
+     r"LoopConfig.min_grasp_height must be in [0.002, 0.05] m (the fingertips' height above the bin floor), got 0.1"),
     (["ursim", "--host", "0.0.0.0"], "--host 0.0.0.0 (0.0.0.0) is not a loopback address"),
     (["ursim", "--host", "nohost.invalid"], "--host 'nohost.invalid' is not an address this machine can listen on"),
 ])

@@ -19,8 +19,22 @@ def test_ball_lands_in_the_commanded_box_for_at_least_11_of_12_boxes(cell):
 
 @pytest.mark.parametrize("obj", ["ball", "cube", "rod", "hammer"])
 def test_centre_of_mass_grasps_hold_through_the_lift(cell, obj):
-    held = [grasp_trial(cell, obj, seed) for seed in range(5)]
+    held = [grasp_trial(cell, obj, seed)["held"] for seed in range(5)]
     assert all(held)  # bench grasps runs 20 seeds per object; see docs/BENCHMARKS.md
+
+
+def test_the_loops_grasp_height_holds_a_hammers_handle_and_a_flat_disc(cell):
+    """At the loop's grasp height (2 cm below the surface) the fingertips' floor clearance decides whether a hammer
+    grasped 6 cm along its 2 cm handle, or a 1.2 cm disc, is held: at 1.2 cm (before 2026-12-23) the fingertips
+    stopped above the handle's axis and on the disc's top; at today's default they reach below."""
+    from tossingbot.loop.config import LoopConfig
+
+    old, new = 0.012, LoopConfig().min_grasp_height
+    for obj, offset in (("hammer", -0.06), ("disc", 0.0)):
+        at_old = [grasp_trial(cell, obj, seed, offset=offset, min_grasp_height=old) for seed in range(3)]
+        at_new = [grasp_trial(cell, obj, seed, offset=offset, min_grasp_height=new) for seed in range(3)]
+        assert sum(r["held"] for r in at_old) <= 1, obj
+        assert all(r["held"] and not r["protective_stop"] for r in at_new), obj
 
 
 def test_single_throw_is_deterministic(cell):

@@ -61,7 +61,8 @@ class Bench:
 BENCHES: dict[str, Bench] = {b.name: b for b in (
     Bench("planners", "Ruckig vs TOPP-RA throw planning over random targets and start states",
           "tossingbot.bench.planners"),
-    Bench("grasps", "centre-of-mass grasps of isolated objects: how often they hold the lift",
+    Bench("grasps", "scripted grasps of isolated objects (at or along from the centre of mass, at its height or "
+                    "the loop's): how often they hold the lift",
           "tossingbot.bench.grasps"),
     Bench("mpph", "mean picks per hour from robot time, with the per-phase cycle breakdown", "tossingbot.bench.mpph",
           shared=()),  # the run options bring their own --cell and --seed

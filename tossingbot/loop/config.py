@@ -15,6 +15,11 @@ GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
 BIN_RESETS = ("empty", "ungraspable")  # LoopConfig.bin_reset
 
 
+# m: the fingertips' lowest grasp height above the bin floor: clear of it (a tracking error of a few mm), and no
+# higher than the flattest object the primitive should grasp
+MIN_GRASP_HEIGHT_RANGE = (0.002, 0.05)
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Settings of the loop. Lengths in m, times in s."""
@@ -23,7 +28,9 @@ class LoopConfig:
     grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
     approach_speed: float = 0.5  # m/s: the TCP runs into the grasp's descent at this speed, straight down, not
     #                              stopping above it first (planning.grasp.plan_grasp; 0: stop, as before 2026-12-19)
-    min_grasp_height: float = 0.012  # and at least this far above the bin floor (fingertips off the floor)
+    # and the fingertips at least this far above the bin floor; 0.012 before 2026-12-23, which put them above a
+    # hammer's 2 cm handle's axis and on a 1.2 cm disc's top (scripted grasps: docs/BENCHMARKS.md)
+    min_grasp_height: float = 0.006
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
     explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
@@ -82,6 +89,11 @@ class LoopConfig:
         if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):
             raise ValueError(f"LoopConfig.approach_speed must be in [0, 0.5] m/s (the grasp's TCP speed cap), got "
                              f"{self.approach_speed!r}")
+        if not (isinstance(self.min_grasp_height, (int, float)) and not isinstance(self.min_grasp_height, bool)
+                and MIN_GRASP_HEIGHT_RANGE[0] <= self.min_grasp_height <= MIN_GRASP_HEIGHT_RANGE[1]):
+            raise ValueError(f"LoopConfig.min_grasp_height must be in [{MIN_GRASP_HEIGHT_RANGE[0]}, "
+                             f"{MIN_GRASP_HEIGHT_RANGE[1]}] m (the fingertips' height above the bin floor), got "
+                             f"{self.min_grasp_height!r}")
         p_min = self.reset_below_probability
         if not (isinstance(p_min, (int, float)) and not isinstance(p_min, bool) and 0 <= p_min < 1):
             raise ValueError(f"LoopConfig.reset_below_probability must be a probability in [0, 1) (0: off), got "

@@ -23,6 +23,12 @@ def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> boo
     return int(np.count_nonzero(np.abs(after - before) > cfg.scene_change_height)) > cfg.scene_change_pixels
 
 
+def grasp_height(surface, depth: float, lowest: float):
+    """The grasp point's height (m above the bin floor) under a surface ``surface`` m high: ``depth`` below it,
+    no lower than ``lowest`` (the fingertips off the floor). Numbers or arrays."""
+    return np.maximum(np.asarray(surface) - depth, lowest)
+
+
 class GraspSpace:
     """The grasps of one cell and model: ``thetas`` (R,) the gripper angle (rad) of each rotation; with
     ``paired_rotations`` rotations whose angles differ by pi are one grasp (a model trained with
@@ -48,7 +54,7 @@ class GraspSpace:
 
     def grasp_points(self, height: np.ndarray) -> np.ndarray:
         """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
-        return np.maximum(height - self.cfg.grasp_depth, self.cfg.min_grasp_height)
+        return grasp_height(height, self.cfg.grasp_depth, self.cfg.min_grasp_height)
 
     def position(self, height: np.ndarray, row: int, col: int) -> np.ndarray:
         """The grasp point (m, base frame) of pixel (row, col) on ``height``."""

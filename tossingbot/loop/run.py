@@ -247,7 +247,8 @@ def loop_config(settings: RunSettings) -> LoopConfig:
                       landing_estimate=settings.landing_estimate, off_box_label=settings.off_box_label,
                       grasp_condition=settings.grasp_condition, train=settings.train, landing=settings.landing,
                       fall_frames=settings.fall_frames, decide=settings.decide, grasp_wrist=settings.grasp_wrist,
-                      reset_below_probability=settings.reset_below_probability, bin_reset=settings.bin_reset)
+                      reset_below_probability=settings.reset_below_probability, bin_reset=settings.bin_reset,
+                      min_grasp_height=settings.min_grasp_height)
 
 
 def build_loop(settings: RunSettings, cell, cell_io: CellIO, owner, learner: Learner, seed: int) -> PickAndThrow:

@@ -66,6 +66,7 @@ SETTINGS_ADDED = {
     "head_condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
     "reset_below_probability": 0.0,  # added 2026-12-22 (off: the bin reset when empty or after 20 failures, as before)
     "bin_reset": "empty",  # added 2026-12-22: the bin was reset when empty or after 20 failures in a row
+    "min_grasp_height": 0.012,  # added 2026-12-23: the fingertips were kept 1.2 cm above the bin floor
 }
 
 
@@ -187,8 +188,15 @@ class RunSettings:
                 "unchanged), since a network in training does not know yet what it cannot grasp. Default in test "
                 "mode (eval, bench mpph) " + str(TEST_RESET_BELOW_PROBABILITY) + ", since 2026-12-23: a trained "
                 "network's word; without it the seen-mix model at 10,000 steps spent 60 of 300 test steps in "
-                "three runs of 20 grasps at the floor and grasped 53.0 %, with it 75.3 % (docs/RESULTS.md); give 0 "
+                "three runs of 20 grasps at the floor and grasped 53.0 %%, with it 75.3 %% (docs/RESULTS.md); give 0 "
                 "for the paper's rule"})
+    min_grasp_height: float = field(default=LoopConfig.min_grasp_height, metadata={  # the fingertips off the floor
+        "flag": "--min-grasp-height", "type": float, "metavar": "M",
+        "help": "the lowest a grasp takes the fingertips above the bin floor, m (default {default}; the grasp point "
+                "is " + str(LoopConfig.grasp_depth) + " m below the pixel's surface, no lower than this). Until "
+                "2026-12-23 0.012, which left a hammer's 2 cm handle and a 1.2 cm disc all but ungraspable: scripted "
+                "grasps 6 cm along a hammer's handle held 2 of 10 at 0.012 and 10 of 10 at 0.006, a disc 0 of 6 and "
+                "6 of 6 (docs/BENCHMARKS.md)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
@@ -294,7 +302,8 @@ class RunSettings:
         check_huber_delta(self.huber_delta)
         TrainerConfig(lr=self.lr, throw_lr=self.throw_lr, throw_priority=self.throw_priority)  # names a bad value
         check_landing_estimate(self.landing_estimate)
-        LoopConfig(reset_below_probability=self.reset_below_probability)  # names a bad value
+        LoopConfig(reset_below_probability=self.reset_below_probability,
+                   min_grasp_height=self.min_grasp_height)  # names a bad value
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
