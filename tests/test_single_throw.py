@@ -25,11 +25,11 @@ def test_centre_of_mass_grasps_hold_through_the_lift(cell, obj):
 
 def test_the_loops_grasp_height_holds_a_hammers_handle_and_a_flat_disc(cell):
     """At the loop's grasp height (2 cm below the surface) the fingertips' floor clearance decides whether a hammer
-    grasped 6 cm along its 2 cm handle, or a 1.2 cm disc, is held: at 1.2 cm (before 2026-12-23) the fingertips
-    stopped above the handle's axis and on the disc's top; at today's default they reach below."""
+    grasped 6 cm along its 2 cm handle, or a 1.2 cm disc, is held: at the default 1.2 cm the fingertips stop above
+    the handle's axis and on the disc's top; at 0.6 cm (``--min-grasp-height 0.006``) they reach below."""
     from tossingbot.loop.config import LoopConfig
 
-    old, new = 0.012, LoopConfig().min_grasp_height
+    old, new = LoopConfig().min_grasp_height, 0.006
     for obj, offset in (("hammer", -0.06), ("disc", 0.0)):
         at_old = [grasp_trial(cell, obj, seed, offset=offset, min_grasp_height=old) for seed in range(3)]
         at_new = [grasp_trial(cell, obj, seed, offset=offset, min_grasp_height=new) for seed in range(3)]

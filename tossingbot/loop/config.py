@@ -28,9 +28,10 @@ class LoopConfig:
     grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
     approach_speed: float = 0.5  # m/s: the TCP runs into the grasp's descent at this speed, straight down, not
     #                              stopping above it first (planning.grasp.plan_grasp; 0: stop, as before 2026-12-19)
-    # and the fingertips at least this far above the bin floor; 0.012 before 2026-12-23, which put them above a
-    # hammer's 2 cm handle's axis and on a 1.2 cm disc's top (scripted grasps: docs/BENCHMARKS.md)
-    min_grasp_height: float = 0.006
+    # and the fingertips at least this far above the bin floor. At 0.012 they stop above the axis of a hammer's 2 cm
+    # handle and on a 1.2 cm disc's top, where scripted grasps hold at 0.006 (docs/BENCHMARKS.md); yet a training
+    # pair on the seen mix grasped less at 0.006 (docs/RESULTS.md, "The grasp's floor clearance"), so 0.012 stays
+    min_grasp_height: float = 0.012
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"
     explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)

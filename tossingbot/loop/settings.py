@@ -66,7 +66,7 @@ SETTINGS_ADDED = {
     "head_condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
     "reset_below_probability": 0.0,  # added 2026-12-22 (off: the bin reset when empty or after 20 failures, as before)
     "bin_reset": "empty",  # added 2026-12-22: the bin was reset when empty or after 20 failures in a row
-    "min_grasp_height": 0.012,  # added 2026-12-23: the fingertips were kept 1.2 cm above the bin floor
+    "min_grasp_height": 0.012,  # added 2026-12-23 (the default then, too): fingertips 1.2 cm above the bin floor
 }
 
 
@@ -193,10 +193,11 @@ class RunSettings:
     min_grasp_height: float = field(default=LoopConfig.min_grasp_height, metadata={  # the fingertips off the floor
         "flag": "--min-grasp-height", "type": float, "metavar": "M",
         "help": "the lowest a grasp takes the fingertips above the bin floor, m (default {default}; the grasp point "
-                "is " + str(LoopConfig.grasp_depth) + " m below the pixel's surface, no lower than this). Until "
-                "2026-12-23 0.012, which left a hammer's 2 cm handle and a 1.2 cm disc all but ungraspable: scripted "
-                "grasps 6 cm along a hammer's handle held 2 of 10 at 0.012 and 10 of 10 at 0.006, a disc 0 of 6 and "
-                "6 of 6 (docs/BENCHMARKS.md)"})
+                "is " + str(LoopConfig.grasp_depth) + " m below the pixel's surface, no lower than this). At the "
+                "default a hammer's 2 cm handle and a 1.2 cm disc are all but ungraspable: scripted grasps 6 cm along "
+                "a hammer's handle held 2 of 10 at 0.012 and 9 of 10 at 0.006, a disc 0 and 10 of 10; but in a "
+                "training pair on the seen mix (1,000 steps from the same weights) 0.006 grasped less (47 against "
+                "53 %% of greedy grasps), so the default stays; give 0.006 for thin or flat objects (docs/RESULTS.md)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
