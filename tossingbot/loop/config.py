@@ -15,8 +15,8 @@ GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
 BIN_RESETS = ("empty", "ungraspable")  # LoopConfig.bin_reset
 
 
-# m: the fingertips' lowest grasp height above the bin floor: clear of it (a tracking error of a few mm), and no
-# higher than the flattest object the primitive should grasp
+# m: the range of LoopConfig.min_grasp_height, the fingertips' lowest height above the bin floor: at least a
+# tracking error's few mm off it, at most 5 cm (higher, the grasp point would sit above most objects)
 MIN_GRASP_HEIGHT_RANGE = (0.002, 0.05)
 
 
