@@ -10,56 +10,35 @@ import argparse
 import time
 
 import numpy as np
-import pybullet as p
 
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.objects import resolve_objects
-from planning.grasp import plan_grasp
 from tossingbot.bench import check_count, check_length
-from tossingbot.bench.single_throw import GRASP_REGION, execute, grasp_angle
+from tossingbot.bench.single_throw import place_and_grasp
 from tossingbot.cell.arm import cell_arm
 from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import sim_spec
 from tossingbot.loop.config import MIN_GRASP_HEIGHT_RANGE, LoopConfig
-from tossingbot.loop.grasp_space import grasp_height
 
 HOLD_TIME = 0.3  # s the lifted object is held: a slipping grasp drops it
 LIFTED = 0.05  # m: held means the object's centre of mass rose at least this far
 MAX_OFFSET = 0.5  # m: grasp points farther along an object than this are refused (no object here is that long)
 
 
-def surface_below(sim: SimCell, xy, z_floor: float) -> float:
-    """Height (m above the bin floor at ``z_floor``) of the first surface a ray straight down meets at ``xy``: what
-    a noise-free heightmap reads there."""
-    hit = p.rayTest([xy[0], xy[1], z_floor + 0.5], [xy[0], xy[1], z_floor - 0.01], physicsClientId=sim.client)[0]
-    return max(0.0, float(hit[3][2]) - z_floor) if hit[0] >= 0 else 0.0
-
-
 def grasp_trial(cell: Cell, object_name: str, seed: int, approach_speed: float = LoopConfig.approach_speed,
                 offset: float = 0.0, min_grasp_height: float | None = None) -> dict:
-    """One isolated grasp and lift, entering the descent at ``approach_speed`` (m/s), ``offset`` m along the
-    object's long (x) axis from its centre of mass; at the centre of mass's height (``min_grasp_height`` None) or
-    at the loop's height there with that floor clearance (m). Returns {"held", "protective_stop", "z"}: held if the
-    object is still in the closed fingers and lifted after the hold; z the grasp point above the floor (m)."""
+    """One isolated grasp and lift (``single_throw.place_and_grasp``: ``offset`` m along the object's long axis
+    from its centre of mass; at the centre of mass's height, or at the loop's with the floor clearance
+    ``min_grasp_height``, m). Returns {"held", "protective_stop", "z"}: held if the object is still in the closed
+    fingers and lifted after the hold; z the grasp point above the floor (m)."""
     arm = cell_arm(cell)
-    z_floor = cell.workspace.z_bottom
     with SimCell(sim_spec(cell, seed)) as sim:
-        ws = cell.workspace
-        centre = np.array([(ws.x[0] + ws.x[1]) / 2, (ws.y[0] + ws.y[1]) / 2])
-        body = sim.place_object(object_name, centre + sim.rng.uniform(-GRASP_REGION, GRASP_REGION, 2),
-                                yaw=float(sim.rng.uniform(-np.pi, np.pi)))
-        com = np.asarray(sim.object_pose(body)[0], dtype=float)
-        x = com + offset * sim.object_rotation(body)[:, 0]
-        if min_grasp_height is not None:
-            x[2] = z_floor + float(grasp_height(surface_below(sim, x, z_floor), LoopConfig.grasp_depth,
-                                                min_grasp_height))
-        grasp = plan_grasp(arm, cell.limits, np.array(sim.robot.getActualQ()), x, grasp_angle(sim, body), dt=cell.dt,
-                           close_time=arm.gripper.close_time, ik_seed=cell.grasp_seed, approach_speed=approach_speed)
-        execute(sim, cell, grasp.trajectory, {"gripper_close_command": lambda: sim.gripper.close(blocking=False)})
+        body, com, x = place_and_grasp(sim, cell, arm, object_name, approach_speed, offset, min_grasp_height)
         sim.robot.wait(HOLD_TIME)
         lifted = sim.object_pose(body)[0][2] > com[2] + LIFTED
         held = bool(sim.gripper.is_holding() and sim.in_contact_with_gripper(body) and lifted)
-        return {"held": held, "protective_stop": bool(sim.robot.isProtectiveStopped()), "z": float(x[2] - z_floor)}
+        return {"held": held, "protective_stop": bool(sim.robot.isProtectiveStopped()),
+                "z": float(x[2] - cell.workspace.z_bottom)}
 
 
 def bench_grasps(cell: Cell, objects: list[str], trials: int = 20, seed: int = 0,

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import pybullet as p
 
 from drivers.pybullet.cell import SimCell
 from drivers.streaming import StreamLimits, stream_trajectory
@@ -22,6 +23,7 @@ from tossingbot.cell.arm import cell_arm, throw_input
 from tossingbot.cell.config import Cell
 from tossingbot.cell.sim_spec import sim_spec
 from tossingbot.loop.config import LoopConfig
+from tossingbot.loop.grasp_space import grasp_height
 
 GRASP_REGION = 0.10  # m: the object is placed within this of the workspace centre
 FLIGHT_TIMEOUT = 3.0  # s
@@ -75,20 +77,34 @@ def grasp_angle(sim: SimCell, body: int) -> float:
     return float(np.arctan2(x[1], x[0]) + np.pi / 2)
 
 
+def surface_below(sim: SimCell, xy, z_floor: float) -> float:
+    """Height (m above the bin floor at ``z_floor``) of the first surface a ray straight down meets at ``xy``: what
+    a noise-free heightmap reads there."""
+    hit = p.rayTest([xy[0], xy[1], z_floor + 0.5], [xy[0], xy[1], z_floor - 0.01], physicsClientId=sim.client)[0]
+    return max(0.0, float(hit[3][2]) - z_floor) if hit[0] >= 0 else 0.0
+
+
 def place_and_grasp(sim: SimCell, cell: Cell, arm, object_name: str,
-                    approach_speed: float = LoopConfig.approach_speed) -> tuple[int, np.ndarray]:
-    """Put one object near the workspace centre at a random yaw and grasp it top-down at its centre of mass
-    (simulator truth), across its long axis, entering the descent at ``approach_speed`` (m/s, the loop's);
-    returns (body, centre of mass before the grasp)."""
+                    approach_speed: float = LoopConfig.approach_speed, offset: float = 0.0,
+                    min_grasp_height: float | None = None) -> tuple[int, np.ndarray, np.ndarray]:
+    """Put one object near the workspace centre at a random yaw and grasp it top-down across its long (x) axis,
+    ``offset`` m along that axis from its centre of mass (simulator truth), entering the descent at
+    ``approach_speed`` (m/s, the loop's): at the centre of mass's height (``min_grasp_height`` None), or at the
+    loop's height there (``grasp_height`` of the surface below, with that floor clearance, m). Returns (body,
+    centre of mass before the grasp, grasp point), in m, base frame."""
     ws = cell.workspace
     centre = np.array([(ws.x[0] + ws.x[1]) / 2, (ws.y[0] + ws.y[1]) / 2])
     body = sim.place_object(object_name, centre + sim.rng.uniform(-GRASP_REGION, GRASP_REGION, 2),
                             yaw=float(sim.rng.uniform(-np.pi, np.pi)))
-    com, _ = sim.object_pose(body)
-    grasp = plan_grasp(arm, cell.limits, np.array(sim.robot.getActualQ()), com, grasp_angle(sim, body), dt=cell.dt,
+    com = np.asarray(sim.object_pose(body)[0], dtype=float)
+    x = com + offset * sim.object_rotation(body)[:, 0]
+    if min_grasp_height is not None:
+        x[2] = ws.z_bottom + float(grasp_height(surface_below(sim, x, ws.z_bottom), LoopConfig.grasp_depth,
+                                                min_grasp_height))
+    grasp = plan_grasp(arm, cell.limits, np.array(sim.robot.getActualQ()), x, grasp_angle(sim, body), dt=cell.dt,
                        close_time=arm.gripper.close_time, ik_seed=cell.grasp_seed, approach_speed=approach_speed)
     execute(sim, cell, grasp.trajectory, {"gripper_close_command": lambda: sim.gripper.close(blocking=False)})
-    return body, com
+    return body, com, x
 
 
 def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, backend: str = "ruckig",
@@ -99,7 +115,7 @@ def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, back
     target = cell.boxes.targets[box]
     res = ThrowResult(object=object_name, box=box, seed=seed, grasped=False, target=target.tolist())
     with SimCell(sim_spec(cell, seed), drag_coefficient=drag_coefficient) as sim:
-        body, _ = place_and_grasp(sim, cell, arm, object_name)
+        body, _, _ = place_and_grasp(sim, cell, arm, object_name)
         sim.robot.wait(0.1)
         res.grasped = sim.gripper.is_holding() and sim.in_contact_with_gripper(body)
         if not res.grasped:
