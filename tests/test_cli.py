@@ -182,6 +182,11 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
             with pytest.raises(SystemExit):
                 ap.parse_args([*command, *option])
         assert settings_from_args(ap.parse_args([*command, "--drag", "0.2"])).drag == 0.2
+        assert settings_from_args(ap.parse_args([*command, "--test-learning", "online"])).test_learning == "online"
+    testing = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("testing")]
+    assert testing == ["--test-learning"]
+    with pytest.raises(SystemExit):  # a training run learns anyway: test mode's option is not run's
+        ap.parse_args(["run", "--test-learning", "online"])
 
 
 def test_building_the_command_line_imports_no_command_s_modules():

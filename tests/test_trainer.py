@@ -270,3 +270,33 @@ def test_heads_conditioned_after_batch_norm_learn_what_the_condition_says_and_co
     assert abs(high - low) < 0.1, learned  # the reason for "after-norm"
     with pytest.raises(ValueError, match=r"condition must be one of \('concat', 'after-norm'\), got 'film'"):
         build_model("cpu", width=0.0625, condition="film")
+
+
+def test_online_learning_trains_on_the_sample_given_and_restore_puts_the_network_back():
+    """Test mode's online learning: ``learn`` is one update on that very sample (not a replay draw, and with
+    background training off); ``restore`` puts back the weights, batch-norm statistics and step count."""
+    color, height = _scene(6)
+    owner = ModelOwner(Learner(build_model("cpu", width=0.0625, seed=0), prepare, TrainerConfig(precision="fp32")),
+                       ReplayBuffer(tempfile.mkdtemp(), seed=0), train=False)
+    try:
+        owner.restore()  # nothing learned yet: nothing to put back
+        g0, t0 = owner.infer(color, height, 1.5)
+        failed = Sample(color, height, 2, 10, 20, 1.5, 0, None)  # a failed grasp: no throw label
+        owner.store(failed)
+        assert owner.stats()["train_steps"] == 0  # train=False: storing trains nothing
+        out = owner.learn(failed)
+        assert out is not None and out["loss_grasp"] > 0 and owner.stats()["train_steps"] == 1
+        g1, _ = owner.infer(color, height, 1.5)
+        assert g1[2, 10, 20] < g0[2, 10, 20] - 1e-4  # the failed grasp is now less likely
+        assert owner.learn(Sample(color, height, 2, 10, 20, 1.5, None, None)) is None  # carries no loss
+        assert owner.stats()["train_steps"] == 1
+        owner.restore()
+        g2, t2 = owner.infer(color, height, 1.5)
+        assert owner.stats()["train_steps"] == 0
+        np.testing.assert_array_equal(g2, g0)
+        np.testing.assert_array_equal(t2, t0)
+        owner.learn(failed)  # learning again starts from the same weights, and restores to them
+        owner.restore()
+        np.testing.assert_array_equal(owner.infer(color, height, 1.5)[0], g0)
+    finally:
+        owner.close()

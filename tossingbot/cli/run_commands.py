@@ -26,16 +26,20 @@ def _not_training(f: Field) -> bool:
     return not f.metadata.get("training", False)
 
 
+def _not_testing(f: Field) -> bool:
+    return not f.metadata.get("testing", False)
+
+
 def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> None:
     """The options of a loop run: ``--steps``, where its network starts, and the ``RunSettings`` fields (those
-    marked ``training`` only where the run trains)."""
+    marked ``training`` only where the run trains, those marked ``testing`` only where it does not)."""
     from tossingbot.loop.settings import RunSettings
 
     p.add_argument("--steps", type=positive_int, default=steps, help=f"steps to run, >= 1 (default {steps})")
     p.add_argument("--checkpoint", help="start from this checkpoint (default: the shipped weights for --method)")
     p.add_argument("--from-scratch", dest="from_scratch", action="store_true",
                    help="start from a freshly initialised network, not the shipped weights")
-    add_dataclass_options(p, RunSettings, where=None if training else _not_training)
+    add_dataclass_options(p, RunSettings, where=_not_testing if training else _not_training)
 
 
 def add_eval_options(p: argparse.ArgumentParser, steps: int) -> None:
@@ -189,7 +193,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     s = summarize(records)
     truth = s["throw_success_truth"] is not None
     print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
-          f"steps, no exploration, no training)")
+          f"steps, no exploration, " + ("learning online, the weights put back at each refill)"
+                                       if settings.test_learning == "online" else "no training)"))
     print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
           + (f" {'truth %':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
@@ -241,6 +246,7 @@ def add_run_commands(sub) -> None:
                    description="Algorithm 1: capture, infer, grasp, throw, track the landing, store, train "
                                "(in parallel). Writes steps.jsonl, checkpoint.pt, replay/ and plots/ to --out.",
                    options=_run_options).set_defaults(func=cmd_run)
-    sub.add_parser("eval", help="test mode (no exploration, no training): grasp and throw success per object",
+    sub.add_parser("eval", help="test mode (no exploration, no background training): grasp and throw success per "
+                                "object",
                    description="Runs the loop in test mode and prints the paper's table for the run.",
                    options=_eval_options).set_defaults(func=cmd_eval)

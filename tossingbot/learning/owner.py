@@ -10,10 +10,15 @@ interface with the learner in its own process; this thread stays for tests and f
 ``updates_per_step`` means the same for both owners: N > 0 trains exactly N updates per stored sample on
 average (the learner stops at ``steps_at_start + N * stored``; a ``store`` waits while the learner owes more
 than ``UPDATE_SLACK_STEPS`` steps' updates; a ``checkpoint`` lets it catch up first), 0 as many as fit.
+
+Test mode's online learning (``RunSettings.test_learning`` "online", the authors' VPG test protocol): ``learn``
+runs one update on the sample given (not a replay draw), and ``restore`` puts back the weights, batch-norm
+statistics and optimiser state from before the first ``learn``.
 """
 
 from __future__ import annotations
 
+import copy
 import queue
 import threading
 import time
@@ -79,6 +84,7 @@ class ModelOwner:
         # OpenMP thread counts are per thread: torch.set_num_threads elsewhere does not reach this one
         self._q: queue.Queue = queue.Queue()
         self._last_losses: dict = {}
+        self._before_learning: dict | None = None  # the learner's state before the first ``learn`` (``restore``)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="model-owner", daemon=True)
         self._thread.start()
@@ -111,6 +117,15 @@ class ModelOwner:
 
     def checkpoint(self, path, extra: dict) -> None:
         self._call("checkpoint", path, extra).result()
+
+    def learn(self, sample: Sample) -> dict | None:
+        """One update on ``sample`` itself, whatever ``train`` says (test mode's online learning); None, and no
+        update, for a sample that carries no loss. The losses, as ``Learner.train_step``'s."""
+        return self._call("learn", sample).result()
+
+    def restore(self) -> None:
+        """Put back the learner's state from before the first ``learn`` (nothing happens if none ran)."""
+        self._call("restore").result()
 
     def train_now(self, n: int) -> dict:
         """Run ``n`` training steps before answering (deterministic tests)."""
@@ -185,6 +200,19 @@ class ModelOwner:
             while self.updates_per_step and self._can_train():  # catch up: N updates per stored sample
                 self._train_once()
             save_checkpoint(path, {**self.learner.state_dict(), **extra})
+            return None
+        if kind == "learn":
+            s = args[0]
+            if s.grasp_label is None and not self.learner.throw_trains(s):
+                return None
+            if self._before_learning is None:
+                self._before_learning = copy.deepcopy(self.learner.state_dict())
+            out = self.learner.train_step(s)
+            self._last_losses = out
+            return out
+        if kind == "restore":
+            if self._before_learning is not None:
+                self.learner.load_state_dict(self._before_learning)
             return None
         if kind == "train":
             out = {}

@@ -24,6 +24,7 @@ its way home (the return's stream handed over moving to the grasp's, ``moving``)
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -96,6 +97,9 @@ class PickAndThrow:
         # (q, qd, qdd) of the last target a stream handed over moving (the turn to the next grasp): the next motion
         # is planned from it and streamed on from there (``_execute``), else the arm is braked (``_come_to_rest``)
         self.moving: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # called after each refill of the bin, before the new scene is captured (test mode's online learning puts
+        # the network back as it was: ``ModelOwner.restore``)
+        self.on_refill: Callable[[], None] | None = None
 
     def _execute(self, traj: JointTrajectory, actions: dict, after_tick=None, hand_over=None) -> float:
         """Stream a trajectory (``tossingbot.loop.motion.stream``); returns the robot time it took (s). Where the
@@ -299,6 +303,8 @@ class PickAndThrow:
                                                 **({"before": finish_landing} if self._pending is not None else {}))
         if reset:
             self.failures_in_a_row = self.hopeless_in_a_row = 0
+            if self.on_refill is not None:
+                self.on_refill()
         return reset
 
     def _reset_due(self) -> bool:

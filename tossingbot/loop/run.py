@@ -100,6 +100,10 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     changed on its command line, for continued_from.json. Returns the step records (``StepRecord``s; dicts with
     actors)."""
     out_dir = Path(out_dir)
+    if settings.test_learning != "none" and (settings.train or settings.learner != "thread" or actors or ray_address):
+        raise ValueError(f"test_learning {settings.test_learning!r} is test mode's (eval, bench mpph: no background "
+                         f"training, the learner in a thread, one cell); this run has train {settings.train}, learner "
+                         f"{settings.learner!r}, actors {actors}, ray {ray_address}")
     if actors is not None and (isinstance(actors, bool) or not isinstance(actors, int) or actors < 1):
         raise ValueError(f"actors must be an integer >= 1, got {actors!r}")
     if continue_run and (resume or not checkpoint):
@@ -228,8 +232,12 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     loop = build_loop(settings, cell, cell_io, owner, learner, seed=settings.seed + start)
     if state:
         restore_loop_state(loop, state)
+    learn_online = settings.test_learning == "online"
+    if learn_online:
+        loop.on_refill = owner.restore  # each bin fill is tested from the weights as loaded
     try:
-        records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every, progress=progress, run_extra=extra)
+        records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every, progress=progress, run_extra=extra,
+                           learn_online=learn_online)
     finally:
         owner.close()
         if recorder is not None:

@@ -13,23 +13,31 @@ from tossingbot.loop.records import StepRecord
 
 
 def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, checkpoint_every: int = 25,
-             progress=None, run_extra: dict | None = None) -> list[StepRecord]:
+             progress=None, run_extra: dict | None = None, learn_online: bool = False) -> list[StepRecord]:
     """Run ``steps`` steps, logging each to ``out_dir/steps.jsonl`` and checkpointing atomically.
 
     A throw's landing is tracked during the next step, and the next step's decision begun on the way home
     (``PickAndThrow.execute_step``; the last step tracks its own landing), so a throw's sample is stored and its
     line written once that is done, after the next step's grasp; a checkpoint taken meanwhile resumes at the
-    throw's step (``PickAndThrow.resume_state``)."""
+    throw's step (``PickAndThrow.resume_state``).
+
+    ``learn_online`` (test mode's online learning, ``RunSettings.test_learning``): each step's sample also trains
+    the network once (``ModelOwner.learn``), unless the bin was refilled since that step (the refill put the
+    network back as it was: ``PickAndThrow.on_refill``), so each bin fill is tested from the same weights."""
     out_dir.mkdir(parents=True, exist_ok=True)
     log = out_dir / "steps.jsonl"
     records = []
     acted: dict[int, int | None] = {}  # the updates of the weights each step decided with (a learner process's copy)
+    bin_start = [start_step]  # the first step on the bin's current fill
 
     def finished(done: list) -> None:
         for rec, sample in done:
             if sample is not None:
                 with profile.section("store"):
                     loop.owner.store(sample)  # with --updates-per-step N, waits while the learner is too far behind
+                if learn_online and rec.step >= bin_start[0]:
+                    with profile.section("learn"):
+                        loop.owner.learn(sample)
             with profile.section("stats"):
                 rec.learner = {**loop.owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
             with profile.section("log"), open(log, "a", encoding="utf-8") as f:
@@ -45,6 +53,8 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
     for k in range(start_step, end):
         w0, c0 = time.perf_counter(), time.process_time()
         dec = loop.decide(k)
+        if dec.reset:
+            bin_start[0] = k
         acted[k] = getattr(loop.owner, "weights_steps", None)
         finished(loop.execute_step(dec, track_now=k == end - 1, decide_next=k + 1 if k + 1 < end else None))
         if (k + 1 - start_step) % checkpoint_every == 0 or k == end - 1:

@@ -67,7 +67,9 @@ SETTINGS_ADDED = {
     "reset_below_probability": 0.0,  # added 2026-12-22 (off: the bin reset when empty or after 20 failures, as before)
     "bin_reset": "empty",  # added 2026-12-22: the bin was reset when empty or after 20 failures in a row
     "min_grasp_height": 0.012,  # added 2026-12-23 (the default then, too): fingertips 1.2 cm above the bin floor
+    "test_learning": "none",  # added 2026-12-24: test runs did not learn
 }
+TEST_LEARNINGS = ("none", "online")  # RunSettings.test_learning
 
 
 @dataclass
@@ -75,7 +77,8 @@ class RunSettings:
     """Everything that defines a run (saved as run.json)."""
 
     # Command-line options (tossingbot.cli.run_commands): a field's metadata names its flag, help and choices;
-    # "training": only where the run trains (run, not eval or bench mpph); "{default}" in a help is the default.
+    # "training": only where the run trains (run, not eval or bench mpph); "testing": only in test mode (eval, bench
+    # mpph); "{default}" in a help is the default.
     method: str = field(default="residual", metadata={  # a registered method's name
         "flag": "--method", "choices": METHODS,  # the registry itself: a method registered later is a choice too
         "help": "learning method (Sec. VII-B): " + ", ".join(f"{n} ({m.title})" for n, m in METHODS.items())})
@@ -208,6 +211,12 @@ class RunSettings:
                 "against a wall or in a corner, where the open fingers do not fit; no grasp is spent on the floor). In "
                 "the shipped weights' 300-step test it cut the grasps at no object from 48 to 16 and grasped no better "
                 "(docs/RESULTS.md)"})
+    test_learning: str = field(default="none", metadata={  # test mode only: whether the network learns as it is tested
+        "flag": "--test-learning", "testing": True, "choices": TEST_LEARNINGS,
+        "help": "test mode's learning: none (default: the weights stay as loaded) or online (the authors' VPG test "
+                "protocol: each test step's result trains the network once, at the run's learning rate, without "
+                "replay, and every refill of the bin puts the weights back as loaded, so each bin fill is tested "
+                "from the same network and a grasp that failed is not tried again and again)"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
@@ -311,7 +320,8 @@ class RunSettings:
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
         for name, choices in (("landing", LANDINGS), ("fall_frames", FALL_FRAMES), ("decide", DECIDES),
-                              ("grasp_wrist", GRASP_WRISTS), ("bin_reset", BIN_RESETS)):
+                              ("grasp_wrist", GRASP_WRISTS), ("bin_reset", BIN_RESETS),
+                              ("test_learning", TEST_LEARNINGS)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"RunSettings.{name} must be one of {choices}, got {getattr(self, name)!r}")
         if isinstance(self.publish_every, bool) or not isinstance(self.publish_every, int) or self.publish_every < 1:
@@ -430,6 +440,7 @@ def save_settings(settings: RunSettings, out_dir: Path) -> Path:
 
 
 def eval_settings(s: RunSettings) -> RunSettings:
-    """Test mode: no exploration, no training (so the model stays in this process: no learner process to start)."""
+    """Test mode: no exploration, no background training (so the model stays in this process: no learner process to
+    start); with ``test_learning`` "online" each step's own result trains the network once (``run_loop``)."""
     return replace(s, train=False, explore=False, learner="thread")
 
