@@ -54,7 +54,7 @@ class _Loop:
     def execute_step(self, dec, track_now=False, decide_next=None):
         done, self._late = ([] if self._late is None else [self._late]), self._done(dec.step)
         if track_now:
-            done, self._late = done + [self._late], None
+            done, self._late = [*done, self._late], None
         return done
 
     def finish(self):
