@@ -30,7 +30,8 @@ class LoopConfig:
     #                              stopping above it first (planning.grasp.plan_grasp; 0: stop, as before 2026-12-19)
     # and the fingertips at least this far above the bin floor. At 0.012 they stop above the axis of a hammer's 2 cm
     # handle and on a 1.2 cm disc's top, where scripted grasps hold at 0.006 (docs/BENCHMARKS.md); yet a training
-    # pair on the seen mix grasped less at 0.006 (docs/RESULTS.md, "The grasp's floor clearance"), so 0.012 stays
+    # pair on the seen mix grasped less at 0.006, and one from scratch on hammers grasped less and had four times the
+    # protective stops (docs/RESULTS.md, "The grasp's floor clearance"), so 0.012 stays
     min_grasp_height: float = 0.012
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
     grasp_label: str = "throw"  # "throw" or "gripper"

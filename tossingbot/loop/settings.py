@@ -200,8 +200,9 @@ class RunSettings:
                 "default a hammer's 2 cm handle and a 1.2 cm disc are all but ungraspable: scripted grasps 6 cm along "
                 "a hammer's handle held 2 of 10 at 0.012 and 9 of 10 at 0.006, a disc 0 and 10 of 10; but in a "
                 "training pair on the seen mix (1,000 steps from the same weights) 0.006 grasped less in training (47 "
-                "against 53 %% of greedy grasps) and more in the test (77 against 67 %%), with picks alike, so the "
-                "default stays; give 0.006 for thin or flat objects, more where the bin floor's height is uncertain "
+                "against 53 %% of greedy grasps) and more in the test (77 against 67 %%), with picks alike, and from "
+                "scratch on hammers it grasped less (50 against 55 %%) and stopped the robot four times as often, so "
+                "the default stays; give 0.006 for thin or flat objects, more where the bin floor's height is uncertain "
                 "(docs/RESULTS.md)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
