@@ -96,7 +96,7 @@ def test_throw_labels_names_a_bad_run_json_and_a_grasp_table_past_the_log(run, c
     (["bench", "grasps", "--trials", "-2"], "--trials = -2 must be an integer >= 1"),
     (["bench", "grasps", "--offsets", "0.8"], "--offsets: 0.8 must be a number within +-0.5 m of the centre of mass"),
     (["bench", "grasps", "--min-grasp-heights", "0.006", "nan"],
-     "--min-grasp-heights: nan must be in [0.002, 0.05] m above the bin floor"),
+     "--min-grasp-heights must be in [0.002, 0.05] m (the fingertips' height above the bin floor), got nan"),
     (["bench", "inference", "--repeats", "0"], "--repeats = 0 must be an integer >= 1"),
     (["bench", "inference", "--threads", "0"], "--threads = 0 must be an integer >= 1"),
     (["bench", "inference", "--threads", "two"], "--threads 'two' must be comma-separated integers"),

@@ -18,7 +18,7 @@ from tossingbot.bench.single_throw import place_and_grasp
 from tossingbot.cell.arm import cell_arm
 from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import sim_spec
-from tossingbot.loop.config import MIN_GRASP_HEIGHT_RANGE, LoopConfig
+from tossingbot.loop.config import LoopConfig, check_min_grasp_height
 
 HOLD_TIME = 0.3  # s the lifted object is held: a slipping grasp drops it
 LIFTED = 0.05  # m: held means the object's centre of mass rose at least this far
@@ -51,10 +51,9 @@ def bench_grasps(cell: Cell, objects: list[str], trials: int = 20, seed: int = 0
     for o in offsets:
         if isinstance(o, bool) or not isinstance(o, int | float) or not abs(o) <= MAX_OFFSET:
             raise ValueError(f"--offsets: {o!r} must be a number within +-{MAX_OFFSET} m of the centre of mass")
-    lo, hi = MIN_GRASP_HEIGHT_RANGE
     for h in min_grasp_heights:
-        if h is not None and (isinstance(h, bool) or not isinstance(h, int | float) or not lo <= h <= hi):
-            raise ValueError(f"--min-grasp-heights: {h!r} must be in [{lo}, {hi}] m above the bin floor")
+        if h is not None:
+            check_min_grasp_height(h, "--min-grasp-heights")
     out = {"bench": "grasps", "trials": trials, "seed": seed, "cell": str(cell.path), "approach_speed": approach_speed,
            "grasp_depth": LoopConfig.grasp_depth, "objects": {}, "cases": []}
     for name in objects:

@@ -20,6 +20,15 @@ BIN_RESETS = ("empty", "ungraspable")  # LoopConfig.bin_reset
 MIN_GRASP_HEIGHT_RANGE = (0.002, 0.05)
 
 
+def check_min_grasp_height(value, name: str = "LoopConfig.min_grasp_height") -> None:
+    """A floor clearance (m) must be a number in ``MIN_GRASP_HEIGHT_RANGE``; the error names ``name`` (the setting or
+    the option it came from), the value and the range."""
+    lo, hi = MIN_GRASP_HEIGHT_RANGE
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be in [{lo}, {hi}] m (the fingertips' height above the bin floor), got "
+                         f"{value!r}")
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Settings of the loop. Lengths in m, times in s."""
@@ -91,11 +100,7 @@ class LoopConfig:
         if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):
             raise ValueError(f"LoopConfig.approach_speed must be in [0, 0.5] m/s (the grasp's TCP speed cap), got "
                              f"{self.approach_speed!r}")
-        if not (isinstance(self.min_grasp_height, (int, float)) and not isinstance(self.min_grasp_height, bool)
-                and MIN_GRASP_HEIGHT_RANGE[0] <= self.min_grasp_height <= MIN_GRASP_HEIGHT_RANGE[1]):
-            raise ValueError(f"LoopConfig.min_grasp_height must be in [{MIN_GRASP_HEIGHT_RANGE[0]}, "
-                             f"{MIN_GRASP_HEIGHT_RANGE[1]}] m (the fingertips' height above the bin floor), got "
-                             f"{self.min_grasp_height!r}")
+        check_min_grasp_height(self.min_grasp_height)
         p_min = self.reset_below_probability
         if not (isinstance(p_min, (int, float)) and not isinstance(p_min, bool) and 0 <= p_min < 1):
             raise ValueError(f"LoopConfig.reset_below_probability must be a probability in [0, 1) (0: off), got "

@@ -202,8 +202,8 @@ class RunSettings:
                 "training pair on the seen mix (1,000 steps from the same weights) 0.006 grasped less in training (47 "
                 "against 53 %% of greedy grasps) and more in the test (77 against 67 %%), with picks alike, and from "
                 "scratch on hammers it grasped less (50 against 55 %%) and stopped the robot four times as often, so "
-                "the default stays; give 0.006 for thin or flat objects, more where the bin floor's height is uncertain "
-                "(docs/RESULTS.md)"})
+                "the default stays; give 0.006 for thin or flat objects, more where the bin floor's height is "
+                "uncertain (docs/RESULTS.md)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
