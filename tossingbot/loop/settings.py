@@ -217,7 +217,8 @@ class RunSettings:
         "help": "test mode's learning: none (default: the weights stay as loaded) or online (the authors' VPG test "
                 "protocol: each test step's result trains the network once, at the run's learning rate, without "
                 "replay, and every refill of the bin puts the weights back as loaded, so each bin fill is tested "
-                "from the same network and a grasp that failed is not tried again and again)"})
+                "from the same network). With the shipped weights online grasped 76.3 against 75.3 %% of the seen "
+                "mix's 300 test steps, within the noise (docs/RESULTS.md), so the test stays frozen by default"})
     anneal_steps: int = field(default=1000, metadata={
         "flag": "--anneal-steps", "training": True, "help": "epsilon 0.5 -> 0.1 over this many steps"})
     checkpoint_every: int = field(default=10, metadata={
