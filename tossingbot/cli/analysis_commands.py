@@ -1,4 +1,4 @@
-"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels``, ``throw-fit`` and
+"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels``, ``throw-fit``, ``refit`` and
 ``grasp-histograms``."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from tossingbot.cell.config import ConfigError, load_cell
-from tossingbot.cli.options import check_output_file, positive_int, write_json
+from tossingbot.cli.options import check_output_file, non_negative_int, positive_int, write_json
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")  # what --out of a plotting command may be (matplotlib's formats)
 
@@ -111,6 +111,13 @@ def cmd_throw_fit(args: argparse.Namespace) -> int:
     return _report_runs(args.runs, lambda d: throw_fit(d, args.samples), format_throw_fit, args.json)
 
 
+def cmd_refit(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.refit import format_refit, refit
+
+    return _report_runs(args.runs, lambda d: refit(d, args.updates, args.every, args.grasps_from, threads=args.threads),
+                        format_refit, args.json)
+
+
 def cmd_grasp_histograms(args: argparse.Namespace) -> int:
     from tossingbot.analysis.grasp_histograms import plot_grasp_histograms
     from tossingbot.loop.log import read_log
@@ -179,6 +186,20 @@ def add_analysis_commands(sub) -> None:
                    help="the newest throw-labelled samples (default 200)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_throw_fit)
+
+    p = sub.add_parser("refit", help="whether more SGD updates make a run's residual grasp-dependent",
+                       description="The run's checkpoint trained --updates more updates on a copy of its replay (the "
+                                   "run's directory is not touched), and every --every updates its residual at the "
+                                   "greedy throws from --grasps-from on, by the grasp's distance from the object's "
+                                   "centre of mass, beside the labels stored for them (simulated runs).")
+    p.add_argument("runs", nargs="+", help="run directories (each with checkpoint.pt, replay/, steps.jsonl, run.json)")
+    p.add_argument("--updates", type=positive_int, default=3000, help="more updates (default 3000)")
+    p.add_argument("--every", type=positive_int, default=500, help="updates between measurements (default 500)")
+    p.add_argument("--grasps-from", dest="grasps_from", type=non_negative_int, default=0, metavar="STEP",
+                   help="the greedy throws measured are those from step STEP on (default 0)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (default 1)")
+    p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    p.set_defaults(func=cmd_refit)
 
     p = sub.add_parser("grasp-histograms", help="Fig. 9-10: where on each object the grasps of a run closed",
                        description="2-D histograms of the grasps of a simulated run in each object's frame: all "
