@@ -79,6 +79,14 @@ def refit(run_dir: str | Path, updates: int, every: int, grasps_from: int = 0, e
     learner.load_state_dict(ck)
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
+    try:
+        return _refit(run_dir, learner, model, ck, settings, records, updates, every, grasps_from, edges)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _refit(run_dir: Path, learner: Learner, model, ck: dict, settings, records: dict, updates: int, every: int,
+           grasps_from: int, edges) -> dict:
     with tempfile.TemporaryDirectory(prefix="tossingbot-refit-") as tmp:
         shutil.copytree(run_dir / "replay", Path(tmp) / "replay")  # the priorities it appends stay in the copy
         replay = ReplayBuffer(Path(tmp) / "replay", alpha=learner.cfg.replay_alpha, seed=settings.seed)
@@ -122,7 +130,6 @@ def refit(run_dir: str | Path, updates: int, every: int, grasps_from: int = 0, e
             replay.update_priority(s.id, learner.train_step(s)["priority"])
             if u % every == 0 or u == updates:
                 points.append(measure(u))
-    torch.set_num_threads(before)
     return {"run": str(run_dir), "train_steps": int(ck["train_steps"]), "throws": len(measured),
             "grasps_from": grasps_from, "edges": [float(e) for e in edges], "points": points}
 
