@@ -1,5 +1,5 @@
-"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels``, ``throw-fit``, ``refit`` and
-``grasp-histograms``."""
+"""The commands that read run directories: ``plot``, ``progress``, ``throw-labels``, ``grasp-failures``,
+``throw-fit``, ``refit`` and ``grasp-histograms``."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from tossingbot.cell.config import ConfigError, load_cell
-from tossingbot.cli.options import check_output_file, non_negative_int, positive_int, write_json
+from tossingbot.cli.options import check_output_file, non_negative_int, positive_float, positive_int, write_json
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")  # what --out of a plotting command may be (matplotlib's formats)
 
@@ -92,17 +92,34 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
     from tossingbot.loop.log import read_log
 
     def report(d: str) -> dict:
-        path = Path(d) / "run.json"
-        try:
-            saved_settings = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise ValueError(f"{path} cannot be read as JSON ({e})") from None
-        if not isinstance(saved_settings, dict) or not isinstance(saved_settings.get("cell"), str):
-            raise ValueError(f"{path} is not a run's settings (a JSON object naming its 'cell')")
-        return throw_label_report(read_log(Path(d)), load_cell(saved_settings.get("cell")), args.window,
-                                  args.grasps_from, args.grasps_until)
+        return throw_label_report(read_log(Path(d)), _run_cell(d), args.window, args.grasps_from, args.grasps_until)
 
     return _report_runs(args.runs, report, format_throw_labels, args.json)
+
+
+def _run_cell(run_dir: str):
+    """The cell a run ran in: the file its ``run.json`` names (ValueError naming the file otherwise)."""
+    path = Path(run_dir) / "run.json"
+    try:
+        saved_settings = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path} cannot be read as JSON ({e})") from None
+    if not isinstance(saved_settings, dict) or not isinstance(saved_settings.get("cell"), str):
+        raise ValueError(f"{path} is not a run's settings (a JSON object naming its 'cell')")
+    return load_cell(saved_settings["cell"])
+
+
+def cmd_grasp_failures(args: argparse.Namespace) -> int:
+    from tossingbot.analysis.grasp_failures import across_wall_clearance, format_grasp_failures, grasp_failure_report
+    from tossingbot.loop.log import read_log
+
+    def report(d: str) -> dict:
+        cell = _run_cell(d)
+        near = across_wall_clearance(cell) if args.wall_distance is None else args.wall_distance
+        return grasp_failure_report(read_log(Path(d)), cell.workspace.x, cell.workspace.y, near,
+                                    args.repeat_radius, since=args.since, until=args.until)
+
+    return _report_runs(args.runs, report, format_grasp_failures, args.json)
 
 
 def cmd_throw_fit(args: argparse.Namespace) -> int:
@@ -176,6 +193,23 @@ def add_analysis_commands(sub) -> None:
                    help="... up to step STEP, inclusive (default: the last)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_throw_labels)
+
+    p = sub.add_parser("grasp-failures", help="where a run's greedy grasps failed: object, bin walls, the network's p",
+                       description="From each run's steps.jsonl and cell (simulated runs logged since 2026-12-22): "
+                                   "the greedy grasps' success by the object they went for, at a bin wall or away "
+                                   "from the walls, and by the network's predicted probability; the failures by "
+                                   "object, and how many came straight after a failure at the same spot.")
+    p.add_argument("runs", nargs="+", help="run directories (each with steps.jsonl and run.json), e.g. an eval's --out")
+    p.add_argument("--wall-distance", dest="wall_distance", type=positive_float, default=None, metavar="M",
+                   help="a grasp point nearer a wall than M m is at a wall (default: from the cell, the open fingers' "
+                        "half-extent plus the wall margin, where a grasp across the wall no longer fits; 0.083 in "
+                        "configs/sim.toml)")
+    p.add_argument("--repeat-radius", dest="repeat_radius", type=positive_float, default=0.06, metavar="M",
+                   help="a failure within M m of the step before's failed grasp is a repeat (default 0.06)")
+    p.add_argument("--from", type=int, metavar="STEP", dest="since", help="only the steps from STEP on")
+    p.add_argument("--until", type=int, metavar="STEP", help="only the steps before STEP")
+    p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
+    p.set_defaults(func=cmd_grasp_failures)
 
     p = sub.add_parser("throw-fit", help="how well a run's throwing head fits its own throw labels",
                        description="The checkpoint's throwing head at the newest throw-labelled replay samples' "
