@@ -55,7 +55,7 @@ def test_a_report_never_replaces_a_runs_own_files_or_writes_into_a_directory(run
     ('{"step": 0, "grasp": {}}\n{"step": 1}\n', "line 1 of 2 has no 'grasp_success', 'throw_success'"),
     ('{"step": "0", "grasp": {}, "grasp_success": true, "throw_success": false}\n', "has step '0'"),
 ])
-@pytest.mark.parametrize("command", [["progress"], ["throw-labels"], ["plot", "--out", "x.png"],
+@pytest.mark.parametrize("command", [["progress"], ["throw-labels"], ["grasp-failures"], ["plot", "--out", "x.png"],
                                      ["grasp-histograms", "--out", "x.png"]])
 def test_a_log_whose_lines_are_not_step_records_is_named(run, tmp_path, capsys, content, expected, command):
     (run / "steps.jsonl").write_text(content)
