@@ -102,7 +102,9 @@ class RunSettings:
         "flag": "--explored-miss-label", "choices": EXPLORED_MISS_LABELS,
         "help": "with --grasp-label throw, the label of a held object whose throw missed at an explored (random) "
                 "speed: throw (the miss, default: the paper's words), gripper (the fingertip check) or none (no "
-                "grasp loss for it); the two variants since a random speed's miss says nothing about the grasp"})
+                "grasp loss for it); the two variants since a random speed's miss says nothing about the grasp. "
+                "On hammers from scratch none grasped as throw did (56.0 against 55.3 %% over steps 1,000-1,500, "
+                "one seed), so the default stays the paper's (docs/RESULTS.md)"})
     throw_loss: str = field(default="all", metadata={  # the labelled throws carrying the throw loss
         "flag": "--throw-loss", "choices": THROW_LOSSES,
         "help": "which labelled throws train the throwing head: all (default: every one, greedy or explored, hit or "
