@@ -269,7 +269,11 @@ def test_a_run_with_updates_per_step_trains_n_per_step(tmp_path):
     stored = len(ReplayBuffer(out / "replay"))
     assert stored == 3  # one sample per step
     assert load_checkpoint(out / "checkpoint.pt")["train_steps"] == 2 * stored
-    last = json.loads((out / "steps.jsonl").read_text().splitlines()[-1])["learner"]["train_steps"]
+    lines = [json.loads(line)["learner"] for line in (out / "steps.jsonl").read_text().splitlines()]
+    last = lines[-1]["train_steps"]
+    from tossingbot.learning.learner import resolve_precision
+
+    assert {d["precision"] for d in lines} == {resolve_precision("auto", "cpu")}  # the arithmetic each step used
     assert 2 * stored - 2 * 3 <= last <= 2 * stored  # the log's count: at most the slack behind
     saved = json.loads((out / "run.json").read_text())
     assert (saved["updates_per_step"], saved["learner"]) == (2, "process")

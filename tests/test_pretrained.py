@@ -231,6 +231,11 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     out = capsys.readouterr().out
     assert "eval (residual, objects seen, cell " in out and ", 2 test steps" in out  # the settings' defaults
     s = json.loads(ev.read_text())
+    # the arithmetic the test inferred in, and the CPU path: other arithmetic chooses other grasps
+    from tossingbot.learning.learner import resolve_precision
+
+    assert s["precisions"] == [resolve_precision("auto", "cpu")] and f", {s['precisions'][0]}, no exploration" in out
+    assert s["cpu_capability"] and s["torch"]
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
     # every step's grasp is charged to the object it went for, or to none (the simulator's truth)
     assert "grasping %" in out

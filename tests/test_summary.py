@@ -29,6 +29,9 @@ def test_truth_and_tracker_side_by_side_with_their_agreement():
     assert s["tracker_warning"] and s["tracker_agreement_se"] == pytest.approx((0.9 * 0.1 / 10) ** 0.5)
     assert s["per_object"]["ball"] == {"throws": 10, "throw_success": 0.5, "throw_success_truth": 0.6}
     assert s["grasps_at_no_object"] is None  # a log from before grasps named their object
+    assert s["precisions"] is None  # nor their arithmetic
+    mixed = [{**r, "learner": {"precision": p}} for r, p in zip(recs, ["bf16"] * 6 + ["fp32"] * 5, strict=True)]
+    assert summarize(mixed)["precisions"] == ["bf16", "fp32"]  # a run resumed on another CPU
     lines = success_lines(s)
     assert lines[0] == "throw success (of steps): tracker 45.5 % (+- 15.0), simulator truth 54.5 % (+- 15.0)"
     assert lines[-1].startswith("WARNING: the landing tracker disagrees with the simulator's truth in 10.0 % of throws")

@@ -45,6 +45,8 @@ def summarize(records: list[dict]) -> dict:
     ``throw_success_truth`` (None without throws); where the log names what each grasp went for (the step's
     ``grasp["object"]``, logged since 2026-12-22 in the simulator) also ``grasps``, ``grasp_success`` and its
     ``grasp_success_se``, and ``grasps_at_no_object`` counts the grasps that went for no object (else None).
+    ``precisions``: the arithmetic the steps were inferred in (``learner.precision``, logged since 2026-12-24), or
+    None.
     """
     n = len(records)
     grasped = [r for r in records if r["grasp_success"]]
@@ -71,6 +73,8 @@ def summarize(records: list[dict]) -> dict:
                    ("throw_success_given_grasp", len(grasped)), ("throw_success_truth_given_grasp", len(grasped)),
                    ("tracker_agreement", len(judged)), ("success_agreement", len(judged))):
         out[key + "_se"] = standard_error(out[key], m)
+    # the arithmetic the steps were inferred in (logged since 2026-12-24): a test's grasps depend on it
+    out["precisions"] = sorted({(r.get("learner") or {}).get("precision") for r in records} - {None}) or None
     aimed = [r for r in records if "object" in (r.get("grasp") or {})]  # logged since 2026-12-22
     out["grasps_at_no_object"] = sum(r["grasp"]["object"] is None for r in aimed) if aimed else None
     names = ({(r.get("truth") or {}).get("object") for r in grasped} | {r["grasp"]["object"] for r in aimed}) - {None}

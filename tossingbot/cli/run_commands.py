@@ -192,9 +192,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     records, out, settings = eval_records(args)
     s = summarize(records)
     truth = s["throw_success_truth"] is not None
+    arithmetic = ", ".join(s["precisions"] or ["precision not logged"])
     print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
-          f"steps, no exploration, " + ("learning online, the weights put back at each refill)"
-                                       if settings.test_learning == "online" else "no training)"))
+          f"steps, {arithmetic}, no exploration, " + ("learning online, the weights put back at each refill)"
+                                                     if settings.test_learning == "online" else "no training)"))
     print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
           + (f" {'truth %':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
@@ -211,6 +212,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         for line in success_lines(s):
             print(f"  {line}")
     print(f"  log {out / 'steps.jsonl'}")
+    import torch
+
+    # the same weights and seed choose other grasps in other arithmetic (docs/RESULTS.md): say which CPU path ran
+    s["cpu_capability"], s["torch"] = torch.backends.cpu.get_cpu_capability(), torch.__version__
     write_json(args.json, s)
     return 0
 

@@ -59,6 +59,14 @@ def check_owner_settings(infer_threads: int | None = None, train_threads: int | 
         raise ValueError(f"max_train_steps must be an integer >= 0 (updates) or None, got {max_train_steps!r}")
 
 
+def inference_precision(owner) -> str | None:
+    """The arithmetic ``owner`` infers in ("fp32" or "bf16": its ``Learner``'s resolved precision), which a step's
+    record keeps (``learner.precision``, since 2026-12-24): ``--precision auto`` resolves by the CPU, and the grasps
+    a network chooses depend on the arithmetic (in one 300-step test fp32 and bf16 chose apart from the ninth step
+    on, docs/RESULTS.md)."""
+    return getattr(getattr(owner, "learner", None), "precision", None)
+
+
 class ModelOwner:
     """Runs a ``Learner`` and the replay buffer in one thread; the robot loop sends it messages.
 

@@ -45,6 +45,7 @@ import torch.multiprocessing as mp
 from drivers import profile
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.learner_process import CONTEXT, MAX_ACTORS, ActorLink, LearnerClient, LearnerProcess
+from tossingbot.learning.owner import inference_precision
 from tossingbot.loop.actor_inbox import ActorInbox
 from tossingbot.loop.settings import RunSettings
 
@@ -99,7 +100,8 @@ def finished_records(finished: list, owner, actor: int, acted: dict[int, int]) -
         if sample is not None:
             sample.meta.update(actor=actor, acted_with_train_steps=acted.get(rec.step))
             owner.store(sample)
-        rec.learner = {**owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
+        rec.learner = {**owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None),
+                       "precision": inference_precision(owner)}
         records.append(asdict(rec))
     return records
 

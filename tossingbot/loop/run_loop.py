@@ -8,6 +8,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from drivers import profile
+from tossingbot.learning.owner import inference_precision
 from tossingbot.loop.pick_and_throw import PickAndThrow
 from tossingbot.loop.records import StepRecord
 
@@ -29,6 +30,7 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
     records = []
     acted: dict[int, int | None] = {}  # the updates of the weights each step decided with (a learner process's copy)
     bin_start = [start_step]  # the first step on the bin's current fill
+    precision = inference_precision(loop.owner)
 
     def finished(done: list) -> None:
         for rec, sample in done:
@@ -39,7 +41,8 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
                     with profile.section("learn"):
                         loop.owner.learn(sample)
             with profile.section("stats"):
-                rec.learner = {**loop.owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None)}
+                rec.learner = {**loop.owner.stats(), "acted_with_train_steps": acted.pop(rec.step, None),
+                               "precision": precision}
             with profile.section("log"), open(log, "a", encoding="utf-8") as f:
                 f.write(json.dumps(asdict(rec)) + "\n")
             records.append(rec)
