@@ -236,6 +236,9 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
 
     assert s["precisions"] == [resolve_precision("auto", "cpu")] and f", {s['precisions'][0]}, no exploration" in out
     assert s["cpu_capability"] and s["torch"]
+    from tossingbot.learning.checkpoint_file import load_checkpoint
+
+    assert s["checkpoint"] == str(slim) and s["checkpoint_train_steps"] == load_checkpoint(slim)["train_steps"]
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
     # every step's grasp is charged to the object it went for, or to none (the simulator's truth)
     assert "grasping %" in out

@@ -181,7 +181,9 @@ def eval_records(args: argparse.Namespace):
     settings = settings_from_args(args)
     check_run_cell(settings)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
-    records = run(eval_settings(settings), args.steps, out, checkpoint=checkpoint_to_load(args, settings.method))
+    weights = checkpoint_to_load(args, settings.method)
+    args.tested_weights = weights  # what cmd_eval's JSON says it tested
+    records = run(eval_settings(settings), args.steps, out, checkpoint=weights)
     return [asdict(r) for r in records], out, settings
 
 
@@ -216,6 +218,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     # the same weights and seed choose other grasps in other arithmetic (docs/RESULTS.md): say which CPU path ran
     s["cpu_capability"], s["torch"] = torch.backends.cpu.get_cpu_capability(), torch.__version__
+    # which weights: the file (None: a fresh network) and the SGD updates its network had
+    s["checkpoint"] = None if args.tested_weights is None else str(args.tested_weights)
+    s["checkpoint_train_steps"] = (records[0].get("learner") or {}).get("train_steps") if records else None
     write_json(args.json, s)
     return 0
 
