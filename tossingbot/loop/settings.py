@@ -286,7 +286,10 @@ class RunSettings:
         "flag": "--infer-threads", "help": "torch threads for inference (default {default}: the robot waits for it)"})
     precision: str = field(default="auto", metadata={  # network arithmetic: fp32, bf16 (autocast) or auto
         "flag": "--precision", "choices": PRECISIONS,
-        "help": "network arithmetic (default {default}: bf16 autocast on CPUs with native bf16, else fp32)"})
+        "help": "network arithmetic (default {default}: bf16 autocast on CPUs with native bf16, else fp32). The same "
+                "weights choose other grasps in other arithmetic (fp32 and bf16 parted at a test's ninth step), so a "
+                "test's figures depend on the machine: compare models on one machine, or in fp32; each step's log "
+                "says which it used (learner.precision; docs/RESULTS.md)"})
     calibration: str | None = field(default=None, metadata={  # the side camera's CameraCalibration file
         "flag": "--calibration", "metavar": "FILE", "type": lambda x: str(Path(x).resolve()),
         "help": "the side camera's calibration file (JSON from `tossingbot calibrate`); required with --driver ur"})
