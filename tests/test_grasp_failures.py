@@ -36,9 +36,11 @@ def test_failures_are_split_by_object_wall_and_the_networks_confidence():
             step(3, None, (0.1, -0.4), False, p=0.05),       # no object near
             step(4, "hammer", (-0.1, -0.5), True, p=0.95),
             step(5, "hammer", (-0.1, -0.5), False, p=0.6, error="protective stop during the grasp: ..."),
-            step(6, "cube", (0.0, -0.3), False, explored=True)]  # explored: left out
+            step(6, "cube", (0.0, -0.3), False, explored=True),  # explored: left out
+            step(7, "ball", (0.0, -0.4), True, error="protective stop during the throw: ...")]  # the grasp held
     rep = grasp_failure_report(recs, X, Y, wall_near=0.06)
-    assert rep["greedy_grasps"] == 6 and rep["failed"] == 4 and rep["steps"] == 7
+    assert rep["greedy_grasps"] == 7 and rep["failed"] == 4 and rep["steps"] == 8
+    assert rep["by_object"]["ball"]["away"]["held"] == 1
     assert rep["by_object"]["rod"]["at_wall"]["grasps"] == 2 and rep["by_object"]["rod"]["at_wall"]["held"] == 0
     assert rep["by_object"]["rod"]["away"]["success"] == 1.0
     assert rep["by_object"]["hammer"]["away"] == {"grasps": 2, "held": 1, "success": 0.5,
@@ -50,8 +52,8 @@ def test_failures_are_split_by_object_wall_and_the_networks_confidence():
     assert next(iter(rep["failures"])) == "rod"  # most failures first
     assert rep["repeats"] == 1 and rep["longest_failure_run"] == 2 and rep["failure_runs_of_10"] == 0
     bins = {(b["from"], b["to"]): b["grasps"] for b in rep["by_probability"]}
-    assert bins[(0.0, 0.1)] == 1 and bins[(0.1, 0.3)] == 2 and bins[(0.5, 0.7)] == 1 and bins[(0.9, 1.0)] == 1
-    assert sum(bins.values()) == 6
+    assert bins[(0.0, 0.1)] == 1 and bins[(0.1, 0.3)] == 2 and bins[(0.5, 0.7)] == 2 and bins[(0.9, 1.0)] == 1
+    assert sum(bins.values()) == 7
     json.dumps(rep)
     # a wider wall band moves the grasp 10 cm from the wall in with them
     assert grasp_failure_report(recs, X, Y, wall_near=0.2)["failures"]["hammer"]["at_wall"] == 0

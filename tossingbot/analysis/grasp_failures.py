@@ -8,8 +8,9 @@ distance from the bin's walls is measured in x-y from the workspace's bounds (th
 (``tossingbot.loop.grasp_space``), so leftovers lying along a wall are a failure of the cell's geometry more than of
 the network, and the network's own probability says whether it knew.
 
-Greedy grasps only (exploration left out; in test mode every grasp is greedy); a step whose grasp logged an error
-(a protective stop, a grasp that could not be planned) is a failed grasp, as in ``tossingbot eval``.
+Greedy grasps only (exploration left out; in test mode every grasp is greedy), held or not as the step's
+``grasp_success`` says, as in ``tossingbot eval``: a grasp stopped by a protective stop or not planned is a failed
+one, a grasp that held before a stop during the throw is not.
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ def grasp_failure_report(records: list[dict], x_bounds, y_bounds, wall_near: flo
     for r in greedy:
         g = r["grasp"]
         name = g["object"] or "none"
-        held = bool(r.get("grasp_success")) and not r.get("error")
+        held = bool(r.get("grasp_success"))
         xy = np.asarray(g["position"][:2], dtype=float)
         near = wall_distance(xy, x_bounds, y_bounds) < wall_near
         cell = by_object.setdefault(name, {"at_wall": [0, 0], "away": [0, 0]})["at_wall" if near else "away"]
