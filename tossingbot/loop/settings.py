@@ -103,8 +103,9 @@ class RunSettings:
         "help": "with --grasp-label throw, the label of a held object whose throw missed at an explored (random) "
                 "speed: throw (the miss, default: the paper's words), gripper (the fingertip check) or none (no "
                 "grasp loss for it); the two variants since a random speed's miss says nothing about the grasp. "
-                "On hammers from scratch none grasped as throw did (56.0 against 55.3 %% over steps 1,000-1,500, "
-                "one seed), so the default stays the paper's (docs/RESULTS.md)"})
+                "On hammers from scratch, side by side on one machine, none grasped 56.0 against 49.1 %% of greedy "
+                "grasps over steps 1,000-1,500 and threw better, at one seed, where the same settings differ by 6 "
+                "points between machines; the default stays the paper's until more seeds say (docs/RESULTS.md)"})
     throw_loss: str = field(default="all", metadata={  # the labelled throws carrying the throw loss
         "flag": "--throw-loss", "choices": THROW_LOSSES,
         "help": "which labelled throws train the throwing head: all (default: every one, greedy or explored, hit or "
