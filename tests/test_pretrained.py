@@ -234,7 +234,8 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     # the arithmetic the test inferred in, and the CPU path: other arithmetic chooses other grasps
     from tossingbot.learning.learner import resolve_precision
 
-    assert s["precisions"] == [resolve_precision("auto", "cpu")] and f", {s['precisions'][0]}, no exploration" in out
+    assert s["precisions"] == ["fp32"] and ", fp32, no exploration" in out  # test mode's arithmetic, any CPU
+    assert resolve_precision("fp32", "cpu") == "fp32"
     assert s["cpu_capability"] and s["torch"]
     from tossingbot.learning.checkpoint_file import load_checkpoint
 

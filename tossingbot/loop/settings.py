@@ -38,6 +38,9 @@ DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 # test mode's default --reset-below-probability (eval, bench mpph; training keeps 0, the paper's rule): a trained
 # network's "nothing here I would grasp" ends a run of grasps at leftovers against the walls (docs/RESULTS.md)
 TEST_RESET_BELOW_PROBABILITY = 0.1
+# test mode's default --precision (eval, bench mpph; training keeps auto, for speed), since 2026-12-24: on a CPU with
+# native bf16 the shipped weights grasped 70.6 % in bf16 against 75.8 % in fp32 over three seeds (docs/RESULTS.md)
+TEST_PRECISION = "fp32"
 RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
 # Version 3 (2026-12-18): updates_per_step counts all updates per stored step (0: as many as fit); before, a
 # value N > 0 meant N synchronous updates after each step on top of the background training (0 the same).
@@ -287,10 +290,13 @@ class RunSettings:
         "flag": "--infer-threads", "help": "torch threads for inference (default {default}: the robot waits for it)"})
     precision: str = field(default="auto", metadata={  # network arithmetic: fp32, bf16 (autocast) or auto
         "flag": "--precision", "choices": PRECISIONS,
-        "help": "network arithmetic (default {default}: bf16 autocast on CPUs with native bf16, else fp32). The same "
-                "weights choose other grasps in other arithmetic (fp32 and bf16 parted at a test's ninth step), so a "
-                "test's figures depend on the machine: compare models on one machine, or in fp32; each step's log "
-                "says which it used (learner.precision; docs/RESULTS.md)"})
+        "help": "network arithmetic: auto (bf16 autocast on CPUs with native bf16, else fp32), fp32 or bf16. Default "
+                "in training auto (bf16 infers and trains about 3.5x faster); in test mode (eval, bench mpph) "
+                + TEST_PRECISION + " since 2026-12-24: the same weights choose other grasps in other arithmetic "
+                "(fp32 and bf16 parted at a test's ninth step), and on a CPU with native bf16 the shipped weights "
+                "grasped 70.6 %% in bf16 against 75.8 %% in fp32 over three 300-step tests (throwing 87.9 against "
+                "84.9 %% of grasps). A test's figures also differ between CPUs: compare models on one machine. "
+                "Each step's log says which arithmetic it used (learner.precision; docs/RESULTS.md)"})
     calibration: str | None = field(default=None, metadata={  # the side camera's CameraCalibration file
         "flag": "--calibration", "metavar": "FILE", "type": lambda x: str(Path(x).resolve()),
         "help": "the side camera's calibration file (JSON from `tossingbot calibrate`); required with --driver ur"})
