@@ -85,7 +85,7 @@ def run_from_args(args: argparse.Namespace) -> dict:
     """The test-mode run of ``tossingbot eval`` (its options), measured."""
     from tossingbot.cli.run_commands import eval_records
 
-    records, _, settings = eval_records(args)
+    records, _, settings, _ = eval_records(args)
     rep = mpph_from_records(records)
     rep.update({"bench": "mpph", "method": settings.method, "objects": settings.objects, "checkpoint": args.checkpoint})
     return rep

@@ -172,7 +172,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def eval_records(args: argparse.Namespace):
     """Run the loop in test mode with the options of ``add_eval_options``: (the step records as dicts, the
-    directory of the log, the settings)."""
+    directory of the log, the settings, the weights file tested or None for a fresh network)."""
     import tempfile
     from dataclasses import asdict
 
@@ -183,16 +183,17 @@ def eval_records(args: argparse.Namespace):
     check_run_cell(settings)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="tossingbot-eval-"))
     weights = checkpoint_to_load(args, settings.method)
-    args.tested_weights = weights  # what cmd_eval's JSON says it tested
     records = run(eval_settings(settings), args.steps, out, checkpoint=weights)
-    return [asdict(r) for r in records], out, settings
+    return [asdict(r) for r in records], out, settings, weights
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    import torch
+
     from drivers.pybullet.bin import AIM_RADIUS
     from tossingbot.analysis.summary import success_lines, summarize
 
-    records, out, settings = eval_records(args)
+    records, out, settings, weights = eval_records(args)
     s = summarize(records)
     truth = s["throw_success_truth"] is not None
     arithmetic = ", ".join(s["precisions"] or ["precision not logged"])
@@ -215,12 +216,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         for line in success_lines(s):
             print(f"  {line}")
     print(f"  log {out / 'steps.jsonl'}")
-    import torch
-
     # the same weights and seed choose other grasps in other arithmetic (docs/RESULTS.md): say which CPU path ran
     s["cpu_capability"], s["torch"] = torch.backends.cpu.get_cpu_capability(), torch.__version__
     # which weights: the file (None: a fresh network) and the SGD updates its network had
-    s["checkpoint"] = None if args.tested_weights is None else str(args.tested_weights)
+    s["checkpoint"] = None if weights is None else str(weights)
     s["checkpoint_train_steps"] = (records[0].get("learner") or {}).get("train_steps") if records else None
     write_json(args.json, s)
     return 0
