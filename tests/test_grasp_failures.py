@@ -68,6 +68,13 @@ def test_runs_of_failures_and_the_step_window():
     assert cut["greedy_grasps"] == 3 and cut["failed"] == 2 and cut["longest_failure_run"] == 2
 
 
+def test_the_cells_of_a_many_actor_log_are_followed_apart():
+    # two cells' records interleaved: actor 0 fails four times in a row at one spot, actor 1 holds every grasp
+    recs = [dict(step(k, "rod", (0.0, -0.5), k % 2 == 1), actor=k % 2) for k in range(8)]
+    rep = grasp_failure_report(recs, X, Y, wall_near=0.06)
+    assert rep["longest_failure_run"] == 4 and rep["repeats"] == 3 and rep["failed"] == 4
+
+
 def test_bad_input_is_named():
     recs = [step(0, "rod", (0.0, -0.5), True)]
     with pytest.raises(ValueError, match="wall_near must be a finite distance > 0 m, got nan"):

@@ -68,7 +68,8 @@ def grasp_failure_report(records: list[dict], x_bounds, y_bounds, wall_near: flo
     "low_probability" (the network gave it less than ``LOW_PROBABILITY``), "total"}}; ``by_probability``: the
     success per bin of the network's predicted probability (``PROBABILITY_EDGES``; is it calibrated?);
     ``repeats``: failures within ``repeat_radius`` m of the previous step's failed grasp; ``longest_failure_run``
-    and ``failure_runs_of_10``: consecutive failed greedy grasps. JSON-ready. Raises ValueError for a log
+    and ``failure_runs_of_10``: consecutive failed greedy grasps (of one cell: a ``run --actors N`` log's records
+    are followed per ``actor``). JSON-ready. Raises ValueError for a log
     whose grasps do not name their object (real cells, or simulated logs before 2026-12-22) or with no greedy
     grasp in the steps asked for."""
     _check_positive(wall_near, "wall_near")
@@ -85,9 +86,11 @@ def grasp_failure_report(records: list[dict], x_bounds, y_bounds, wall_near: flo
     by_object: dict[str, dict[str, list[int]]] = {}
     failures: dict[str, dict[str, int]] = {}
     by_p = [[0, 0] for _ in range(len(edges) - 1)]
-    repeats, run, longest, runs_of_10 = 0, 0, 0, 0
-    prev_fail_xy = None
+    repeats, longest, runs_of_10 = 0, 0, 0
+    run: dict = {}  # per cell (``actor`` of a ``run --actors N`` log, else one): failures in a row so far
+    prev_fail_xy: dict = {}  # per cell: its last failed grasp's point, while its failures run on
     for r in greedy:
+        a = r.get("actor")
         g = r["grasp"]
         name = g["object"] or "none"
         held = bool(r.get("grasp_success"))
@@ -102,19 +105,19 @@ def grasp_failure_report(records: list[dict], x_bounds, y_bounds, wall_near: flo
             by_p[max(k, 0)][0] += 1
             by_p[max(k, 0)][1] += held
         if held:
-            longest, run, prev_fail_xy = max(longest, run), 0, None
+            longest, run[a], prev_fail_xy[a] = max(longest, run.get(a, 0)), 0, None
             continue
         f = failures.setdefault(name, {"total": 0, "at_wall": 0, "away": 0, "low_probability": 0})
         f["total"] += 1
         f["at_wall" if near else "away"] += 1
         f["low_probability"] += p is not None and p < LOW_PROBABILITY
-        if prev_fail_xy is not None and np.linalg.norm(xy - prev_fail_xy) <= repeat_radius:
+        if prev_fail_xy.get(a) is not None and np.linalg.norm(xy - prev_fail_xy[a]) <= repeat_radius:
             repeats += 1
-        prev_fail_xy = xy
-        run += 1
-        if run == 10:
+        prev_fail_xy[a] = xy
+        run[a] = run.get(a, 0) + 1
+        if run[a] == 10:
             runs_of_10 += 1
-    longest = max(longest, run)
+    longest = max([longest, *run.values()])
     n_fail = sum(f["total"] for f in failures.values())
     return {"steps": len(chosen), "greedy_grasps": len(greedy), "failed": n_fail,
             "from": since, "until": until, "wall_near": wall_near, "repeat_radius": repeat_radius,
