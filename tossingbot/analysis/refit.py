@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drivers.pybullet.objects import SHAPES
-from tossingbot.analysis.throw_labels import GRASP_BIN_EDGES
+from tossingbot.analysis.throw_labels import GRASP_BIN_EDGES, grasp_bin, object_centre_of_mass
 from tossingbot.learning.checkpoint_file import load_checkpoint
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.pretrained import model_of_checkpoint
@@ -36,20 +35,12 @@ def _greedy_throw(r: dict) -> bool:
     return bool(r.get("throw")) and not r["throw"].get("explored") and not (r.get("grasp") or {}).get("explored")
 
 
-def grasp_bin(r: dict, edges=GRASP_BIN_EDGES) -> int | None:
-    """The bin (index into ``edges``, m) of the distance of a step's grasp from its object's centre of mass in the
-    object's x-y plane (``truth.grasp_in_object``; a URDF object's grasps are logged from its centre of mass), or None
-    where the log has no such truth."""
+def _step_grasp_bin(r: dict, edges) -> int | None:
+    """``throw_labels.grasp_bin`` of a step's grasp (``truth.grasp_in_object``), or None where the log has no such
+    truth."""
     truth = r.get("truth") or {}
-    name, gi = truth.get("object"), truth.get("grasp_in_object")
-    if gi is None or name is None:
-        return None
-    com = np.zeros(3) if str(name).endswith(".urdf") else getattr(SHAPES.get(name), "center_of_mass", None)
-    if com is None:
-        return None
-    d = float(np.linalg.norm(np.asarray(gi[:2], float) - np.asarray(com[:2], float)))
-    k = int(np.searchsorted(np.asarray(edges, float), d, side="right")) - 1
-    return k if 0 <= k < len(edges) - 1 else None
+    gi, com = truth.get("grasp_in_object"), object_centre_of_mass(truth.get("object"))
+    return None if gi is None or com is None else grasp_bin(gi, com, edges)
 
 
 def refit(run_dir: str | Path, updates: int, every: int, grasps_from: int = 0, edges=GRASP_BIN_EDGES,
@@ -96,7 +87,7 @@ def _refit(run_dir: Path, learner: Learner, model, ck: dict, settings, records: 
             r = records.get((rec.get("meta") or {}).get("step"))
             if r is None or r["step"] < grasps_from or not _greedy_throw(r):
                 continue
-            k = grasp_bin(r, edges)
+            k = _step_grasp_bin(r, edges)
             if k is None:
                 continue
             s = replay.get(sid)

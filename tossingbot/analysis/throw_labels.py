@@ -172,6 +172,26 @@ class GraspBin:
 GRASP_BIN_EDGES = (0.0, 0.03, 0.06, 0.10, float("inf"))  # m from the centre of mass (docs/RESULTS.md's bins)
 
 
+def object_centre_of_mass(name) -> np.ndarray | None:
+    """The centre of mass (m, object frame) that ``truth.grasp_in_object`` of an object called ``name`` is measured
+    against: a named shape's, zero for a URDF object (its grasps are logged from its centre of mass,
+    ``drivers.pybullet.cell.SimCell.point_in_object``), None for no object or an unknown name."""
+    if name is None:
+        return None
+    if str(name).endswith(".urdf"):
+        return np.zeros(3)
+    shape = SHAPES.get(name)
+    return None if shape is None else np.asarray(shape.center_of_mass)
+
+
+def grasp_bin(grasp_in_object, centre_of_mass, edges=GRASP_BIN_EDGES) -> int | None:
+    """The bin (index into ``edges``, m) of a grasp's distance from the object's centre of mass in the object's x-y
+    plane, or None beyond the last edge."""
+    d = float(np.linalg.norm(np.asarray(grasp_in_object[:2], float) - np.asarray(centre_of_mass[:2], float)))
+    k = int(np.searchsorted(np.asarray(edges, float), d, side="right")) - 1
+    return k if 0 <= k < len(edges) - 1 else None
+
+
 def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
                     centres_of_mass: dict[str, np.ndarray], edges=GRASP_BIN_EDGES) -> list[GraspBin]:
     """The labels of the observed throws binned by where the fingers held the object: the distance (m) of
@@ -191,9 +211,8 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
         seen = _observed(r, targets, release, c_d, c_h, g)
         if seen is None:
             continue
-        d = float(np.linalg.norm(np.asarray(gi[:2], float) - np.asarray(centres_of_mass[name][:2], float)))
-        k = int(np.searchsorted(edges, d, side="right")) - 1
-        if 0 <= k < len(edges) - 1:
+        k = grasp_bin(gi, centres_of_mass[name], edges)
+        if k is not None:
             t, greedy, rel = r["throw"], _greedy(r), seen[0]
             box = (r.get("landing") or {}).get("box")
             offset = t["speed_xy"] - t["physics_speed_xy"] if greedy else None
@@ -247,10 +266,8 @@ def throw_label_report(records: list[dict], cell, window: int = 500, first_step:
         raise ValueError(f"no logged step in the grasp table's steps {first_step}.."
                          f"{'the last' if last_step is None else last_step} (the log holds steps "
                          f"{records[0]['step']}..{records[-1]['step']})")
-    # a URDF object's grasps are logged from its centre of mass (drivers.pybullet.cell.SimCell.point_in_object)
     names = {str((r.get("truth") or {}).get("object")) for r in chosen}
-    coms = {name: np.zeros(3) for name in names if name.endswith(".urdf")}
-    coms.update({name: np.asarray(shape.center_of_mass) for name, shape in SHAPES.items()})
+    coms = {name: com for name in names | set(SHAPES) if (com := object_centre_of_mass(name)) is not None}
     grasps = labels_by_grasp(chosen, *args, coms)
     return {"method": records[0].get("method"), "steps": len(records), "window": window,
             "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,
