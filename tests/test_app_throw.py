@@ -95,6 +95,8 @@ def test_the_ball_is_grasped_thrown_and_tracked_into_the_target_box(step_result)
     assert rec.landing["box"] == rec.target_box and rec.throw_success
     assert np.linalg.norm(np.subtract(rec.landing["p_hat"][:2], rec.truth["rest_point"][:2])) < 0.05
     assert rec.truth["object"] == "ball" and np.linalg.norm(rec.truth["grasp_in_object"]) < 0.02  # inside the ball
+    # where it went on the ball as the ball lay before the grasp: the same point, within the lift's slip
+    assert np.linalg.norm(np.subtract(rec.grasp["aim"]["in_object"], rec.truth["grasp_in_object"])) < 0.02
     assert {"throw", "return", "grasp", "total"} <= set(rec.robot_time)
     np.testing.assert_allclose(q_after, cell.home, atol=0.02)  # the arm is home, out of the side camera's view
 

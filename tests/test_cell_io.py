@@ -16,7 +16,7 @@ from drivers.pybullet.spec import RELEASE_OPENING, GripperSpec
 from planning.tool import GRIPPER_GEOMETRIES, GripperGeometry, gripper_geometry
 from tossingbot.cell.config import DEFAULT_CELL, ConfigError, load_cell
 from tossingbot.cell.drivers import CELL_IO_DRIVERS, build_cell_io, cell_io_driver
-from tossingbot.cell.io import CellIO, Truth
+from tossingbot.cell.io import CellIO, Truth, grasp_aim
 from tossingbot.cell.sim_io import SimCellIO, sim_cell_of
 from tossingbot.cell.ur_config import CAMERA_SOURCES, UR_GRIPPER_DRIVERS
 from tossingbot.cell.ur_io import CAMERA_PROVIDERS, UR_GRIPPER_BUILDERS, URCellIO, build_cameras, build_gripper
@@ -62,8 +62,8 @@ def test_the_contract_states_what_the_loop_uses():
     data, props, methods = protocol_members(CellIO)
     assert data == {"robot", "gripper", "side", "overhead", "side_pose"}
     assert props == {"realtime", "frames_in_control_loop", "has_truth", "stall_periods"}
-    assert methods == {"now", "wait", "reset_if_empty", "will_reset", "note_grasp", "grasp_object", "settle",
-                       "at_rest", "stop_reason", "truth", "close"}
+    assert methods == {"now", "wait", "reset_if_empty", "will_reset", "note_grasp", "grasp_object", "note_aim",
+                       "grasp_aim", "settle", "at_rest", "stop_reason", "truth", "close"}
 
 
 @pytest.mark.parametrize("cls", [SimCellIO, URCellIO])
@@ -123,6 +123,47 @@ def test_the_truth_names_what_a_grasp_went_for_held_or_not():
         assert io.grasp_object([1.52, 0.12 + AIM_RADIUS + 0.01, 0.0]) is None  # nothing within AIM_RADIUS
     finally:
         io.close()
+
+
+def test_the_truth_says_where_on_its_object_a_grasp_went_as_it_lay_before():
+    """``note_aim`` then ``grasp_aim``: the grasp point in the object's frame as it lay at ``note_aim`` (a grasp
+    that pushed it does not move the answer) and the closing direction against its long axis."""
+    import pybullet as p
+
+    from drivers.pybullet.objects import SHAPES
+
+    io = SimCellIO(load_cell(), seed=0, objects=["ball"], n_objects=1)
+    try:
+        sim = io.sim_cell
+        sim.clear_objects()
+        yaw = 0.7
+        body = sim.place_object("hammer", (1.52, 0.0), yaw=yaw)
+        com, rot = sim.object_frame(body)
+        yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))  # as it settled
+        head = np.array([0.14, 0.03, 0.0])  # on the head, 3 cm to one side (the hammer's parts frame)
+        point = com + rot @ (head - SHAPES["hammer"].center_of_mass)
+        io.note_aim()
+        pushed = p.getQuaternionFromEuler([0, 0, yaw + 0.3])
+        p.resetBasePositionAndOrientation(body, com + np.array([0.03, 0.03, 0.0]), pushed,
+                                          physicsClientId=sim.client)  # the grasp pushed it
+        aim = io.grasp_aim(point, yaw + np.pi / 2 + np.pi)  # across the long axis, the wrist the other way round
+        np.testing.assert_allclose(aim.in_object, head, atol=1e-6)
+        assert aim.angle == pytest.approx(np.pi / 2) and abs(aim.x_axis_z) < 0.05
+        assert io.grasp_aim(com + np.array([0.0, 0.3, 0.0]), yaw) is None  # no object within reach of the point
+        io.note_aim()  # now the pushed pose counts
+        assert not np.allclose(io.grasp_aim(point, yaw).in_object, head, atol=0.01)
+    finally:
+        io.close()
+    assert URCellIO.grasp_aim(None, [0, 0, 0], 0.0) is None  # a real cell cannot tell
+
+
+def test_a_grasp_aims_angle_is_its_closing_direction_against_the_long_axis_modulo_a_half_turn():
+    flat = np.eye(3)
+    assert grasp_aim([0, 0, 0], flat, 0.0).angle == 0.0
+    assert grasp_aim([0, 0, 0], flat, np.pi).angle == 0.0  # the same two fingers, swapped
+    assert grasp_aim([0, 0, 0], flat, -np.pi / 4).angle == pytest.approx(3 * np.pi / 4)
+    standing = np.array([[0.0, 1, 0], [0, 0, 1], [1, 0, 0]])  # columns: x axis straight up
+    assert grasp_aim([0, 0, 0], standing, 0.0).x_axis_z == pytest.approx(1.0)
 
 
 def test_a_thrown_object_rolling_on_the_table_is_final_for_its_box_before_it_rests():

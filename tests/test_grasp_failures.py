@@ -1,10 +1,11 @@
 """grasp-failures: a run's greedy grasps by the object they went for, the bin's walls and the network's p."""
 
 import json
+import math
 
 import pytest
 
-from tossingbot.analysis.grasp_failures import across_wall_clearance, grasp_failure_report, wall_distance
+from tossingbot.analysis.grasp_failures import across_wall_clearance, aim_class, grasp_failure_report, wall_distance
 from tossingbot.cell.config import load_cell
 from tossingbot.cli import main
 
@@ -15,6 +16,30 @@ def step(k, obj, xy, held, p=0.5, explored=False, error=None):
     return {"step": k, "method": "residual", "grasp": {"explored": explored, "position": [*xy, -0.18],
                                                        "probability": p, "object": obj},
             "grasp_success": held, "throw": None, "throw_success": False, "error": error}
+
+
+def test_a_grasps_aim_is_classed_by_its_offset_from_the_centre_of_mass_and_its_closing_angle():
+    flat = {"in_object": [0.15, 0.02, 0.0], "angle": 0.2, "x_axis_z": 0.02}
+    assert aim_class(flat, 0.118) == ("+3..+6 cm", "along")  # 3.2 cm towards the hammer's head
+    assert aim_class({**flat, "angle": math.pi - 0.2}, 0.118) == ("+3..+6 cm", "along")  # fingers swapped
+    assert aim_class({**flat, "angle": math.radians(45)}, 0.118)[1] == "diagonal"
+    assert aim_class({**flat, "in_object": [0.04, 0, 0], "angle": math.pi / 2}, 0.118) == ("< -6 cm", "across")
+    assert aim_class({**flat, "in_object": [0.0, 0, 0]}, 0.0)[0] == "-3..+3 cm"
+    assert aim_class({**flat, "x_axis_z": -0.9}, 0.118) == ("any", "standing")
+
+
+def test_grasps_that_say_where_they_went_are_counted_by_place_and_angle():
+    across = {"in_object": [0.08, 0.0, 0.0], "angle": math.pi / 2, "x_axis_z": 0.0}  # the hammer's handle
+    head = {"in_object": [0.185, 0.03, 0.0], "angle": math.radians(140), "x_axis_z": 0.0}  # past the head's end
+    recs = [step(0, "hammer", (0.0, -0.5), True), step(1, "hammer", (0.0, -0.5), False),
+            step(2, "hammer", (0.1, -0.5), False), step(3, "ball", (0.0, -0.4), True)]
+    recs[0]["grasp"]["aim"], recs[1]["grasp"]["aim"], recs[2]["grasp"]["aim"] = across, across, head
+    rep = grasp_failure_report(recs, X, Y, wall_near=0.06)
+    assert rep["by_aim"]["hammer"]["-6..-3 cm"]["across"]["grasps"] == 2
+    assert rep["by_aim"]["hammer"]["-6..-3 cm"]["across"]["held"] == 1
+    assert rep["by_aim"]["hammer"]["> +6 cm"]["diagonal"]["held"] == 0
+    assert "ball" not in rep["by_aim"]  # its grasp did not say
+    json.dumps(rep)
 
 
 def test_the_distance_from_the_walls_is_the_nearest_inner_face():

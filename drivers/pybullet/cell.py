@@ -219,12 +219,19 @@ class SimCell:
         """3x3 rotation of the object frame in the base frame (its x axis is the long axis of the seen objects)."""
         return np.array(p.getMatrixFromQuaternion(self.object_pose(body)[1])).reshape(3, 3)
 
-    def point_in_object(self, body: int, point) -> np.ndarray:
+    def object_frame(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """(centre of mass (3,), m; rotation (3, 3)) of the object in the base frame now: ``object_pose`` with the
+        rotation as a matrix (``object_rotation``)."""
+        pos, quat = self.object_pose(body)
+        return pos, np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+    def point_in_object(self, body: int, point, frame: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """A base-frame point (m) in the object's own frame: the frame its shape's parts are given in
         (``objects.SHAPES``; the body frame sits at the centre of mass, offset from it by ``center_of_mass``); for
-        a URDF object, its centre of mass (of all links) in its base link's orientation."""
-        pos, _ = self.object_pose(body)
-        local = self.object_rotation(body).T @ (np.asarray(point, dtype=float) - pos)
+        a URDF object, its centre of mass (of all links) in its base link's orientation. ``frame``: the object's
+        (centre of mass (3,), m; rotation (3, 3)) at some earlier moment (``object_frame``), else now."""
+        pos, rot = self.object_frame(body) if frame is None else frame
+        local = np.asarray(rot).T @ (np.asarray(point, dtype=float) - np.asarray(pos))
         name = self.objects[body]
         return local + (SHAPES[name].center_of_mass if name in SHAPES else 0.0)
 

@@ -43,6 +43,32 @@ class Truth:
     crossing_point: list[float] | None = None
 
 
+@dataclass
+class GraspAim:
+    """Simulator truth about where a grasp went on the object it went for, held or not, in that object's frame as
+    it lay just before the grasp (``CellIO.note_aim``): the evaluation's failed grasps by place and angle.
+
+    Attributes:
+        in_object: the grasp point (the TCP's target) in the object's own frame (m; ``Truth.grasp_in_object``'s
+            frame), [x, y, z].
+        angle: the fingers' closing direction against the object's x axis (its long axis, for the seen objects),
+            both projected on the horizontal plane (rad, in [0, pi): pi/2 is across the long axis, 0 along it).
+        x_axis_z: the z component of the object's x axis (0: lying flat along the floor; +-1: standing on end).
+    """
+
+    in_object: list[float]
+    angle: float
+    x_axis_z: float
+
+
+def grasp_aim(in_object, rotation, theta: float) -> GraspAim:
+    """``GraspAim`` from the grasp point in the object's frame (3,), m; the object's rotation in the base frame
+    (3, 3); and the fingers' closing direction ``theta`` (rad about the base z axis)."""
+    x_axis = np.asarray(rotation, dtype=float)[:, 0]
+    angle = float(np.mod(theta - np.arctan2(x_axis[1], x_axis[0]), np.pi))
+    return GraspAim([float(v) for v in in_object], 0.0 if np.isclose(angle, np.pi) else angle, float(x_axis[2]))
+
+
 class CellRobot(RobotControl, RobotReceive, Protocol):
     """The arm as the loop drives it: ur_rtde's control and receive interfaces, plus a recovery."""
 
@@ -116,6 +142,16 @@ class CellIO(Protocol):
         object a grasp at ``position`` (x, y, z, m, base frame) went for (the one in the fingers, else the one
         nearest it; ``drivers.pybullet.bin.grasped_object``), None when no object was near it (or ``has_truth``
         is False: a real cell)."""
+
+    def note_aim(self) -> None:
+        """Called just before each grasp moves: remember where the objects lie, for ``grasp_aim()`` (a no-op
+        without truth)."""
+
+    def grasp_aim(self, position, theta: float) -> GraspAim | None:
+        """Simulator truth, for evaluation only, asked after every executed grasp beside ``grasp_object``: where
+        the grasp at ``position`` (m, base frame), closing along ``theta`` (rad about the base z axis), went on the
+        object it went for, in that object's frame at ``note_aim()`` (``GraspAim``); None when it went for no
+        object, or without truth (a real cell)."""
 
     def settle(self) -> None:
         """Let a thrown object come to rest before the overhead camera's after-image (robot time passes; the

@@ -11,13 +11,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.pybullet.bin import grasped_object_name, held_object, refill_bin, rest_truth
+from drivers.pybullet.bin import grasped_object, grasped_object_name, held_object, refill_bin, rest_truth
 from drivers.pybullet.camera import SimCamera
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.gripper import SimGripper
 from drivers.pybullet.robot import SimRobot
 from tossingbot.cell.config import Cell
-from tossingbot.cell.io import Truth
+from tossingbot.cell.io import GraspAim, Truth, grasp_aim
 from tossingbot.cell.sim_spec import sim_spec
 
 SETTLE_SPEED = 0.02  # m/s: thrown objects slower than this have come to rest
@@ -60,6 +60,7 @@ class SimCellIO:
         self.objects, self.n_objects = list(objects), n_objects
         self.held: int | None = None
         self.grasp_in_object: list[float] | None = None
+        self._aim_frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # body -> its frame at note_aim()
         self._top = float(cell.boxes.targets[0][2])  # m: the boxes' top height (truth's box test and crossing)
         self._fall_prev: np.ndarray | None = None  # the held object's position at the last control period (m)
         self._crossing: np.ndarray | None = None  # where it first came down through _top since the grasp (m)
@@ -94,6 +95,20 @@ class SimCellIO:
     def grasp_object(self, position) -> str | None:
         """The name of the object a grasp at ``position`` (m, base frame) went for (``grasped_object``), or None."""
         return grasped_object_name(self.sim_cell, position)
+
+    def note_aim(self) -> None:
+        """Remember every object's frame now, just before a grasp moves anything (``grasp_aim``)."""
+        self._aim_frames = {b: self.sim_cell.object_frame(b) for b in self.sim_cell.objects}
+
+    def grasp_aim(self, position, theta: float) -> GraspAim | None:
+        """Where a grasp at ``position`` (m, base frame) closing along ``theta`` (rad about gravity) went on the
+        object it went for (``grasped_object``), in that object's frame as it lay at ``note_aim()``; None when it
+        went for no object, or the object was not there then (a grasp that moved it does not move the answer)."""
+        body = grasped_object(self.sim_cell, position)
+        frame = self._aim_frames.get(body) if body is not None else None
+        if frame is None:
+            return None
+        return grasp_aim(self.sim_cell.point_in_object(body, position, frame), frame[1], theta)
 
     def _watch_fall(self, _t: float) -> None:
         """After each control period: the first downward crossing of the boxes' top height by the object noted

@@ -355,6 +355,13 @@ class URCellIO:
         """The emulator's simulator truth about what a grasp at ``position`` (m) went for; None on a real cell."""
         return self.providers.grasp_object([float(v) for v in position])
 
+    def note_aim(self) -> None:
+        """Nothing to note: the grasp's place on its object is told by the in-process simulator only."""
+
+    def grasp_aim(self, position, theta: float) -> None:
+        """Not told through the emulator's sim service, nor by a real cell: None."""
+        return None
+
     def settle(self) -> None:
         """Let a thrown object come to rest: ``[driver.ur] settle_time`` s (the arm holds)."""
         time.sleep(self.ur.settle_time)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 
 import numpy as np
 
@@ -376,6 +377,8 @@ class PickAndThrow:
                          grasp_success=False)
         holding = False
         not_the_grasps_fault = False  # a driver fault, not the chosen grasp, ended the attempt: no label
+        if cell_io.has_truth:
+            cell_io.note_aim()  # the objects as they lie before this grasp moves any (evaluation only)
         try:
             q0, qd0, qdd0 = self._start_state()
             with profile.section("planning"):
@@ -402,6 +405,9 @@ class PickAndThrow:
             self._recover()
         if cell_io.has_truth:  # what the step's grasp went for, by the simulator (per-object grasp success)
             rec.grasp["object"] = cell_io.grasp_object(rec.grasp["position"])
+            aim = cell_io.grasp_aim(rec.grasp["position"], rec.grasp.get("executed_theta", theta))
+            if aim is not None:  # where on that object, as it lay before the grasp (evaluation only)
+                rec.grasp["aim"] = asdict(aim)
         landing_wait = dec.landing_wait + self._finish_landing()  # the previous throw's, if not finished yet
         if landing_wait > 0:
             t_phase["landing_wait"] = landing_wait

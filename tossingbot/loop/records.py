@@ -20,6 +20,7 @@ class StepRecord:
     epsilon: float
     target_box: int
     grasp: dict  # the chosen grasp; "object" (logged since 2026-12-22): the simulator's name of what it went for
+    # "aim" (since 2026-12-24): where on that object, in its frame before the grasp (tossingbot.cell.io.GraspAim)
     grasp_success: bool
     throw: dict | None = None
     landing: dict | None = None
