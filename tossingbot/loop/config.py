@@ -13,6 +13,7 @@ FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
 DECIDES = ("ahead", "direct", "home")  # LoopConfig.decide
 GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
 BIN_RESETS = ("empty", "ungraspable")  # LoopConfig.bin_reset
+FINGER_LANDINGS = ("any", "clear")  # LoopConfig.finger_landing
 
 
 # m: the range of LoopConfig.min_grasp_height, the fingertips' lowest height above the bin floor: at least a
@@ -43,6 +44,12 @@ class LoopConfig:
     # protective stops (docs/RESULTS.md, "The grasp's floor clearance"), so 0.012 stays
     min_grasp_height: float = 0.012
     wall_margin: float = 0.02  # m kept between the open fingers and the bin walls
+    # finger_landing: "any": a grasp may bring an open finger down on whatever lies under it (the paper's primitive);
+    # "clear": a grasp is executable only where the heightmap under both open finger pads is no higher than the
+    # fingertips' grasp height plus finger_landing_tolerance (a finger coming down on an object pushes it away or
+    # stops on it: flat hammers held 47 % of such grasps in the shipped weights' test, 78 % of the others)
+    finger_landing: str = "any"
+    finger_landing_tolerance: float = 0.005  # m
     grasp_label: str = "throw"  # "throw" or "gripper"
     explored_miss_label: str = "throw"  # grasp label after a miss at an explored speed (labels.label_grasp)
     landing_estimate: str = "box"  # the throw label's landing point: "box" (the box's target), "rest" or "crossing"
@@ -95,6 +102,11 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
         if self.bin_reset not in BIN_RESETS:
             raise ValueError(f"LoopConfig.bin_reset must be one of {BIN_RESETS}, got {self.bin_reset!r}")
+        if self.finger_landing not in FINGER_LANDINGS:
+            raise ValueError(f"LoopConfig.finger_landing must be one of {FINGER_LANDINGS}, got {self.finger_landing!r}")
+        tol = self.finger_landing_tolerance
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 <= tol <= 0.05:
+            raise ValueError(f"LoopConfig.finger_landing_tolerance must be a height in [0, 0.05] m, got {tol!r}")
         if self.decide not in DECIDES:
             raise ValueError(f"LoopConfig.decide must be one of {DECIDES}, got {self.decide!r}")
         if not (isinstance(self.approach_speed, (int, float)) and 0 <= self.approach_speed <= 0.5):

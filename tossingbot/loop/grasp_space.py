@@ -1,7 +1,7 @@
 """``GraspSpace``: the grasps the loop may choose among on a heightmap, (R, H, W) = the model's rotations x the
 heightmap's pixels: where the grasp point sits below a pixel's surface, which grasps the primitive can execute
-(within the arm's top-down reach, the open fingers clear of the bin walls) and which failed on this same scene
-(not chosen again until the scene changes)."""
+(within the arm's top-down reach, the open fingers clear of the bin walls and, as an option, of the objects under
+them) and which failed on this same scene (not chosen again until the scene changes)."""
 
 from __future__ import annotations
 
@@ -27,6 +27,52 @@ def grasp_height(surface, depth: float, lowest: float):
     """The grasp point's height (m above the bin floor) under a surface ``surface`` m high: ``depth`` below it,
     no lower than ``lowest`` (the fingertips off the floor). Numbers or arrays."""
     return np.maximum(np.asarray(surface) - depth, lowest)
+
+
+def pad_offsets(theta: float, resolution: float, gripper) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """The heightmap cells (row, column offsets from the grasp pixel) under each open finger pad of a grasp closing
+    along ``theta`` (rad about the base z axis; rows along base y, columns along base x) on a heightmap of
+    ``resolution`` m per cell: the pads lie ``max_opening / 2`` to that plus ``finger_thickness`` out along the
+    closing axis, ``finger_depth`` wide across it (``planning.tool.GripperGeometry``), sampled at half a cell."""
+    def samples(lo: float, hi: float) -> np.ndarray:  # lo..hi, both ends in, no more than half a cell apart
+        return np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / (resolution / 2))) + 1))
+
+    a0 = gripper.max_opening / 2
+    along = samples(a0, a0 + gripper.finger_thickness)
+    across = samples(-gripper.finger_depth / 2, gripper.finger_depth / 2)
+    d, w = (v.ravel() for v in np.meshgrid(along, across))
+    c, s = np.cos(theta), np.sin(theta)
+    pads = []
+    for sign in (1.0, -1.0):
+        x, y = sign * d * c - w * s, sign * d * s + w * c
+        pads.append(sorted(set(zip(np.rint(y / resolution).astype(int).tolist(),
+                                   np.rint(x / resolution).astype(int).tolist(), strict=True))))
+    return pads[0], pads[1]
+
+
+def shifted_max(height: np.ndarray, offsets: list[tuple[int, int]]) -> np.ndarray:
+    """(H, W): at each cell, the highest of ``height`` (H, W) at that cell plus each (row, column) offset; cells
+    beyond the heightmap's edge count as the floor (0: the bin walls are ``fingers_inside_walls``' business)."""
+    rows, cols = height.shape
+    out = np.zeros_like(height)
+    for di, dj in offsets:
+        i0, i1, j0, j1 = max(0, -di), min(rows, rows - di), max(0, -dj), min(cols, cols - dj)
+        if i0 < i1 and j0 < j1:
+            np.maximum(out[i0:i1, j0:j1], height[i0 + di:i1 + di, j0 + dj:j1 + dj], out=out[i0:i1, j0:j1])
+    return out
+
+
+def finger_pads_clear(height: np.ndarray, grasp_points: np.ndarray, thetas: np.ndarray, resolution: float,
+                      gripper, tolerance: float) -> np.ndarray:
+    """(R, H, W): which grasps bring neither open finger pad down on something: the heightmap ``height`` (H, W, m
+    above the bin floor) under both pads (``pad_offsets``) is no higher than the grasp's fingertip height
+    ``grasp_points`` (H, W, m above the floor) plus ``tolerance`` (m), for each closing angle of ``thetas`` (R,)."""
+    out = np.empty((len(thetas), *height.shape), dtype=bool)
+    limit = grasp_points + tolerance
+    for r, theta in enumerate(thetas):
+        first, second = pad_offsets(float(theta), resolution, gripper)
+        out[r] = (shifted_max(height, first) <= limit) & (shifted_max(height, second) <= limit)
+    return out
 
 
 class GraspSpace:
@@ -63,11 +109,16 @@ class GraspSpace:
 
     def feasible(self, height: np.ndarray) -> np.ndarray:
         """(R, H, W): grasps the primitive can execute: within the arm's top-down reach, the open fingers
-        clear of the bin walls (the others would fail to plan, or hit a wall and stop the robot)."""
-        ws = self.cell.workspace
-        z = ws.z_bottom + self.grasp_points(height)
-        clear = fingers_inside_walls(self.pixel_xy[..., 0], self.pixel_xy[..., 1], z, self.thetas, ws.x, ws.y,
-                                     ws.z_bottom + ws.wall_height, self.gripper, self.cfg.wall_margin)
+        clear of the bin walls (the others would fail to plan, or hit a wall and stop the robot); with
+        ``LoopConfig.finger_landing`` "clear", also neither open finger pad coming down on something
+        (``finger_pads_clear``)."""
+        ws, cfg = self.cell.workspace, self.cfg
+        points = self.grasp_points(height)
+        clear = fingers_inside_walls(self.pixel_xy[..., 0], self.pixel_xy[..., 1], ws.z_bottom + points, self.thetas,
+                                     ws.x, ws.y, ws.z_bottom + ws.wall_height, self.gripper, cfg.wall_margin)
+        if cfg.finger_landing == "clear":
+            clear &= finger_pads_clear(height, points, self.thetas, self.spec.resolution, self.gripper,
+                                       cfg.finger_landing_tolerance)
         return clear & self.reachable
 
     def graspable(self, height: np.ndarray, feasible: np.ndarray | None = None) -> bool:

@@ -30,7 +30,7 @@ from tossingbot.learning.methods import METHODS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, CONDITIONS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
-from tossingbot.loop.config import BIN_RESETS, DECIDES, FALL_FRAMES, GRASP_WRISTS, LANDINGS, LoopConfig
+from tossingbot.loop.config import BIN_RESETS, DECIDES, FALL_FRAMES, FINGER_LANDINGS, GRASP_WRISTS, LANDINGS, LoopConfig
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
@@ -71,6 +71,7 @@ SETTINGS_ADDED = {
     "bin_reset": "empty",  # added 2026-12-22: the bin was reset when empty or after 20 failures in a row
     "min_grasp_height": 0.012,  # added 2026-12-23 (the default then, too): fingertips 1.2 cm above the bin floor
     "test_learning": "none",  # added 2026-12-24: test runs did not learn
+    "finger_landing": "any",  # added 2026-12-24: an open finger might come down on an object
 }
 TEST_LEARNINGS = ("none", "online")  # RunSettings.test_learning
 
@@ -210,6 +211,12 @@ class RunSettings:
                 "scratch on hammers it grasped less (50 against 55 %%) and stopped the robot four times as often, so "
                 "the default stays; give 0.006 for thin or flat objects, more where the bin floor's height is "
                 "uncertain (docs/RESULTS.md)"})
+    finger_landing: str = field(default=LoopConfig.finger_landing, metadata={  # the open fingers and the objects
+        "flag": "--finger-landing", "choices": FINGER_LANDINGS,
+        "help": "any (default: a grasp may bring an open finger pad down on whatever lies under it, the paper's "
+                "primitive) or clear (a grasp is executable only where the heightmap under both open finger pads "
+                "is no higher than the fingertips' grasp height plus " + str(LoopConfig.finger_landing_tolerance)
+                + " m: a finger that comes down on an object pushes it away or stops on it)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
@@ -328,8 +335,8 @@ class RunSettings:
         check_huber_delta(self.huber_delta)
         TrainerConfig(lr=self.lr, throw_lr=self.throw_lr, throw_priority=self.throw_priority)  # names a bad value
         check_landing_estimate(self.landing_estimate)
-        LoopConfig(reset_below_probability=self.reset_below_probability,
-                   min_grasp_height=self.min_grasp_height)  # names a bad value
+        LoopConfig(reset_below_probability=self.reset_below_probability, min_grasp_height=self.min_grasp_height,
+                   finger_landing=self.finger_landing)  # names a bad value
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
