@@ -205,8 +205,28 @@ def test_a_bin_with_nothing_graspable_is_reset_at_the_decision_with_bin_reset_un
         finally:
             owner.close()
             cell_io.close()
-    with pytest.raises(ValueError, match=r"bin_reset must be one of \('empty', 'ungraspable'\), got 'never'"):
+    with pytest.raises(ValueError, match=r"bin_reset must be one of \('empty', 'ungraspable', 'hopeless'\), got "):
         LoopConfig(bin_reset="never")
+
+
+def test_a_bin_the_network_gives_up_on_is_reset_before_a_grasp_with_bin_reset_hopeless():
+    """``bin_reset`` "hopeless": when the network's best executable grasp is below ``reset_below_probability`` the
+    bin is refilled at the decision, before any grasp is spent; a network sure of a grasp (the steered one, 1.0 at
+    the ball) grasps as before."""
+    cell = load_cell()
+    for owner_cls, refilled in ((UnsureOwner, True), (SteeredOwner, False)):
+        cell_io = cell_with_one_ball(cell, (0.05, -0.5))
+        loop, owner = make_loop(cell, cell_io, owner_cls=owner_cls, reset_below_probability=0.1, bin_reset="hopeless")
+        try:
+            dec = loop.decide(0)
+            (body,) = cell_io.sim_cell.objects
+            moved = np.linalg.norm(cell_io.sim_cell.object_pose(body)[0][:2] - [0.05, -0.5]) > 0.05
+            assert dec.reset == moved == refilled
+        finally:
+            owner.close()
+            cell_io.close()
+    with pytest.raises(ValueError, match=r"bin_reset 'hopeless' .* reset_below_probability, which is 0"):
+        LoopConfig(bin_reset="hopeless")
 
 
 class StallingRobot:

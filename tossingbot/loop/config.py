@@ -12,7 +12,7 @@ LANDINGS = ("overlap", "wait")  # LoopConfig.landing
 FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
 DECIDES = ("ahead", "direct", "home")  # LoopConfig.decide
 GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
-BIN_RESETS = ("empty", "ungraspable")  # LoopConfig.bin_reset
+BIN_RESETS = ("empty", "ungraspable", "hopeless")  # LoopConfig.bin_reset
 FINGER_LANDINGS = ("any", "clear")  # LoopConfig.finger_landing
 
 
@@ -68,7 +68,9 @@ class LoopConfig:
     # bin_reset: "empty": the bin is refilled when it is empty (the paper's rule) or after a run of failures;
     # "ungraspable": also as soon as a heightmap shows nothing the primitive can grasp: no executable grasp
     # (GraspSpace.feasible, any rotation) on a pixel higher than explore_min_height (what is left lies against a wall
-    # or in a corner, where the open fingers do not fit)
+    # or in a corner, where the open fingers do not fit); "hopeless": also as soon as the network's best executable
+    # grasp on a heightmap is predicted below reset_below_probability (> 0): the bin is refilled before a grasp the
+    # network itself gives up on is spent (the refill at reset_after_hopeless such failures, brought forward)
     bin_reset: str = "empty"
     retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
     #                        not chosen again (a deterministic test policy would repeat the failure)
@@ -103,6 +105,9 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
         if self.bin_reset not in BIN_RESETS:
             raise ValueError(f"LoopConfig.bin_reset must be one of {BIN_RESETS}, got {self.bin_reset!r}")
+        if self.bin_reset == "hopeless" and not self.reset_below_probability > 0:
+            raise ValueError("LoopConfig.bin_reset 'hopeless' refills the bin when the network's best grasp is below "
+                             "reset_below_probability, which is 0 (off): give it a probability in (0, 1)")
         if self.finger_landing not in FINGER_LANDINGS:
             raise ValueError(f"LoopConfig.finger_landing must be one of {FINGER_LANDINGS}, got {self.finger_landing!r}")
         tol = self.finger_landing_tolerance

@@ -179,7 +179,8 @@ class PickAndThrow:
     def decide(self, k: int, epsilon_step: int | None = None) -> Decision:
         """Algorithm 1's choices for step ``k``, before anything moves: refill the bin if it is empty, capture the
         heightmap, choose the target box and its physics condition, infer the maps and choose a grasp (with
-        ``cfg.bin_reset`` "ungraspable", a heightmap with nothing graspable refills the bin and is taken again).
+        ``cfg.bin_reset`` "ungraspable", a heightmap with nothing graspable refills the bin and is taken again; with
+        "hopeless", one where the network's best grasp is below ``cfg.reset_below_probability``).
         ``epsilon_step``: the step of the exploration schedule (default ``k``; an actor of ``run --actors N``
         passes the run's steps so far)."""
         w0 = time.perf_counter()
@@ -216,9 +217,10 @@ class PickAndThrow:
             ahead_wall = w_done - ahead.wall_t0
             perception_wall = max(0.0, ahead_wall - (t_start - ahead.robot_t0)) + (time.perf_counter() - w_perc)
         feasible = self.grasps.feasible(hm.height)
-        if cfg.bin_reset == "ungraspable" and not self.grasps.graspable(hm.height, feasible):
-            # nothing the fingers can reach is left (it lies against a wall or in a corner): refill now, rather
-            # than spend grasps on the floor until the failures' reset
+        if (cfg.bin_reset == "ungraspable" and not self.grasps.graspable(hm.height, feasible)) or \
+                (cfg.bin_reset == "hopeless" and self._hopeless(grasp_prob, feasible, hm.height)):
+            # nothing the fingers can reach is left (it lies against a wall or in a corner), or nothing the network
+            # would grasp: refill now, rather than spend grasps on the floor until the failures' reset
             reset = self._refill(True, finish_landing)
             if reset:
                 self._come_to_rest()  # as after a refill at the top: the arm may have turned toward this grasp
@@ -246,6 +248,12 @@ class PickAndThrow:
                         theta=float(self.thetas[r]), position=x, explored=g_explored, robot_t0=t_start, wall_t0=w0,
                         perception_wall=perception_wall, landing_wait=waited[0], resume_state=state,
                         ahead_wall=ahead_wall)
+
+    def _hopeless(self, grasp_prob: np.ndarray, feasible: np.ndarray, height: np.ndarray) -> bool:
+        """Whether the network's best executable grasp not yet failed on this scene is predicted below
+        ``cfg.reset_below_probability`` (``bin_reset`` "hopeless"), or no such grasp is left."""
+        allowed = feasible & self.grasps.untried(height)
+        return not allowed.any() or float(grasp_prob[allowed].max()) < self.cfg.reset_below_probability
 
     def choose_target(self, rng: np.random.Generator) -> tuple:
         """The target box (drawn on ``rng``), its target point, physics release and the network's condition."""

@@ -224,7 +224,10 @@ class RunSettings:
                 "as a heightmap shows no executable grasp on anything higher than the floor: what is left lies "
                 "against a wall or in a corner, where the open fingers do not fit; no grasp is spent on the floor). In "
                 "the shipped weights' 300-step test it cut the grasps at no object from 48 to 16 and grasped no better "
-                "(docs/RESULTS.md)"})
+                "(docs/RESULTS.md)) or hopeless (also as soon as the network's best executable grasp is predicted "
+                "below --reset-below-probability, which must then be above 0 (test mode's is "
+                + str(TEST_RESET_BELOW_PROBABILITY) + "): the refill after " + str(LoopConfig.reset_after_hopeless)
+                + " such failed grasps, brought forward before the first)"})
     test_learning: str = field(default="none", metadata={  # test mode only: whether the network learns as it is tested
         "flag": "--test-learning", "testing": True, "choices": TEST_LEARNINGS,
         "help": "test mode's learning: none (default: the weights stay as loaded) or online (the authors' VPG test "
@@ -336,7 +339,7 @@ class RunSettings:
         TrainerConfig(lr=self.lr, throw_lr=self.throw_lr, throw_priority=self.throw_priority)  # names a bad value
         check_landing_estimate(self.landing_estimate)
         LoopConfig(reset_below_probability=self.reset_below_probability, min_grasp_height=self.min_grasp_height,
-                   finger_landing=self.finger_landing)  # names a bad value
+                   finger_landing=self.finger_landing, bin_reset=self.bin_reset)  # names a bad value
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
