@@ -229,6 +229,38 @@ def test_a_bin_the_network_gives_up_on_is_reset_before_a_grasp_with_bin_reset_ho
         LoopConfig(bin_reset="hopeless")
 
 
+def test_a_ball_still_rolling_at_the_capture_is_waited_for_with_still_scene_wait():
+    """``still_scene`` "wait": a second heightmap ``still_interval`` s after the first; a ball rolling between them
+    is waited for, and the grasp is chosen on where it came to rest (the steered network grasps the highest pixel:
+    the ball's top); in a still bin the first heightmap stands and no settling time is logged."""
+    import pybullet as p
+
+    from tossingbot.perception.heightmap import pixel_to_point
+
+    cell = load_cell()
+    for speed in (0.0, 0.3):
+        cell_io = cell_with_one_ball(cell, (0.0, -0.5))
+        loop, owner = make_loop(cell, cell_io, still_scene="wait")
+        try:
+            (ball,) = cell_io.sim_cell.objects
+            p.resetBaseVelocity(ball, [speed, 0.0, 0.0], [0.0, -speed / 0.02, 0.0],
+                                physicsClientId=cell_io.sim_cell.client)  # rolling along +x
+            dec = loop.decide(0)
+            rest = cell_io.sim_cell.object_pose(ball)[0]
+            chosen = pixel_to_point(loop.spec, dec.row, dec.col)
+            assert np.linalg.norm(chosen[:2] - rest[:2]) < 0.02  # the grasp goes where the ball is now
+            assert (dec.settle_wait > 0) == (speed > 0)
+            if speed > 0:
+                assert rest[0] > 0.03  # it rolled on after the first capture
+        finally:
+            owner.close()
+            cell_io.close()
+    with pytest.raises(ValueError, match=r"still_scene must be one of \('off', 'wait'\), got 'yes'"):
+        LoopConfig(still_scene="yes")
+    with pytest.raises(ValueError, match=r"still_interval must be a time in \(0, 10\] s, got 0"):
+        LoopConfig(still_interval=0)
+
+
 class StallingRobot:
     """Fault injection: the real simulated robot, except that the first servo stream stalls."""
 

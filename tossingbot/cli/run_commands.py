@@ -73,7 +73,7 @@ MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibra
 # from the same weights); the network, the method, the objects and the seed stay the file's
 RELABEL_SETTINGS = ("grasp_label", "explored_miss_label", "throw_loss", "off_box_label", "grasp_condition",
                     "landing_estimate", "huber_delta", "lr", "throw_lr", "throw_priority", "bin_reset",
-                    "reset_below_probability", "min_grasp_height", "finger_landing")
+                    "reset_below_probability", "min_grasp_height", "finger_landing", "still_scene")
 
 
 def relabelled(settings, args: argparse.Namespace) -> tuple[object, dict]:

@@ -14,6 +14,7 @@ DECIDES = ("ahead", "direct", "home")  # LoopConfig.decide
 GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
 BIN_RESETS = ("empty", "ungraspable", "hopeless")  # LoopConfig.bin_reset
 FINGER_LANDINGS = ("any", "clear")  # LoopConfig.finger_landing
+STILL_SCENES = ("off", "wait")  # LoopConfig.still_scene
 
 
 # m: the range of LoopConfig.min_grasp_height, the fingertips' lowest height above the bin floor: at least a
@@ -76,6 +77,13 @@ class LoopConfig:
     #                        not chosen again (a deterministic test policy would repeat the failure)
     scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
     scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
+    # still_scene: "off": a decision is made on the heightmap as captured (the paper's loop); "wait": before the
+    # choice a second heightmap is taken still_interval s of robot time after the first (the arm out of the side
+    # camera's view), and if the scene changed between the two (a rod or ball a grasp set rolling), the loop waits
+    # for two heightmaps still_interval apart that agree (at most still_timeout s) and infers on the last
+    still_scene: str = "off"
+    still_interval: float = 0.2  # s
+    still_timeout: float = 2.0  # s
     landing: str = "overlap"  # "overlap": run_loop tracks a throw's landing during the next step; "wait": before
     #                           the step ends (the fall frames, then the object's rest: cell_io.settle())
     fall_frames: str = "snapshot"  # "snapshot": fall frames rendered only if the tracker looks at them (a camera
@@ -108,6 +116,12 @@ class LoopConfig:
         if self.bin_reset == "hopeless" and not self.reset_below_probability > 0:
             raise ValueError("LoopConfig.bin_reset 'hopeless' refills the bin when the network's best grasp is below "
                              "reset_below_probability, which is 0 (off): give it a probability in (0, 1)")
+        if self.still_scene not in STILL_SCENES:
+            raise ValueError(f"LoopConfig.still_scene must be one of {STILL_SCENES}, got {self.still_scene!r}")
+        for name in ("still_interval", "still_timeout"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 10:
+                raise ValueError(f"LoopConfig.{name} must be a time in (0, 10] s, got {v!r}")
         if self.finger_landing not in FINGER_LANDINGS:
             raise ValueError(f"LoopConfig.finger_landing must be one of {FINGER_LANDINGS}, got {self.finger_landing!r}")
         tol = self.finger_landing_tolerance

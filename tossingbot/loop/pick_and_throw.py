@@ -50,7 +50,7 @@ from tossingbot.learning.replay import Sample
 from tossingbot.learning.rotations import rotation_angle
 from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.decide_ahead import DecideAhead
-from tossingbot.loop.grasp_space import GraspSpace
+from tossingbot.loop.grasp_space import GraspSpace, scene_changed
 from tossingbot.loop.landing_watch import LandingWatch
 from tossingbot.loop.motion import recover, stream
 from tossingbot.loop.records import Decision, StepRecord
@@ -216,6 +216,13 @@ class PickAndThrow:
                 (grasp_prob, throw_out), w_done = ahead.inference.result()
             ahead_wall = w_done - ahead.wall_t0
             perception_wall = max(0.0, ahead_wall - (t_start - ahead.robot_t0)) + (time.perf_counter() - w_perc)
+        settle_wait = 0.0
+        if cfg.still_scene == "wait":
+            t_capture = t_start if ahead is None else ahead.robot_t0
+            w_still = time.perf_counter()
+            hm, maps, settle_wait = self._still(hm, (grasp_prob, throw_out), condition, t_capture)
+            grasp_prob, throw_out = maps
+            perception_wall += time.perf_counter() - w_still
         feasible = self.grasps.feasible(hm.height)
         if (cfg.bin_reset == "ungraspable" and not self.grasps.graspable(hm.height, feasible)) or \
                 (cfg.bin_reset == "hopeless" and self._hopeless(grasp_prob, feasible, hm.height)):
@@ -247,7 +254,35 @@ class PickAndThrow:
                         condition=condition, grasp_prob=grasp_prob, throw_out=throw_out, rotation=r, row=i, col=j,
                         theta=float(self.thetas[r]), position=x, explored=g_explored, robot_t0=t_start, wall_t0=w0,
                         perception_wall=perception_wall, landing_wait=waited[0], resume_state=state,
-                        ahead_wall=ahead_wall)
+                        ahead_wall=ahead_wall, settle_wait=settle_wait)
+
+    def _still(self, hm: Heightmap, maps: tuple, condition, t_capture: float) -> tuple[Heightmap, tuple, float]:
+        """``LoopConfig.still_scene`` "wait": ``hm`` (captured at robot time ``t_capture``, s) and its inferred
+        ``maps`` if a heightmap taken ``still_interval`` s after it shows the same scene; else, once two heightmaps
+        ``still_interval`` apart agree (or ``still_timeout`` s have passed), the last one and its maps at
+        ``condition``. Returns (heightmap, maps, robot time waited after the scene was seen moving, s). With the arm
+        in the side camera's view (a throw to a near box ends there) the check is skipped."""
+        cfg, cell_io = self.cfg, self.cell_io
+        if not self.view.clear(np.array(cell_io.robot.getActualQ())):
+            return hm, maps, 0.0
+        left = cfg.still_interval - (cell_io.now() - t_capture)
+        if left > 0:
+            cell_io.wait(left)
+        with profile.section("capture"):
+            again = self.capture()
+        if not scene_changed(hm.height, again.height, cfg):
+            return hm, maps, 0.0
+        t0 = cell_io.now()
+        while cell_io.now() - t0 < cfg.still_timeout:
+            cell_io.wait(cfg.still_interval)
+            with profile.section("capture"):
+                latest = self.capture()
+            moved, again = scene_changed(again.height, latest.height, cfg), latest
+            if not moved:
+                break
+        with profile.section("infer"):
+            maps = self.owner.infer(again.color, again.height, condition)
+        return again, maps, cell_io.now() - t0
 
     def _hopeless(self, grasp_prob: np.ndarray, feasible: np.ndarray, height: np.ndarray) -> bool:
         """Whether the network's best executable grasp not yet failed on this scene is predicted below
@@ -377,6 +412,8 @@ class PickAndThrow:
         t_phase = {"perception_wall": dec.perception_wall}
         if dec.ahead_wall is not None:
             t_phase["perception_ahead_wall"] = dec.ahead_wall
+        if dec.settle_wait:
+            t_phase["settle_wait"] = dec.settle_wait  # the bin was still moving at the capture
         self.last_grasp_view = {"color": hm.color, "grasp_prob": dec.grasp_prob, "rotation": r, "row": i, "col": j,
                                 "theta": theta, "step": k}
         rec = StepRecord(step=k, method=self.method.name, epsilon=dec.epsilon, target_box=box, reset=dec.reset,

@@ -54,6 +54,8 @@ class Decision:
             bin refill removed its object).
         resume_state: the loop's state before this decision (``PickAndThrow.resume_state``: what a run resumed
             at this step starts from).
+        settle_wait: with ``LoopConfig.still_scene`` "wait", the robot time (s) waited for a bin that was still
+            moving at the capture to come to rest before the heightmap this choice was made on; else 0.
     """
 
     step: int
@@ -78,4 +80,5 @@ class Decision:
     landing_wait: float = 0.0
     resume_state: dict = field(default_factory=dict)
     ahead_wall: float | None = None
+    settle_wait: float = 0.0
 

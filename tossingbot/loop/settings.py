@@ -30,7 +30,16 @@ from tossingbot.learning.methods import METHODS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, CONDITIONS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
-from tossingbot.loop.config import BIN_RESETS, DECIDES, FALL_FRAMES, FINGER_LANDINGS, GRASP_WRISTS, LANDINGS, LoopConfig
+from tossingbot.loop.config import (
+    BIN_RESETS,
+    DECIDES,
+    FALL_FRAMES,
+    FINGER_LANDINGS,
+    GRASP_WRISTS,
+    LANDINGS,
+    STILL_SCENES,
+    LoopConfig,
+)
 
 DEFAULT_STATS = CONFIG_DIR / "heightmap_stats_sim.json"
 
@@ -72,6 +81,7 @@ SETTINGS_ADDED = {
     "min_grasp_height": 0.012,  # added 2026-12-23 (the default then, too): fingertips 1.2 cm above the bin floor
     "test_learning": "none",  # added 2026-12-24: test runs did not learn
     "finger_landing": "any",  # added 2026-12-24: an open finger might come down on an object
+    "still_scene": "off",  # added 2026-12-24: decisions were made on the heightmap as captured
 }
 TEST_LEARNINGS = ("none", "online")  # RunSettings.test_learning
 
@@ -217,6 +227,12 @@ class RunSettings:
                 "primitive) or clear (a grasp is executable only where the heightmap under both open finger pads "
                 "is no higher than the fingertips' grasp height plus " + str(LoopConfig.finger_landing_tolerance)
                 + " m: a finger that comes down on an object pushes it away or stops on it)"})
+    still_scene: str = field(default=LoopConfig.still_scene, metadata={  # a bin still moving at the capture
+        "flag": "--still-scene", "choices": STILL_SCENES,
+        "help": "off (default: the grasp is chosen on the heightmap as captured, the paper's loop) or wait (a second "
+                "heightmap " + str(LoopConfig.still_interval) + " s of robot time after the first; if the scene "
+                "changed between them, a rod or ball a grasp set rolling, the loop waits for two that agree, at most "
+                + str(LoopConfig.still_timeout) + " s, and chooses on the last: the step's robot_time.settle_wait)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
@@ -339,7 +355,8 @@ class RunSettings:
         TrainerConfig(lr=self.lr, throw_lr=self.throw_lr, throw_priority=self.throw_priority)  # names a bad value
         check_landing_estimate(self.landing_estimate)
         LoopConfig(reset_below_probability=self.reset_below_probability, min_grasp_height=self.min_grasp_height,
-                   finger_landing=self.finger_landing, bin_reset=self.bin_reset)  # names a bad value
+                   finger_landing=self.finger_landing, bin_reset=self.bin_reset,
+                   still_scene=self.still_scene)  # names a bad value
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
