@@ -267,11 +267,13 @@ class PickAndThrow:
             return hm, maps, 0.0
         left = cfg.still_interval - (cell_io.now() - t_capture)
         if left > 0:
+            self._come_to_rest()  # an arm turned toward this grasp on its way home brakes before it waits
             cell_io.wait(left)
         with profile.section("capture"):
             again = self.capture()
         if not scene_changed(hm.height, again.height, cfg):
             return hm, maps, 0.0
+        self._come_to_rest()
         t0 = cell_io.now()
         while cell_io.now() - t0 < cfg.still_timeout:
             cell_io.wait(cfg.still_interval)
