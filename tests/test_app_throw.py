@@ -225,8 +225,6 @@ def test_a_bin_the_network_gives_up_on_is_reset_before_a_grasp_with_bin_reset_ho
         finally:
             owner.close()
             cell_io.close()
-    with pytest.raises(ValueError, match=r"bin_reset 'hopeless' .* reset_below_probability, which is 0"):
-        LoopConfig(bin_reset="hopeless")
 
 
 def test_a_ball_still_rolling_at_the_capture_is_waited_for_with_still_scene_wait():

@@ -162,7 +162,13 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     from dataclasses import fields
 
     from tossingbot.cli.run_commands import settings_from_args
-    from tossingbot.loop.settings import TEST_PRECISION, TEST_RESET_BELOW_PROBABILITY, RunSettings
+    from tossingbot.loop.settings import (
+        TEST_BIN_RESET,
+        TEST_FINGER_LANDING,
+        TEST_PRECISION,
+        TEST_RESET_BELOW_PROBABILITY,
+        RunSettings,
+    )
 
     ap = build_parser()
     assert settings_from_args(ap.parse_args(["run"])) == RunSettings()
@@ -170,11 +176,16 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     assert RunSettings().reset_below_probability == 0.0
     # and infers in fp32, whatever the CPU (bf16 grasped less); training keeps auto
     assert RunSettings().precision == "auto" and TEST_PRECISION == "fp32"
+    # and chooses grasps whose open fingers land clear, refilling the bin once the network gives up on every grasp;
+    # training keeps the paper's primitive and its empty-bin rule
+    assert (RunSettings().finger_landing, RunSettings().bin_reset) == ("any", "empty")
+    assert (TEST_FINGER_LANDING, TEST_BIN_RESET) == ("clear", "hopeless")
     for command in (["eval"], ["bench", "mpph"]):
         assert settings_from_args(ap.parse_args(command)) == RunSettings(
-            reset_below_probability=TEST_RESET_BELOW_PROBABILITY, precision=TEST_PRECISION)
-        assert settings_from_args(ap.parse_args([*command, "--reset-below-probability", "0", "--precision", "auto"])) \
-            == RunSettings()
+            reset_below_probability=TEST_RESET_BELOW_PROBABILITY, precision=TEST_PRECISION,
+            finger_landing=TEST_FINGER_LANDING, bin_reset=TEST_BIN_RESET)
+        assert settings_from_args(ap.parse_args([*command, "--reset-below-probability", "0", "--precision", "auto",
+                                                 "--finger-landing", "any", "--bin-reset", "empty"])) == RunSettings()
     training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
     assert training == ["--lr", "--throw-lr", "--throw-priority", "--anneal-steps", "--checkpoint-every",
                         "--updates-per-step", "--publish-every", "--learner-nice", "--pop-updates", "--pop-scenes"]

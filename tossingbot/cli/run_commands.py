@@ -43,13 +43,19 @@ def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> N
 
 
 def add_eval_options(p: argparse.ArgumentParser, steps: int) -> None:
-    """The options of a test-mode run (``eval``, ``bench mpph``): no training options, a log kept aside, and a
-    trained network's word for when the bin is reset (``TEST_RESET_BELOW_PROBABILITY``), and fp32 arithmetic
-    (``TEST_PRECISION``)."""
-    from tossingbot.loop.settings import TEST_PRECISION, TEST_RESET_BELOW_PROBABILITY
+    """The options of a test-mode run (``eval``, ``bench mpph``): no training options, a log kept aside, a
+    trained network's word for when the bin is reset (``TEST_RESET_BELOW_PROBABILITY``, ``TEST_BIN_RESET``), grasps
+    whose open fingers land clear (``TEST_FINGER_LANDING``), and fp32 arithmetic (``TEST_PRECISION``)."""
+    from tossingbot.loop.settings import (
+        TEST_BIN_RESET,
+        TEST_FINGER_LANDING,
+        TEST_PRECISION,
+        TEST_RESET_BELOW_PROBABILITY,
+    )
 
     add_run_options(p, steps=steps, training=False)
-    p.set_defaults(reset_below_probability=TEST_RESET_BELOW_PROBABILITY, precision=TEST_PRECISION)
+    p.set_defaults(reset_below_probability=TEST_RESET_BELOW_PROBABILITY, precision=TEST_PRECISION,
+                   finger_landing=TEST_FINGER_LANDING, bin_reset=TEST_BIN_RESET)
     p.add_argument("--out", help="where to keep the test log (default: a temporary directory)")
 
 

@@ -70,8 +70,9 @@ class LoopConfig:
     # "ungraspable": also as soon as a heightmap shows nothing the primitive can grasp: no executable grasp
     # (GraspSpace.feasible, any rotation) on a pixel higher than explore_min_height (what is left lies against a wall
     # or in a corner, where the open fingers do not fit); "hopeless": also as soon as the network's best executable
-    # grasp on a heightmap is predicted below reset_below_probability (> 0): the bin is refilled before a grasp the
-    # network itself gives up on is spent (the refill at reset_after_hopeless such failures, brought forward)
+    # grasp on a heightmap is predicted below reset_below_probability: the bin is refilled before a grasp the network
+    # itself gives up on is spent (the refill at reset_after_hopeless such failures, brought forward; with
+    # reset_below_probability 0 nothing is below it, and the rule never fires)
     bin_reset: str = "empty"
     retry_radius: int = 2  # px: in an unchanged scene, grasps this close to one that just failed (same angle) are
     #                        not chosen again (a deterministic test policy would repeat the failure)
@@ -113,9 +114,6 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
         if self.bin_reset not in BIN_RESETS:
             raise ValueError(f"LoopConfig.bin_reset must be one of {BIN_RESETS}, got {self.bin_reset!r}")
-        if self.bin_reset == "hopeless" and not self.reset_below_probability > 0:
-            raise ValueError("LoopConfig.bin_reset 'hopeless' refills the bin when the network's best grasp is below "
-                             "reset_below_probability, which is 0 (off): give it a probability in (0, 1)")
         if self.still_scene not in STILL_SCENES:
             raise ValueError(f"LoopConfig.still_scene must be one of {STILL_SCENES}, got {self.still_scene!r}")
         for name in ("still_interval", "still_timeout"):

@@ -50,6 +50,12 @@ TEST_RESET_BELOW_PROBABILITY = 0.1
 # test mode's default --precision (eval, bench mpph; training keeps auto, for speed), since 2026-12-24: on a CPU with
 # native bf16 the shipped weights grasped 70.6 % in bf16 against 75.8 % in fp32 over three seeds (docs/RESULTS.md)
 TEST_PRECISION = "fp32"
+# test mode's default --finger-landing and --bin-reset (eval, bench mpph; training keeps any and empty, unmeasured
+# there), since 2026-12-24: with the shipped weights over three 300-step tests, grasps whose open finger pads land
+# clear of the objects, and a refill as soon as the network gives up on every grasp instead of after 3 failed
+# grasps, grasped and picked far more (docs/RESULTS.md, "Test mode's grasping")
+TEST_FINGER_LANDING = "clear"
+TEST_BIN_RESET = "hopeless"
 RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
 # Version 3 (2026-12-18): updates_per_step counts all updates per stored step (0: as many as fit); before, a
 # value N > 0 meant N synchronous updates after each step on top of the background training (0 the same).
@@ -223,10 +229,11 @@ class RunSettings:
                 "uncertain (docs/RESULTS.md)"})
     finger_landing: str = field(default=LoopConfig.finger_landing, metadata={  # the open fingers and the objects
         "flag": "--finger-landing", "choices": FINGER_LANDINGS,
-        "help": "any (default: a grasp may bring an open finger pad down on whatever lies under it, the paper's "
-                "primitive) or clear (a grasp is executable only where the heightmap under both open finger pads "
-                "is no higher than the fingertips' grasp height plus " + str(LoopConfig.finger_landing_tolerance)
-                + " m: a finger that comes down on an object pushes it away or stops on it)"})
+        "help": "any (training's default: a grasp may bring an open finger pad down on whatever lies under it, the "
+                "paper's primitive) or clear (test mode's default since 2026-12-24: a grasp is executable only where "
+                "the heightmap under both open finger pads is no higher than the fingertips' grasp height plus "
+                + str(LoopConfig.finger_landing_tolerance) + " m: a finger that comes down on an object pushes it "
+                "away or stops on it)"})
     still_scene: str = field(default=LoopConfig.still_scene, metadata={  # a bin still moving at the capture
         "flag": "--still-scene", "choices": STILL_SCENES,
         "help": "off (default: the grasp is chosen on the heightmap as captured, the paper's loop) or wait (a second "
@@ -235,15 +242,16 @@ class RunSettings:
                 + str(LoopConfig.still_timeout) + " s, and chooses on the last: the step's robot_time.settle_wait)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
-        "help": "when the bin is refilled: empty (default: when no object is left, the paper's rule, or after "
-                + str(LoopConfig.reset_after_failures) + " failed grasps in a row, VPG's) or ungraspable (also as soon "
+        "help": "when the bin is refilled: empty (training's default: when no object is left, the paper's rule, "
+                "or after " + str(LoopConfig.reset_after_failures) + " failed grasps in a row, VPG's) or ungraspable "
+                "(also as soon "
                 "as a heightmap shows no executable grasp on anything higher than the floor: what is left lies "
                 "against a wall or in a corner, where the open fingers do not fit; no grasp is spent on the floor). In "
                 "the shipped weights' 300-step test it cut the grasps at no object from 48 to 16 and grasped no better "
                 "(docs/RESULTS.md)) or hopeless (also as soon as the network's best executable grasp is predicted "
-                "below --reset-below-probability, which must then be above 0 (test mode's is "
-                + str(TEST_RESET_BELOW_PROBABILITY) + "): the refill after " + str(LoopConfig.reset_after_hopeless)
-                + " such failed grasps, brought forward before the first)"})
+                "below --reset-below-probability (test mode's " + str(TEST_RESET_BELOW_PROBABILITY) + "; at 0 it never "
+                "fires): the refill after " + str(LoopConfig.reset_after_hopeless) + " such failed grasps, brought "
+                "forward before the first; test mode's default since 2026-12-24)"})
     test_learning: str = field(default="none", metadata={  # test mode only: whether the network learns as it is tested
         "flag": "--test-learning", "testing": True, "choices": TEST_LEARNINGS,
         "help": "test mode's learning: none (default: the weights stay as loaded) or online (the authors' VPG test "
