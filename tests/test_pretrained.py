@@ -240,6 +240,10 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     from tossingbot.learning.checkpoint_file import load_checkpoint
 
     assert s["checkpoint"] == str(slim) and s["checkpoint_train_steps"] == load_checkpoint(slim)["train_steps"]
+    # the test's rules, as run: test mode's defaults
+    assert s["rules"] == {"finger_landing": "clear", "bin_reset": "hopeless", "reset_below_probability": 0.1,
+                          "still_scene": "off", "min_grasp_height": 0.012}
+    assert "rules: finger_landing clear, bin_reset hopeless, reset_below_probability 0.1" in out
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
     # every step's grasp is charged to the object it went for, or to none (the simulator's truth)
     assert "grasping %" in out

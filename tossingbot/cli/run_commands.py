@@ -193,6 +193,11 @@ def eval_records(args: argparse.Namespace):
     return [asdict(r) for r in records], out, settings, weights
 
 
+# the settings that decide which grasps a test offers and when it refills the bin: eval prints them and its JSON
+# records them
+TEST_RULES = ("finger_landing", "bin_reset", "reset_below_probability", "still_scene", "min_grasp_height")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     import torch
 
@@ -206,6 +211,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
           f"steps, {arithmetic}, no exploration, " + ("learning online, the weights put back at each refill)"
                                                      if settings.test_learning == "online" else "no training)"))
+    rules = {k: getattr(settings, k) for k in TEST_RULES}
+    print("  rules: " + ", ".join(f"{k} {v}" for k, v in rules.items()))
     print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
           + (f" {'truth %':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
@@ -227,6 +234,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     # which weights: the file (None: a fresh network) and the SGD updates its network had
     s["checkpoint"] = None if weights is None else str(weights)
     s["checkpoint_train_steps"] = (records[0].get("learner") or {}).get("train_steps") if records else None
+    s["rules"] = rules  # the test's grasp and refill rules (test mode's defaults changed on 2026-12-24)
     write_json(args.json, s)
     return 0
 
