@@ -251,7 +251,8 @@ class RunSettings:
                 "(docs/RESULTS.md)) or hopeless (also as soon as the network's best executable grasp is predicted "
                 "below --reset-below-probability (test mode's " + str(TEST_RESET_BELOW_PROBABILITY) + "; at 0 it never "
                 "fires): the refill after " + str(LoopConfig.reset_after_hopeless) + " such failed grasps, brought "
-                "forward before the first; test mode's default since 2026-12-24)"})
+                "forward before the first; test mode's default since 2026-12-24; a network early in training, "
+                "unsure everywhere, would refill the bin at every step)"})
     test_learning: str = field(default="none", metadata={  # test mode only: whether the network learns as it is tested
         "flag": "--test-learning", "testing": True, "choices": TEST_LEARNINGS,
         "help": "test mode's learning: none (default: the weights stay as loaded) or online (the authors' VPG test "
