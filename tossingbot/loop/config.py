@@ -49,7 +49,7 @@ class LoopConfig:
     # "clear": a grasp is executable only where the heightmap under both open finger pads is no higher than the
     # fingertips' grasp height plus finger_landing_tolerance (a finger coming down on an object pushes it away or
     # stops on it: with "clear" the shipped weights grasped hammers 76 % of the time in the test against 66 %,
-    # docs/RESULTS.md, "The open fingers and the hammer")
+    # docs/RESULTS.md, "Test mode's grasping")
     finger_landing: str = "any"
     finger_landing_tolerance: float = 0.005  # m
     grasp_label: str = "throw"  # "throw" or "gripper"

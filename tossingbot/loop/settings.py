@@ -50,10 +50,10 @@ TEST_RESET_BELOW_PROBABILITY = 0.1
 # test mode's default --precision (eval, bench mpph; training keeps auto, for speed), since 2026-12-24: on a CPU with
 # native bf16 the shipped weights grasped 70.6 % in bf16 against 75.8 % in fp32 over three seeds (docs/RESULTS.md)
 TEST_PRECISION = "fp32"
-# test mode's default --finger-landing and --bin-reset (eval, bench mpph; training keeps any and empty, unmeasured
-# there), since 2026-12-24: with the shipped weights over three 300-step tests, grasps whose open finger pads land
-# clear of the objects, and a refill as soon as the network gives up on every grasp instead of after 3 failed
-# grasps, grasped and picked far more (docs/RESULTS.md, "Test mode's grasping")
+# test mode's default --finger-landing and --bin-reset (eval, bench mpph), since 2026-12-24: with the shipped weights
+# over three 300-step tests, grasps whose open finger pads land clear of the objects, and a refill as soon as the
+# network gives up on every grasp instead of after 3 failed grasps, grasped and picked far more; training keeps any
+# and empty, since weights trained 1,000 steps with them tested worse (docs/RESULTS.md, "Test mode's grasping")
 TEST_FINGER_LANDING = "clear"
 TEST_BIN_RESET = "hopeless"
 RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
@@ -123,9 +123,9 @@ class RunSettings:
         "help": "with --grasp-label throw, the label of a held object whose throw missed at an explored (random) "
                 "speed: throw (the miss, default: the paper's words), gripper (the fingertip check) or none (no "
                 "grasp loss for it); the two variants since a random speed's miss says nothing about the grasp. "
-                "On hammers from scratch, side by side on one machine, none grasped 56.0 against 49.1 %% of greedy "
-                "grasps over steps 1,000-1,500 and threw better, at one seed, where the same settings differ by 6 "
-                "points between machines; the default stays the paper's until more seeds say (docs/RESULTS.md)"})
+                "On hammers from scratch (seeds 0-2, each pair side by side on one machine) none threw better at "
+                "every seed (+7.3 points of greedy throws in the target box on average over steps 1,000-1,500) and "
+                "grasped alike (+1.9), so the default stays the paper's (docs/RESULTS.md)"})
     throw_loss: str = field(default="all", metadata={  # the labelled throws carrying the throw loss
         "flag": "--throw-loss", "choices": THROW_LOSSES,
         "help": "which labelled throws train the throwing head: all (default: every one, greedy or explored, hit or "
