@@ -164,6 +164,7 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     from tossingbot.cli.run_commands import settings_from_args
     from tossingbot.loop.settings import (
         TEST_BIN_RESET,
+        TEST_FAILED_GRASPS,
         TEST_FINGER_LANDING,
         TEST_PRECISION,
         TEST_RESET_BELOW_PROBABILITY,
@@ -180,12 +181,16 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
     # training keeps the paper's primitive and its empty-bin rule
     assert (RunSettings().finger_landing, RunSettings().bin_reset) == ("any", "empty")
     assert (TEST_FINGER_LANDING, TEST_BIN_RESET) == ("clear", "hopeless")
+    # and does not repeat a failed grasp while the heightmap around it is unchanged; training forgets it once the
+    # scene changes anywhere
+    assert (RunSettings().failed_grasps, TEST_FAILED_GRASPS) == ("scene", "local")
     for command in (["eval"], ["bench", "mpph"]):
         assert settings_from_args(ap.parse_args(command)) == RunSettings(
             reset_below_probability=TEST_RESET_BELOW_PROBABILITY, precision=TEST_PRECISION,
-            finger_landing=TEST_FINGER_LANDING, bin_reset=TEST_BIN_RESET)
+            finger_landing=TEST_FINGER_LANDING, bin_reset=TEST_BIN_RESET, failed_grasps=TEST_FAILED_GRASPS)
         assert settings_from_args(ap.parse_args([*command, "--reset-below-probability", "0", "--precision", "auto",
-                                                 "--finger-landing", "any", "--bin-reset", "empty"])) == RunSettings()
+                                                 "--finger-landing", "any", "--bin-reset", "empty",
+                                                 "--failed-grasps", "scene"])) == RunSettings()
     training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
     assert training == ["--lr", "--throw-lr", "--throw-priority", "--anneal-steps", "--checkpoint-every",
                         "--updates-per-step", "--publish-every", "--learner-nice", "--pop-updates", "--pop-scenes"]

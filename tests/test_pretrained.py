@@ -242,7 +242,7 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     assert s["checkpoint"] == str(slim) and s["checkpoint_train_steps"] == load_checkpoint(slim)["train_steps"]
     # the test's rules, as run: test mode's defaults
     assert s["rules"] == {"finger_landing": "clear", "bin_reset": "hopeless", "reset_below_probability": 0.1,
-                          "still_scene": "off", "min_grasp_height": 0.012}
+                          "still_scene": "off", "failed_grasps": "local", "min_grasp_height": 0.012}
     assert "rules: finger_landing clear, bin_reset hopeless, reset_below_probability 0.1" in out
     assert s["steps"] == 2 and 0 <= s["grasp_success"] <= 1 and "per_object" in s
     # every step's grasp is charged to the object it went for, or to none (the simulator's truth)
@@ -254,3 +254,4 @@ def test_eval_and_bench_mpph_print_and_write_their_figures(run_dir, tmp_path, ca
     assert m["steps"] == 2 and m["mpph"] >= 0 and m["cycle_time_s"]["mean"] > 0
     assert m["phases"]["perception_and_inference_wall"]["count"] == 2
     assert (m["bench"], m["method"], m["objects"], m["checkpoint"]) == ("mpph", "residual", ["seen"], str(slim))
+    assert m["rules"] == s["rules"]  # the same test, the same rules recorded

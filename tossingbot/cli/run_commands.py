@@ -45,9 +45,11 @@ def add_run_options(p: argparse.ArgumentParser, steps: int, training: bool) -> N
 def add_eval_options(p: argparse.ArgumentParser, steps: int) -> None:
     """The options of a test-mode run (``eval``, ``bench mpph``): no training options, a log kept aside, a
     trained network's word for when the bin is reset (``TEST_RESET_BELOW_PROBABILITY``, ``TEST_BIN_RESET``), grasps
-    whose open fingers land clear (``TEST_FINGER_LANDING``), and fp32 arithmetic (``TEST_PRECISION``)."""
+    whose open fingers land clear (``TEST_FINGER_LANDING``), failed grasps not repeated on an unchanged patch
+    (``TEST_FAILED_GRASPS``), and fp32 arithmetic (``TEST_PRECISION``)."""
     from tossingbot.loop.settings import (
         TEST_BIN_RESET,
+        TEST_FAILED_GRASPS,
         TEST_FINGER_LANDING,
         TEST_PRECISION,
         TEST_RESET_BELOW_PROBABILITY,
@@ -55,7 +57,7 @@ def add_eval_options(p: argparse.ArgumentParser, steps: int) -> None:
 
     add_run_options(p, steps=steps, training=False)
     p.set_defaults(reset_below_probability=TEST_RESET_BELOW_PROBABILITY, precision=TEST_PRECISION,
-                   finger_landing=TEST_FINGER_LANDING, bin_reset=TEST_BIN_RESET)
+                   finger_landing=TEST_FINGER_LANDING, bin_reset=TEST_BIN_RESET, failed_grasps=TEST_FAILED_GRASPS)
     p.add_argument("--out", help="where to keep the test log (default: a temporary directory)")
 
 
@@ -79,7 +81,8 @@ MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibra
 # from the same weights); the network, the method, the objects and the seed stay the file's
 RELABEL_SETTINGS = ("grasp_label", "explored_miss_label", "throw_loss", "off_box_label", "grasp_condition",
                     "landing_estimate", "huber_delta", "lr", "throw_lr", "throw_priority", "bin_reset",
-                    "reset_below_probability", "min_grasp_height", "finger_landing", "still_scene")
+                    "reset_below_probability", "min_grasp_height", "finger_landing", "still_scene",
+                    "failed_grasps")
 
 
 def relabelled(settings, args: argparse.Namespace) -> tuple[object, dict]:
@@ -195,7 +198,8 @@ def eval_records(args: argparse.Namespace):
 
 # the settings that decide which grasps a test offers and when it refills the bin: eval prints them and its JSON
 # records them
-TEST_RULES = ("finger_landing", "bin_reset", "reset_below_probability", "still_scene", "min_grasp_height")
+TEST_RULES = ("finger_landing", "bin_reset", "reset_below_probability", "still_scene", "failed_grasps",
+              "min_grasp_height")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ GRASP_WRISTS = ("nearest", "exact")  # LoopConfig.grasp_wrist
 BIN_RESETS = ("empty", "ungraspable", "hopeless")  # LoopConfig.bin_reset
 FINGER_LANDINGS = ("any", "clear")  # LoopConfig.finger_landing
 STILL_SCENES = ("off", "wait")  # LoopConfig.still_scene
+FAILED_GRASPS = ("scene", "local")  # LoopConfig.failed_grasps
 
 
 # m: the range of LoopConfig.min_grasp_height, the fingertips' lowest height above the bin floor: at least a
@@ -78,6 +79,12 @@ class LoopConfig:
     #                        not chosen again (a deterministic test policy would repeat the failure)
     scene_change_height: float = 0.01  # m: a heightmap pixel that moved more than this ...
     scene_change_pixels: int = 50  # ... in more than this many pixels means the scene changed
+    # failed_grasps: "scene": a failed grasp is not chosen again until the scene changes anywhere (more than
+    # scene_change_pixels moved); "local": it is not chosen again while the heightmap around it (the open fingers'
+    # reach, GraspSpace.patch_radius) is unchanged, whatever changes elsewhere: a test policy that alternates between
+    # a grasp that fails without disturbing its object and picks elsewhere would repeat that failure every other step
+    failed_grasps: str = "scene"
+    local_change_pixels: int = 10  # with "local": more than this many moved pixels around a failed grasp free it
     # still_scene: "off": a decision is made on the heightmap as captured (the paper's loop); "wait": before the
     # choice a second heightmap is taken still_interval s of robot time after the first (the arm out of the side
     # camera's view), and if the scene changed between the two (a rod or ball a grasp set rolling), the loop waits
@@ -114,6 +121,11 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
         if self.bin_reset not in BIN_RESETS:
             raise ValueError(f"LoopConfig.bin_reset must be one of {BIN_RESETS}, got {self.bin_reset!r}")
+        if self.failed_grasps not in FAILED_GRASPS:
+            raise ValueError(f"LoopConfig.failed_grasps must be one of {FAILED_GRASPS}, got {self.failed_grasps!r}")
+        n = self.local_change_pixels
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"LoopConfig.local_change_pixels must be an integer >= 0 (pixels), got {n!r}")
         if self.still_scene not in STILL_SCENES:
             raise ValueError(f"LoopConfig.still_scene must be one of {STILL_SCENES}, got {self.still_scene!r}")
         for name in ("still_interval", "still_timeout"):

@@ -1,7 +1,8 @@
 """``GraspSpace``: the grasps the loop may choose among on a heightmap, (R, H, W) = the model's rotations x the
 heightmap's pixels: where the grasp point sits below a pixel's surface, which grasps the primitive can execute
 (within the arm's top-down reach, the open fingers clear of the bin walls and, as an option, of the objects under
-them) and which failed on this same scene (not chosen again until the scene changes)."""
+them) and which failed and are not to be chosen again (until the scene changes, or as an option until the heightmap
+around them does)."""
 
 from __future__ import annotations
 
@@ -63,14 +64,16 @@ def shifted_max(height: np.ndarray, offsets: list[tuple[int, int]]) -> np.ndarra
 
 
 def finger_pads_clear(height: np.ndarray, grasp_points: np.ndarray, thetas: np.ndarray, resolution: float,
-                      gripper, tolerance: float) -> np.ndarray:
+                      gripper, tolerance: float, pads: list | None = None) -> np.ndarray:
     """(R, H, W): which grasps bring neither open finger pad down on something: the heightmap ``height`` (H, W, m
-    above the bin floor) under both pads (``pad_offsets``) is no higher than the grasp's fingertip height
-    ``grasp_points`` (H, W, m above the floor) plus ``tolerance`` (m), for each closing angle of ``thetas`` (R,)."""
+    above the bin floor) under both pads (``pad_offsets``; ``pads``, one pair per angle, where already computed) is
+    no higher than the grasp's fingertip height ``grasp_points`` (H, W, m above the floor) plus ``tolerance`` (m),
+    for each closing angle of ``thetas`` (R,)."""
+    if pads is None:
+        pads = [pad_offsets(float(theta), resolution, gripper) for theta in thetas]
     out = np.empty((len(thetas), *height.shape), dtype=bool)
     limit = grasp_points + tolerance
-    for r, theta in enumerate(thetas):
-        first, second = pad_offsets(float(theta), resolution, gripper)
+    for r, (first, second) in enumerate(pads):
         out[r] = (shifted_max(height, first) <= limit) & (shifted_max(height, second) <= limit)
     return out
 
@@ -89,14 +92,20 @@ class GraspSpace:
         half_turn = np.abs(np.angle(np.exp(1j * (self.thetas[None, :] - self.thetas[:, None] - np.pi)))) < 1e-9
         self.same_grasp = [[r, *np.flatnonzero(half_turn[r]).tolist()] if paired_rotations else [r]
                            for r in range(n)]  # the rotations one grasp at r occupies
+        self.pads = [pad_offsets(float(t), spec.resolution, self.gripper) for t in self.thetas]  # per rotation
         rows, cols = np.indices(cell.workspace.shape)
         self.pixel_xy = pixel_to_point(spec, rows, cols)[..., :2]  # (H, W, 2) m, base frame
         # top-down reach over every height the grasp primitive visits (grasp, lift, pre-grasp), less a margin
         z_b = cell.workspace.z_bottom
         reach = min(top_down_reach(arm, z, cell.grasp_seed) for z in np.linspace(z_b, z_b + REACH_SPAN, 7))
         self.reachable = np.linalg.norm(self.pixel_xy, axis=-1) <= reach - REACH_MARGIN
-        self.failed_here: list[tuple[int, int, int]] = []  # (rotation, row, col) failed since the scene last changed
-        self._failed_height: np.ndarray | None = None  # the heightmap those failures were tried on
+        self.failed_here: list[tuple[int, int, int]] = []  # (rotation, row, col) failed and still ruled out
+        self._failed_height: np.ndarray | None = None  # "scene": the heightmap those failures were tried on
+        self._failed_patches: list[np.ndarray] = []  # "local": the heightmap around each of failed_here, as tried
+        # px: with failed_grasps "local", the heightmap this far around a failed grasp (its open fingers' reach)
+        # decides whether it may be tried again
+        self.patch_radius = int(np.ceil((self.gripper.max_opening / 2 + self.gripper.finger_thickness)
+                                        / spec.resolution))
 
     def grasp_points(self, height: np.ndarray) -> np.ndarray:
         """(H, W) grasp heights (m above the bin floor): ``grasp_depth`` below the surface, >= ``min_grasp_height``."""
@@ -118,7 +127,7 @@ class GraspSpace:
                                      ws.x, ws.y, ws.z_bottom + ws.wall_height, self.gripper, cfg.wall_margin)
         if cfg.finger_landing == "clear":
             clear &= finger_pads_clear(height, points, self.thetas, self.spec.resolution, self.gripper,
-                                       cfg.finger_landing_tolerance)
+                                       cfg.finger_landing_tolerance, pads=self.pads)
         return clear & self.reachable
 
     def graspable(self, height: np.ndarray, feasible: np.ndarray | None = None) -> bool:
@@ -128,10 +137,16 @@ class GraspSpace:
         return bool((feasible & (height > self.cfg.explore_min_height)[None]).any())
 
     def untried(self, height: np.ndarray) -> np.ndarray:
-        """(R, H, W): False near grasps that failed on this same scene (the heightmap has not changed since)."""
+        """(R, H, W): False near grasps that failed and are still ruled out on ``height``: with
+        ``LoopConfig.failed_grasps`` "scene", those tried since the scene last changed anywhere; with "local", those
+        whose surroundings (``patch_radius``) have not changed since they were tried."""
         cfg = self.cfg
         mask = np.ones((len(self.thetas), *height.shape), dtype=bool)
-        if self._failed_height is None or scene_changed(self._failed_height, height, cfg):
+        if cfg.failed_grasps == "local":
+            kept = [(f, p) for f, p in zip(self.failed_here, self._failed_patches, strict=True)
+                    if not self._patch_changed(p, height, f[1], f[2])]
+            self.failed_here, self._failed_patches = [f for f, _ in kept], [p for _, p in kept]
+        elif self._failed_height is None or scene_changed(self._failed_height, height, cfg):
             self.failed_here, self._failed_height = [], None
             return mask
         d = cfg.retry_radius
@@ -140,7 +155,20 @@ class GraspSpace:
         return mask
 
     def note_failure(self, rotation: int, row: int, col: int, height: np.ndarray) -> None:
-        """The grasp (rotation, row, col) tried on ``height`` failed: ``untried`` rules it out on this scene."""
+        """The grasp (rotation, row, col) tried on ``height`` failed: ``untried`` rules it out while it may."""
         self.failed_here.append((rotation, row, col))
-        if self._failed_height is None:
+        if self.cfg.failed_grasps == "local":
+            self._failed_patches.append(self._patch(height, row, col).copy())
+        elif self._failed_height is None:
             self._failed_height = height
+
+    def _patch(self, height: np.ndarray, row: int, col: int) -> np.ndarray:
+        """The cells of ``height`` within ``patch_radius`` (a square) of (row, col), clipped to the heightmap."""
+        k = self.patch_radius
+        return height[max(row - k, 0):row + k + 1, max(col - k, 0):col + k + 1]
+
+    def _patch_changed(self, before: np.ndarray, height: np.ndarray, row: int, col: int) -> bool:
+        """Whether more than ``local_change_pixels`` cells around (row, col) moved by more than
+        ``scene_change_height`` between ``before`` (that patch as it was) and ``height``."""
+        moved = np.abs(self._patch(height, row, col) - before) > self.cfg.scene_change_height
+        return int(np.count_nonzero(moved)) > self.cfg.local_change_pixels

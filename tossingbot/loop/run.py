@@ -257,7 +257,7 @@ def loop_config(settings: RunSettings) -> LoopConfig:
                       fall_frames=settings.fall_frames, decide=settings.decide, grasp_wrist=settings.grasp_wrist,
                       reset_below_probability=settings.reset_below_probability, bin_reset=settings.bin_reset,
                       min_grasp_height=settings.min_grasp_height, finger_landing=settings.finger_landing,
-                      still_scene=settings.still_scene)
+                      still_scene=settings.still_scene, failed_grasps=settings.failed_grasps)
 
 
 def build_loop(settings: RunSettings, cell, cell_io: CellIO, owner, learner: Learner, seed: int) -> PickAndThrow:

@@ -33,6 +33,7 @@ from tossingbot.learning.pretraining import PhysicsPretraining
 from tossingbot.loop.config import (
     BIN_RESETS,
     DECIDES,
+    FAILED_GRASPS,
     FALL_FRAMES,
     FINGER_LANDINGS,
     GRASP_WRISTS,
@@ -56,6 +57,10 @@ TEST_PRECISION = "fp32"
 # and empty, since weights trained 1,000 steps with them tested worse (docs/RESULTS.md, "Test mode's grasping")
 TEST_FINGER_LANDING = "clear"
 TEST_BIN_RESET = "hopeless"
+# test mode's default --failed-grasps, since 2026-12-24: a failed grasp is not repeated while the heightmap around
+# it is unchanged; at test seed 0 the shipped weights spent 12 of their 62 failures on one standing hammer, every
+# other step between picks elsewhere (docs/RESULTS.md, "A failed grasp, remembered where it failed")
+TEST_FAILED_GRASPS = "local"
 RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
 # Version 3 (2026-12-18): updates_per_step counts all updates per stored step (0: as many as fit); before, a
 # value N > 0 meant N synchronous updates after each step on top of the background training (0 the same).
@@ -88,6 +93,7 @@ SETTINGS_ADDED = {
     "test_learning": "none",  # added 2026-12-24: test runs did not learn
     "finger_landing": "any",  # added 2026-12-24: an open finger might come down on an object
     "still_scene": "off",  # added 2026-12-24: decisions were made on the heightmap as captured
+    "failed_grasps": "scene",  # added 2026-12-24: a failed grasp could be chosen again once the scene changed
 }
 TEST_LEARNINGS = ("none", "online")  # RunSettings.test_learning
 
@@ -240,6 +246,13 @@ class RunSettings:
                 "heightmap " + str(LoopConfig.still_interval) + " s of robot time after the first; if the scene "
                 "changed between them, a rod or ball a grasp set rolling, the loop waits for two that agree, at most "
                 + str(LoopConfig.still_timeout) + " s, and chooses on the last: the step's robot_time.settle_wait)"})
+    failed_grasps: str = field(default=LoopConfig.failed_grasps, metadata={  # which failed grasps are tried again
+        "flag": "--failed-grasps", "choices": FAILED_GRASPS,
+        "help": "scene (default: a grasp that failed is not chosen again until the scene changes anywhere) or local "
+                "(not until the heightmap around it, the open fingers' reach, changes: more than "
+                + str(LoopConfig.local_change_pixels) + " pixels moved by more than "
+                + str(LoopConfig.scene_change_height) + " m; a grasp that fails without disturbing its object is "
+                "not repeated after a pick elsewhere)"})
     bin_reset: str = field(default="empty", metadata={  # when the bin is refilled
         "flag": "--bin-reset", "choices": BIN_RESETS,
         "help": "when the bin is refilled: empty (training's default: when no object is left, the paper's rule, "
@@ -365,7 +378,7 @@ class RunSettings:
         check_landing_estimate(self.landing_estimate)
         LoopConfig(reset_below_probability=self.reset_below_probability, min_grasp_height=self.min_grasp_height,
                    finger_landing=self.finger_landing, bin_reset=self.bin_reset,
-                   still_scene=self.still_scene)  # names a bad value
+                   still_scene=self.still_scene, failed_grasps=self.failed_grasps)  # names a bad value
         driver = cell_io_driver(self.driver)  # tossingbot.cell.drivers.CELL_IO_DRIVERS: ValueError names them
         if self.learner not in LEARNERS:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
