@@ -58,8 +58,8 @@ TEST_PRECISION = "fp32"
 TEST_FINGER_LANDING = "clear"
 TEST_BIN_RESET = "hopeless"
 # test mode's default --failed-grasps, since 2026-12-24: a failed grasp is not repeated while the heightmap around
-# it is unchanged; at test seed 0 the shipped weights spent 12 of their 62 failures on one standing hammer, every
-# other step between picks elsewhere (docs/RESULTS.md, "A failed grasp, remembered where it failed")
+# it is unchanged; at test seed 0 the shipped weights spent 14 of their 62 failures on one standing hammer, between
+# picks elsewhere (docs/RESULTS.md, "A failed grasp, remembered where it failed")
 TEST_FAILED_GRASPS = "local"
 RUN_FORMAT_VERSION = 3  # run.json records it from 2026-12-18 on; a file without it is version 1
 # Version 3 (2026-12-18): updates_per_step counts all updates per stored step (0: as many as fit); before, a
