@@ -83,12 +83,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_from_args(args: argparse.Namespace) -> dict:
     """The test-mode run of ``tossingbot eval`` (its options), measured."""
-    from tossingbot.cli.run_commands import TEST_RULES, eval_records
+    from tossingbot.cli.run_commands import eval_records, eval_rules
 
     records, _, settings, weights = eval_records(args)
     rep = mpph_from_records(records)
     # the weights that ran (the shipped file when --checkpoint is not given) and the test's rules, as eval records them
     rep.update({"bench": "mpph", "method": settings.method, "objects": settings.objects,
                 "checkpoint": None if weights is None else str(weights),
-                "rules": {k: getattr(settings, k) for k in TEST_RULES}})
+                "rules": eval_rules(settings)})
     return rep

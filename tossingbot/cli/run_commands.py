@@ -202,6 +202,11 @@ TEST_RULES = ("finger_landing", "bin_reset", "reset_below_probability", "still_s
               "min_grasp_height")
 
 
+def eval_rules(settings) -> dict:
+    """The ``TEST_RULES`` settings of a test's ``RunSettings``, by name, as eval and bench mpph record them."""
+    return {k: getattr(settings, k) for k in TEST_RULES}
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     import torch
 
@@ -215,7 +220,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"eval ({settings.method}, objects {' '.join(settings.objects)}, cell {settings.cell}, {s['steps']} test "
           f"steps, {arithmetic}, no exploration, " + ("learning online, the weights put back at each refill)"
                                                      if settings.test_learning == "online" else "no training)"))
-    rules = {k: getattr(settings, k) for k in TEST_RULES}
+    rules = eval_rules(settings)
     print("  rules: " + ", ".join(f"{k} {v}" for k, v in rules.items()))
     print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
           + (f" {'truth %':>8s}" if truth else ""))

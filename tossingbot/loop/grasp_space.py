@@ -19,9 +19,15 @@ REACH_SPAN = 0.30  # m above the bin floor over which top-down grasps must be re
 REACH_MARGIN = 0.005  # m kept inside the top-down reach
 
 
+def moved_pixels(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> int:
+    """How many cells moved by more than ``scene_change_height`` (m) between two heightmaps (or patches) of one
+    shape."""
+    return int(np.count_nonzero(np.abs(after - before) > cfg.scene_change_height))
+
+
 def scene_changed(before: np.ndarray, after: np.ndarray, cfg: LoopConfig) -> bool:
-    """Whether the scene changed between two heightmaps (m): enough pixels moved by enough."""
-    return int(np.count_nonzero(np.abs(after - before) > cfg.scene_change_height)) > cfg.scene_change_pixels
+    """Whether the scene changed between two heightmaps (m): more than ``scene_change_pixels`` moved."""
+    return moved_pixels(before, after, cfg) > cfg.scene_change_pixels
 
 
 def grasp_height(surface, depth: float, lowest: float):
@@ -170,5 +176,4 @@ class GraspSpace:
     def _patch_changed(self, before: np.ndarray, height: np.ndarray, row: int, col: int) -> bool:
         """Whether more than ``local_change_pixels`` cells around (row, col) moved by more than
         ``scene_change_height`` between ``before`` (that patch as it was) and ``height``."""
-        moved = np.abs(self._patch(height, row, col) - before) > self.cfg.scene_change_height
-        return int(np.count_nonzero(moved)) > self.cfg.local_change_pixels
+        return moved_pixels(before, self._patch(height, row, col), self.cfg) > self.cfg.local_change_pixels
