@@ -108,6 +108,72 @@ def test_nan_foreign_or_misshapen_weights_are_refused_before_anything_moves(run_
         load_checkpoint(tmp_path / "list.pt")
 
 
+def _snapshot(run_dir, path, shift: float, run_steps: int, **changes):
+    """Exported weights of ``run_dir`` with every floating-point tensor + ``shift``, at ``run_steps`` steps."""
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    pretrained.export_weights(run_dir / "checkpoint.pt", path)
+    slim = load_checkpoint(path)
+    slim["model"] = {k: v + shift if v.is_floating_point() else v + run_steps for k, v in state["model"].items()}
+    slim["run_steps"], slim["train_steps"] = run_steps, 3 * run_steps
+    for k, v in changes.items():
+        slim[k] = v
+    torch.save(slim, path)
+    return slim
+
+
+def test_averaged_weights_are_the_mean_of_a_runs_snapshots_and_say_so(run_dir, tmp_path, capsys):
+    late, early = _snapshot(run_dir, tmp_path / "b.pt", 0.3, 20), _snapshot(run_dir, tmp_path / "a.pt", 0.1, 10)
+    out, info = tmp_path / "avg.pt", tmp_path / "avg.json"
+    # given newest first: the order does not matter, the file lists them oldest first
+    assert main(["average-weights", str(tmp_path / "b.pt"), str(tmp_path / "a.pt"), "--out", str(out),
+                 "--json", str(info)]) == 0
+    assert "the mean of 2 snapshots at 10, 20 steps" in capsys.readouterr().out
+    avg = load_checkpoint(out)
+    for k, v in avg["model"].items():
+        if v.is_floating_point():
+            assert v.dtype == late["model"][k].dtype
+            assert torch.allclose(v, (early["model"][k] + late["model"][k]) / 2, atol=1e-6), k
+        else:  # counters (batch norm's tracked batches) are the newest snapshot's
+            assert torch.equal(v, late["model"][k]), k
+    assert "optimizer" not in avg and avg["run_steps"] == 20 and avg["train_steps"] == 60
+    assert [a["run_steps"] for a in avg["averaged_from"]] == [10, 20]
+    assert avg["averaged_from"][0]["path"] == str(tmp_path / "a.pt")
+    assert json.loads(info.read_text())["averaged_from"][1]["train_steps"] == 60
+    # exported again it keeps its record; tested, the eval's JSON names the snapshots
+    assert pretrained.export_weights(out, tmp_path / "again.pt")["averaged_from"] == avg["averaged_from"]
+    figures = tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(out), "--steps", "1", "--threads", "1", "--out", str(tmp_path / "e"),
+                 "--json", str(figures)]) == 0
+    assert [a["run_steps"] for a in json.loads(figures.read_text())["checkpoint_averaged_from"]] == [10, 20]
+
+
+def test_weights_that_cannot_be_averaged_are_refused_and_nothing_is_written(run_dir, tmp_path, capsys):
+    a = tmp_path / "a.pt"
+    slim = _snapshot(run_dir, a, 0.0, 10)
+    out = tmp_path / "avg.pt"
+
+    def refused(*paths, why: str) -> None:
+        assert main(["average-weights", *map(str, paths), "--out", str(out)]) == 2
+        assert why in capsys.readouterr().err
+        assert not out.exists()
+
+    refused(a, why="1 checkpoint(s) given; averaging needs two or more")
+    refused(a, a, why="a checkpoint is given twice")
+    refused(a, run_dir / "checkpoint.pt", tmp_path / "missing.pt", why="does not exist")
+    _snapshot(run_dir, tmp_path / "rot.pt", 0.0, 20, model_config={**slim["model_config"], "num_rotations": 16,
+                                                                     "rotation_span": 2 * torch.pi})
+    refused(a, tmp_path / "rot.pt", why="model config differs in ['num_rotations', 'rotation_span']")
+    _snapshot(run_dir, tmp_path / "phys.pt", 0.0, 20, settings={**slim["settings"], "method": "physics"})
+    refused(a, tmp_path / "phys.pt", why="was trained as method 'residual'")
+    bad = _snapshot(run_dir, tmp_path / "nan.pt", 0.0, 20)
+    k = next(k for k, v in bad["model"].items() if v.is_floating_point())
+    bad["model"][k] = bad["model"][k] * float("nan")
+    torch.save(bad, tmp_path / "nan.pt")
+    refused(a, tmp_path / "nan.pt", why="non-finite values")
+    assert main(["average-weights", str(a), str(run_dir / "checkpoint.pt"), "--out", str(a)]) == 2
+    assert "is one of the checkpoints averaged" in capsys.readouterr().err
+
+
 def test_a_run_directory_is_never_overwritten_or_emptied_by_a_wrong_command(run_dir, tmp_path, capsys):
     import shutil
 

@@ -1,7 +1,8 @@
 """The ``tossingbot`` command line. Every subcommand has ``--help``; those that report figures take ``--json``.
 
 The commands live by concern: ``run_commands`` (run, eval), ``tools`` (plan-throw, throw, ursim,
-record-heightmap-stats, export-weights), ``analysis_commands`` (plot, progress, throw-labels, grasp-histograms),
+record-heightmap-stats, export-weights, average-weights), ``analysis_commands`` (plot, progress, throw-labels,
+grasp-histograms),
 ``bench_commands`` (every ``bench NAME`` of ``tossingbot.bench.registry``) and ``calibrate``.
 """
 

@@ -243,6 +243,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     # which weights: the file (None: a fresh network) and the SGD updates its network had
     s["checkpoint"] = None if weights is None else str(weights)
     s["checkpoint_train_steps"] = (records[0].get("learner") or {}).get("train_steps") if records else None
+    if weights is not None:  # weights that are the mean of a run's snapshots (average-weights) say which
+        from tossingbot.learning.checkpoint_file import load_checkpoint
+
+        averaged = load_checkpoint(weights).get("averaged_from")
+        if averaged:
+            s["checkpoint_averaged_from"] = averaged
     s["rules"] = rules  # the test's grasp and refill rules (test mode's defaults changed on 2026-12-24)
     write_json(args.json, s)
     return 0

@@ -1,5 +1,5 @@
-"""The tools: ``plan-throw``, ``throw``, ``ursim``, ``record-heightmap-stats``, ``export-weights``, ``check-cell``
-and ``make-cell``."""
+"""The tools: ``plan-throw``, ``throw``, ``ursim``, ``record-heightmap-stats``, ``export-weights``,
+``average-weights``, ``check-cell`` and ``make-cell``."""
 
 from __future__ import annotations
 
@@ -118,6 +118,17 @@ def cmd_export_weights(args: argparse.Namespace) -> int:
     print(f"wrote {info['path']} ({info['bytes'] / 1e6:.1f} MB): width {info['width']}, {info['run_steps']} steps, "
           f"{info['train_steps']} training updates, method {info['settings'].get('method')}"
           + (", with the optimiser's state" if info["optimizer"] else ""))
+    write_json(args.json, info)
+    return 0
+
+
+def cmd_average_weights(args: argparse.Namespace) -> int:
+    from tossingbot.learning.pretrained import average_weights
+
+    info = average_weights(args.checkpoints, args.out)
+    steps = ", ".join(f"{a['run_steps']}" for a in info["averaged_from"])
+    print(f"wrote {info['path']} ({info['bytes'] / 1e6:.1f} MB): the mean of {len(info['averaged_from'])} snapshots "
+          f"at {steps} steps, width {info['width']}, method {info['settings'].get('method')}")
     write_json(args.json, info)
     return 0
 
@@ -262,6 +273,18 @@ def add_tool_commands(sub) -> None:
                         "for a long run's committed weights, not for shipped ones")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_export_weights)
+
+    p = sub.add_parser("average-weights", help="the mean of several snapshots of one run's weights (Polyak averaging)",
+                       description="Average the weights (and batch norm's running statistics) of two or more "
+                                   "snapshots of one run: its checkpoint.pt or exported weights at several step "
+                                   "counts. Single-sample SGD at a constant learning rate leaves each snapshot a "
+                                   "noisy point; their mean is often the better model (stochastic weight "
+                                   "averaging). The file records the snapshots (averaged_from) and the newest's "
+                                   "settings and step counts, and no optimiser state.")
+    p.add_argument("checkpoints", nargs="+", help="two or more snapshots of one run (checkpoint.pt or exported)")
+    p.add_argument("--out", required=True, help="where to write the averaged weights")
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=cmd_average_weights)
 
     p = sub.add_parser("check-cell", help="check a cell file: reach, speed margins, overlaps, the cameras' views",
                        description="Validate a cell file before anything moves (tossingbot/cell/validation.py): every "

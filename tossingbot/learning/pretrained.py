@@ -5,6 +5,10 @@ A run's ``checkpoint.pt`` holds the model, the optimiser's state, the loop's sta
 needs: the weights, the model config, the training steps, the settings and the step count, and drops the
 optimiser (a run that starts from shipped weights starts a fresh optimiser, as after any ``--checkpoint``).
 
+``average_weights`` writes the mean of several snapshots of one run (Polyak averaging of its SGD iterates,
+as stochastic weight averaging does: Izmailov et al., 2018): single-sample updates at a constant learning rate
+leave each snapshot a noisy point around where the run is going, and the mean of a few lies nearer its centre.
+
 ``default_weights(method)`` is the shipped file ``tossingbot/learning/checkpoints/<method>-seen.pt`` when it
 exists, else None. ``tossingbot run`` and ``eval`` start from it unless ``--checkpoint`` or
 ``--from-scratch`` is given.
@@ -12,6 +16,7 @@ exists, else None. ``tossingbot run`` and ``eval`` start from it unless ``--chec
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -108,6 +113,7 @@ def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool
             # a checkpoint's step is in its run state; exported weights (exported again) carry it as run_steps
             "run_steps": int((state.get("run_state") or {}).get("step", state.get("run_steps", 0))),
             "parameters": state.get("parameters"),
+            **({"averaged_from": state["averaged_from"]} if "averaged_from" in state else {}),
             **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
     if with_optimizer:
         if "optimizer" not in state:
@@ -117,3 +123,63 @@ def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool
     save_checkpoint(out, slim)
     return {k: v for k, v in slim.items() if k not in ("model", "optimizer")} | {
         "path": str(out), "bytes": Path(out).stat().st_size, "optimizer": "optimizer" in slim}
+
+
+def average_weights(checkpoints: Sequence[str | Path], out: str | Path) -> dict:
+    """Write to ``out`` (atomically) the mean of the weights of ``checkpoints``, two or more snapshots of one run
+    (its ``checkpoint.pt`` or exported weights at several step counts); returns what was written (without the
+    weights) for the caller to report. Floating-point tensors (weights and batch norm's running statistics) are
+    averaged in float64 and stored in their own type; counters (batch norm's tracked-batch counts) and everything
+    else (settings, model config, step counts) are the newest snapshot's (the most run steps), and
+    ``averaged_from`` lists every snapshot with its step counts, oldest first. No optimiser state is kept: the mean
+    of momentum buffers belongs to no run (``run --continue-from`` the file starts a fresh optimiser).
+
+    ``ValueError`` naming the file and what differs when the snapshots cannot be averaged: fewer than two, the
+    same file twice, another method or network (model config), other tensor names or shapes, or non-finite
+    weights. Whether they are one run's is the caller's to know: the mean of two runs trained apart is no model."""
+    paths = [Path(c) for c in checkpoints]
+    if len(paths) < 2:
+        raise ValueError(f"average-weights: {len(paths)} checkpoint(s) given; averaging needs two or more")
+    resolved = [p.resolve() for p in paths]
+    if len(set(resolved)) != len(resolved):
+        raise ValueError(f"average-weights: a checkpoint is given twice: {[str(p) for p in paths]}")
+    if Path(out).resolve() in resolved:
+        raise ValueError(f"average-weights: --out {out} is one of the checkpoints averaged; write elsewhere")
+    snaps = []
+    for p in paths:
+        state = load_checkpoint(p)
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint {p}: version {state.get('version')} != {CHECKPOINT_VERSION}")
+        model_of_checkpoint(state, str(p))  # a network its config rebuilds, finite weights
+        steps = int((state.get("run_state") or {}).get("step", state.get("run_steps", 0)))
+        snaps.append((steps, int(state.get("train_steps", 0)), p, state))
+    snaps.sort(key=lambda s: (s[0], s[1]))
+    newest = snaps[-1][3]
+    cfg, method = asdict(model_config_of(newest)), (newest.get("settings") or {}).get("method")
+    for _, _, p, state in snaps[:-1]:
+        other = asdict(model_config_of(state, str(p)))
+        if other != cfg:
+            diff = sorted(k for k in cfg if cfg[k] != other.get(k))
+            raise ValueError(f"average-weights: {p} is another network than {snaps[-1][2]} (model config differs "
+                             f"in {diff}): only snapshots of one run can be averaged")
+        if (state.get("settings") or {}).get("method") != method:
+            raise ValueError(f"average-weights: {p} was trained as method "
+                             f"{(state.get('settings') or {}).get('method')!r}, {snaps[-1][2]} as {method!r}")
+        if state["model"].keys() != newest["model"].keys() or any(
+                tuple(state["model"][k].shape) != tuple(t.shape) for k, t in newest["model"].items()):
+            raise ValueError(f"average-weights: {p} holds other tensors than {snaps[-1][2]} (names or shapes)")
+    model = {}
+    for k, t in newest["model"].items():
+        if torch.is_tensor(t) and t.is_floating_point():
+            model[k] = (sum(s[3]["model"][k].double() for s in snaps) / len(snaps)).to(t.dtype)
+        else:
+            model[k] = t
+    run_steps, train_steps = snaps[-1][0], snaps[-1][1]
+    avg = {"version": CHECKPOINT_VERSION, "model": model, "train_steps": train_steps,
+           "trainer_config": newest.get("trainer_config", {}), "model_config": cfg, "width": cfg["width"],
+           "settings": newest.get("settings", {}), "run_steps": run_steps, "parameters": newest.get("parameters"),
+           "averaged_from": [{"path": str(p), "run_steps": rs, "train_steps": ts} for rs, ts, p, _ in snaps],
+           **({"run_format_version": newest["run_format_version"]} if "run_format_version" in newest else {})}
+    save_checkpoint(out, avg)
+    return {k: v for k, v in avg.items() if k != "model"} | {"path": str(out), "bytes": Path(out).stat().st_size,
+                                                             "optimizer": False}
