@@ -76,9 +76,13 @@ def test_two_actors_fill_one_replay_an_actor_killed_is_restarted_and_the_run_res
     assert ck["run_state"]["logged"] == 6 and [s["step"] for s in ck["run_state"]["actors"]] == [3, 3]
     assert ck["train_steps"] == 3 * len(replay)  # --updates-per-step 3 over the samples of both
     summary = tmp_path / "summary.json"
-    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1", "--json", str(summary)]) == 0
+    assert main(["run", "--resume", str(out), "--actors", "1", "--steps", "1", "--json", str(summary),
+                 "--snapshot-every", "1"]) == 0
     lines = log_lines(out)
     assert [r["step"] for r in lines] == list(range(7))
+    # snapshots count from the resume: the one checkpoint after it, at step 7
+    assert [p.name for p in (out / "snapshots").iterdir()] == ["weights_0000007.pt"]
+    assert load_checkpoint(out / "snapshots" / "weights_0000007.pt")["run_steps"] == 7
     assert (lines[-1]["actor"], lines[-1]["actor_step"]) == (0, 3)  # actor 0 took up where it stopped
     assert json.loads(summary.read_text())["actors"]["0"]["steps"] == 1
 

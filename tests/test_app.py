@@ -9,8 +9,10 @@ import sys
 import time
 
 import pytest
+import torch
 
 from tossingbot.cli import main
+from tossingbot.learning.checkpoint_file import load_checkpoint
 from tossingbot.learning.replay import ReplayBuffer
 
 FAST = ["--width", "0.0625", "--threads", "1", "--from-scratch"]
@@ -24,9 +26,16 @@ def log_lines(out):
 def test_run_logs_steps_checkpoints_and_plots(tmp_path):
     out = tmp_path / "run"
     summary = tmp_path / "s.json"
-    assert main(["run", "--steps", "2", "--out", str(out), "--seed", "1", *FAST, "--json", str(summary)]) == 0
+    assert main(["run", "--steps", "2", "--out", str(out), "--seed", "1", *FAST, "--json", str(summary),
+                 "--snapshot-every", "1"]) == 0
     lines = log_lines(out)
     assert [r["step"] for r in lines] == [0, 1]
+    # a snapshot of the weights at every step, each the checkpoint of its step exported (for average-weights)
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == ["weights_0000001.pt", "weights_0000002.pt"]
+    snap = load_checkpoint(out / "snapshots" / "weights_0000002.pt")
+    assert snap["run_steps"] == 2 and "optimizer" not in snap
+    for k, v in load_checkpoint(out / "checkpoint.pt")["model"].items():
+        assert torch.equal(v, snap["model"][k]), k
     for r in lines:
         keys = {"grasp", "grasp_success", "throw", "landing", "throw_success", "truth", "robot_time", "learner"}
         assert keys <= set(r)

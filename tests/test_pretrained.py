@@ -108,6 +108,13 @@ def test_nan_foreign_or_misshapen_weights_are_refused_before_anything_moves(run_
         load_checkpoint(tmp_path / "list.pt")
 
 
+def test_the_run_steps_of_a_file_are_read_where_each_kind_keeps_them():
+    assert pretrained.run_steps_of({"run_state": {"step": 3}, "run_steps": 9}) == 3  # a run's checkpoint
+    assert pretrained.run_steps_of({"run_state": {"logged": 7, "actors": [{"step": 4}, {"step": 3}]}}) == 7
+    assert pretrained.run_steps_of({"run_steps": 5}) == 5  # exported weights
+    assert pretrained.run_steps_of({}) == 0
+
+
 def _snapshot(run_dir, path, shift: float, run_steps: int, **changes):
     """Exported weights of ``run_dir`` with every floating-point tensor + ``shift``, at ``run_steps`` steps."""
     state = load_checkpoint(run_dir / "checkpoint.pt")

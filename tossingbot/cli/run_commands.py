@@ -16,6 +16,7 @@ from tossingbot.cli.options import (
     add_dataclass_options,
     add_json_option,
     dataclass_from_args,
+    non_negative_int,
     percent,
     positive_int,
     write_json,
@@ -158,7 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_run_cell(load_settings(out) if args.resume else settings)
     records = run(settings, args.steps, out, checkpoint=checkpoint, resume=bool(args.resume), video=args.video,
                   continue_run=bool(args.continue_from), actors=args.actors, ray_address=args.ray,
-                  changed_settings=changed if args.continue_from else None)
+                  changed_settings=changed if args.continue_from else None, snapshot_every=args.snapshot_every)
     summary = summarize([r if isinstance(r, dict) else asdict(r) for r in records])
     print(f"{len(records)} steps: grasp success {summary['grasp_success']:.0%}, throw success "
           f"{summary['throw_success']:.0%}; log {out / 'steps.jsonl'}, checkpoint {out / 'checkpoint.pt'}, "
@@ -273,6 +274,10 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                         "(the cluster `ray start` began here), HOST:PORT of its head, or local (one started for the "
                         "run); the learner on this node, on its GPU with --device cuda")
     p.add_argument("--video", metavar="FILE.mp4", help="record the simulated cell to this MP4 (slows the run)")
+    p.add_argument("--snapshot-every", type=non_negative_int, default=0, metavar="N", dest="snapshot_every",
+                   help="keep the weights every N steps in DIR/snapshots/weights_<step>.pt (exported, no optimiser), "
+                        "for `tossingbot average-weights`; counted from where the run starts or resumes (default "
+                        "0: none). Not a setting of the run: a resume may give another N")
 
 
 def _eval_options(p: argparse.ArgumentParser) -> None:

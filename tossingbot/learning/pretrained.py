@@ -95,6 +95,15 @@ def model_of_checkpoint(state: dict, source: str = "checkpoint", device: str = "
     return model
 
 
+def run_steps_of(state: dict) -> int:
+    """The run steps a checkpoint or weights file was saved at: a run's checkpoint has them in its run state
+    (``step``; an actors run's ``logged`` lines), exported weights as ``run_steps``; 0 when neither says."""
+    run_state = state.get("run_state") or {}
+    if "actors" in run_state:
+        return int(run_state.get("logged", 0))
+    return int(run_state.get("step", state.get("run_steps", 0)))
+
+
 def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool = False) -> dict:
     """Write the shippable part of a run's ``checkpoint`` to ``out`` (atomically); returns what was written
     (without the weights) for the caller to report. ``with_optimizer`` keeps the optimiser's state too (SGD's
@@ -110,8 +119,7 @@ def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool
     slim = {"version": CHECKPOINT_VERSION, "model": state["model"], "train_steps": int(state["train_steps"]),
             "trainer_config": state.get("trainer_config", {}), "model_config": asdict(cfg), "width": cfg.width,
             "settings": settings,
-            # a checkpoint's step is in its run state; exported weights (exported again) carry it as run_steps
-            "run_steps": int((state.get("run_state") or {}).get("step", state.get("run_steps", 0))),
+            "run_steps": run_steps_of(state),
             "parameters": state.get("parameters"),
             **({"averaged_from": state["averaged_from"]} if "averaged_from" in state else {}),
             **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
@@ -151,7 +159,7 @@ def average_weights(checkpoints: Sequence[str | Path], out: str | Path) -> dict:
         if state.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint {p}: version {state.get('version')} != {CHECKPOINT_VERSION}")
         model_of_checkpoint(state, str(p))  # a network its config rebuilds, finite weights
-        steps = int((state.get("run_state") or {}).get("step", state.get("run_steps", 0)))
+        steps = run_steps_of(state)
         snaps.append((steps, int(state.get("train_steps", 0)), p, state))
     snaps.sort(key=lambda s: (s[0], s[1]))
     newest = snaps[-1][3]

@@ -48,6 +48,7 @@ from tossingbot.learning.learner_process import CONTEXT, MAX_ACTORS, ActorLink, 
 from tossingbot.learning.owner import inference_precision
 from tossingbot.loop.actor_inbox import ActorInbox
 from tossingbot.loop.settings import RunSettings
+from tossingbot.loop.snapshots import Snapshots
 
 ACTOR_SEED_STRIDE = 1_000_003  # actor a's cell and loop are seeded with seed + a * ACTOR_SEED_STRIDE + its step
 MAX_RESTARTS = 3  # deaths after which an actor is dropped
@@ -182,9 +183,10 @@ def actor_main(actor: int, settings: RunSettings, learner: Learner, state: dict,
 
 
 def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, out_dir: Path, steps: int,
-               n_actors: int, state: dict, run_extra: dict, progress=None) -> list[dict]:
+               n_actors: int, state: dict, run_extra: dict, progress=None, snapshot_every: int = 0) -> list[dict]:
     """Run ``steps`` more steps with ``n_actors`` actor processes feeding ``owner``'s learner, from ``state``
-    (``actors_state``); writes ``out_dir/steps.jsonl`` and checkpoints; returns the logged records (dicts)."""
+    (``actors_state``); writes ``out_dir/steps.jsonl`` and checkpoints (and snapshots every ``snapshot_every``
+    steps: ``tossingbot.loop.snapshots``); returns the logged records (dicts)."""
     if not 1 <= n_actors <= MAX_ACTORS:
         raise ValueError(f"--actors {n_actors} is outside 1..{MAX_ACTORS}")
     if not isinstance(owner, LearnerProcess):
@@ -192,6 +194,7 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
     ctx = mp.get_context(CONTEXT)
     inbox = ActorInbox(ctx)
     log = DriverLog(out_dir, state, steps, n_actors, settings.checkpoint_every, progress)
+    snapshots = Snapshots(out_dir, snapshot_every, last=log.logged)
     logged = ctx.Value("q", log.logged, lock=False)  # the actors' exploration step: log.logged, shared
     procs: dict[int, mp.Process] = {}
     restarts, finished, dropped = [0] * n_actors, set(), set()
@@ -210,6 +213,7 @@ def run_actors(settings: RunSettings, learner: Learner, owner: LearnerProcess, o
     def checkpoint() -> None:
         with profile.section("checkpoint"):
             owner.checkpoint(out_dir / "checkpoint.pt", {"run_state": log.run_state(), **run_extra})
+            snapshots.after_checkpoint(log.logged)
 
     def handle(a: int, msg) -> None:
         kind, _, payload, new_state = msg

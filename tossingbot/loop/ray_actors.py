@@ -36,6 +36,7 @@ from tossingbot.learning.owner import UPDATE_SLACK_STEPS
 from tossingbot.learning.replay import ReplayBuffer, Sample
 from tossingbot.loop.actors import MAX_RESTARTS, DriverLog, build_actor_loop, finished_records
 from tossingbot.loop.settings import RunSettings
+from tossingbot.loop.snapshots import Snapshots
 
 CELL_CPUS = 1  # CPUs a cell actor asks the cluster for (its simulator and inference)
 LEARNER_CONCURRENCY = 16  # method calls the learner serves at once (stores, stats, weights of many cells)
@@ -195,7 +196,7 @@ class RayCell:
 
 
 def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_dir: Path, steps: int, n_actors: int,
-            state: dict, run_extra: dict, address: str, progress=None) -> list[dict]:
+            state: dict, run_extra: dict, address: str, progress=None, snapshot_every: int = 0) -> list[dict]:
     """``run_actors`` on a Ray cluster at ``address`` (see the module docstring); same arguments, but the learner
     and the replay are handed over unstarted: the learner becomes a Ray actor."""
     import json
@@ -220,6 +221,7 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
             pickle.dumps((learner, replay)), cfg)
         cell_cls = ray.remote(RayCell).options(num_cpus=CELL_CPUS, max_concurrency=1)
         log = DriverLog(out_dir, state, steps, n_actors, settings.checkpoint_every, progress)
+        snapshots = Snapshots(out_dir, snapshot_every, last=log.logged)
         restarts = [0] * n_actors
         cells, pending, pids = {}, {}, {}
 
@@ -235,6 +237,7 @@ def run_ray(settings: RunSettings, learner: Learner, replay: ReplayBuffer, out_d
         def checkpoint() -> None:
             ray.get(learner_actor.checkpoint.remote(str(out_dir / "checkpoint.pt"),
                                                     {"run_state": log.run_state(), **run_extra}))
+            snapshots.after_checkpoint(log.logged)
 
         for a in range(n_actors):
             if log.left(a) > 0:

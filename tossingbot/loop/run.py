@@ -30,7 +30,7 @@ from tossingbot.learning.learner import Learner
 from tossingbot.learning.learner_process import build_owner
 from tossingbot.learning.methods import Method, get_method
 from tossingbot.learning.model import build_model, parameter_count
-from tossingbot.learning.pretrained import model_of_checkpoint
+from tossingbot.learning.pretrained import model_of_checkpoint, run_steps_of
 from tossingbot.learning.replay import ReplayBuffer
 from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.log import read_log, truncate_log
@@ -44,6 +44,7 @@ from tossingbot.loop.settings import (
     save_settings,
     trainer_config,
 )
+from tossingbot.loop.snapshots import check_snapshot_every
 from tossingbot.perception.heightmap import HeightmapSpec, HeightmapStats, normalise
 from tossingbot.perception.landing import LandingTracker
 
@@ -89,7 +90,7 @@ def _held_run(out_dir: Path) -> str:
 
 def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None = None, resume: bool = False,
         quiet: bool = False, video: str | None = None, continue_run: bool = False, actors: int | None = None,
-        ray_address: str | None = None, changed_settings: dict | None = None) -> list:
+        ray_address: str | None = None, changed_settings: dict | None = None, snapshot_every: int = 0) -> list:
     """Run ``steps`` steps of the loop into ``out_dir``: fresh (from ``checkpoint``'s weights, or a fresh network
     without one), ``resume`` (from ``out_dir``'s own checkpoint and settings) or ``continue_run`` (from the
     checkpoint or exported weights ``checkpoint`` of a run whose directory is lost: its step count and optimiser,
@@ -97,8 +98,9 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
     cells in their own processes feeding the one learner (``tossingbot.loop.actors``); None: 1, or on resume as
     many as the run had; ``ray_address``: the actors and the learner on that Ray cluster
     (``tossingbot.loop.ray_actors``); ``changed_settings``: {name: [recorded, new]} of a continued run's settings
-    changed on its command line, for continued_from.json. Returns the step records (``StepRecord``s; dicts with
-    actors)."""
+    changed on its command line, for continued_from.json; ``snapshot_every`` N > 0: the weights exported to
+    ``out_dir/snapshots/`` every N steps (``tossingbot.loop.snapshots``). Returns the step records
+    (``StepRecord``s; dicts with actors)."""
     out_dir = Path(out_dir)
     if settings.test_learning != "none" and (settings.train or settings.learner != "thread" or actors or ray_address):
         raise ValueError(f"test_learning {settings.test_learning!r} is test mode's (eval, bench mpph: no background "
@@ -106,6 +108,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                          f"{settings.learner!r}, actors {actors}, ray {ray_address}")
     if actors is not None and (isinstance(actors, bool) or not isinstance(actors, int) or actors < 1):
         raise ValueError(f"actors must be an integer >= 1, got {actors!r}")
+    check_snapshot_every(snapshot_every)
     if continue_run and (resume or not checkpoint):
         raise ValueError("continue_run needs the weights to continue from (checkpoint) and excludes resume")
     held = _held_run(out_dir)
@@ -154,14 +157,13 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         save_settings(settings, out_dir)
     if ck is not None:
         if not quiet:
-            print(f"starting from {checkpoint} ({ck.get('run_steps', (ck.get('run_state') or {}).get('step', '?'))} "
-                  f"steps, width {model.config.width})", file=sys.stderr)
+            print(f"starting from {checkpoint} ({run_steps_of(ck)} steps, width {model.config.width})", file=sys.stderr)
         state = ck.get("run_state") if resume else None
         if state is not None and state.get("begun"):  # the checkpoint the run began with: no step since it
             begun, state = state, None  # (the steps logged after it are run again)
         start = (state["logged"] if "actors" in state else state["step"]) if state else int(begun.get("step", 0))
         if continue_run:
-            start = int(ck.get("run_steps", (ck.get("run_state") or {}).get("step", 0)))
+            start = run_steps_of(ck)  # an actors run's checkpoint counts its logged lines
             (out_dir / "continued_from.json").write_text(json.dumps({
                 "weights": str(checkpoint), "run_steps": start, "train_steps": int(ck["train_steps"]),
                 "optimizer": "optimizer" in ck, "replay": "fresh", "settings_changed": changed_settings or {}},
@@ -208,7 +210,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         from tossingbot.loop.ray_actors import run_ray
 
         records = run_ray(settings, learner, replay, out_dir, steps, n_actors, multi_state, extra, ray_address,
-                          progress)
+                          progress, snapshot_every=snapshot_every)
         write_plots(out_dir)
         return records
     owner = build_owner(settings.learner, learner, replay, train=settings.train, infer_threads=settings.infer_threads,
@@ -218,7 +220,8 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         from tossingbot.loop.actors import run_actors
 
         try:
-            records = run_actors(settings, learner, owner, out_dir, steps, n_actors, multi_state, extra, progress)
+            records = run_actors(settings, learner, owner, out_dir, steps, n_actors, multi_state, extra, progress,
+                                 snapshot_every=snapshot_every)
         finally:
             owner.close()
         write_plots(out_dir)
@@ -237,7 +240,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
         loop.on_refill = owner.restore  # each bin fill is tested from the weights as loaded
     try:
         records = run_loop(loop, steps, start, out_dir, settings.checkpoint_every, progress=progress, run_extra=extra,
-                           learn_online=learn_online)
+                           learn_online=learn_online, snapshot_every=snapshot_every)
     finally:
         owner.close()
         if recorder is not None:

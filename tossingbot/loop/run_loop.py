@@ -11,10 +11,12 @@ from drivers import profile
 from tossingbot.learning.owner import inference_precision
 from tossingbot.loop.pick_and_throw import PickAndThrow
 from tossingbot.loop.records import StepRecord
+from tossingbot.loop.snapshots import Snapshots
 
 
 def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, checkpoint_every: int = 25,
-             progress=None, run_extra: dict | None = None, learn_online: bool = False) -> list[StepRecord]:
+             progress=None, run_extra: dict | None = None, learn_online: bool = False,
+             snapshot_every: int = 0) -> list[StepRecord]:
     """Run ``steps`` steps, logging each to ``out_dir/steps.jsonl`` and checkpointing atomically.
 
     A throw's landing is tracked during the next step, and the next step's decision begun on the way home
@@ -24,13 +26,17 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
 
     ``learn_online`` (test mode's online learning, ``RunSettings.test_learning``): each step's sample also trains
     the network once (``ModelOwner.learn``), unless the bin was refilled since that step (the refill put the
-    network back as it was: ``PickAndThrow.on_refill``), so each bin fill is tested from the same weights."""
+    network back as it was: ``PickAndThrow.on_refill``), so each bin fill is tested from the same weights.
+
+    ``snapshot_every`` N > 0: a checkpoint at every multiple of N steps too, each exported to
+    ``out_dir/snapshots/`` (``tossingbot.loop.snapshots``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     log = out_dir / "steps.jsonl"
     records = []
     acted: dict[int, int | None] = {}  # the updates of the weights each step decided with (a learner process's copy)
     bin_start = [start_step]  # the first step on the bin's current fill
     precision = inference_precision(loop.owner)
+    snapshots = Snapshots(out_dir, snapshot_every, last=start_step)
 
     def finished(done: list) -> None:
         for rec, sample in done:
@@ -60,10 +66,11 @@ def run_loop(loop: PickAndThrow, steps: int, start_step: int, out_dir: Path, che
             bin_start[0] = k
         acted[k] = getattr(loop.owner, "weights_steps", None)
         finished(loop.execute_step(dec, track_now=k == end - 1, decide_next=k + 1 if k + 1 < end else None))
-        if (k + 1 - start_step) % checkpoint_every == 0 or k == end - 1:
+        if (k + 1 - start_step) % checkpoint_every == 0 or k == end - 1 or snapshots.due(k + 1):
             with profile.section("checkpoint"):
                 loop.owner.checkpoint(out_dir / "checkpoint.pt",
                                       {"run_state": loop.resume_state(k + 1), **(run_extra or {})})
+                snapshots.after_checkpoint(k + 1)
             if loop.last_grasp_view is not None:
                 from tossingbot.analysis.plots import plot_grasp
 
