@@ -104,6 +104,24 @@ def run_steps_of(state: dict) -> int:
     return int(run_state.get("step", state.get("run_steps", 0)))
 
 
+def _load_versioned(path: str | Path) -> dict:
+    """The checkpoint or weights file at ``path``; ``ValueError`` for another layout version."""
+    state = load_checkpoint(path)
+    if state.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"checkpoint {path}: version {state.get('version')} != {CHECKPOINT_VERSION}")
+    return state
+
+
+def _shippable(state: dict, cfg: ModelConfig) -> dict:
+    """What a weights file keeps of ``state`` (a checkpoint or weights), trained with ``cfg``: no optimiser."""
+    return {"version": CHECKPOINT_VERSION, "model": state["model"], "train_steps": int(state["train_steps"]),
+            "trainer_config": state.get("trainer_config", {}), "model_config": asdict(cfg), "width": cfg.width,
+            "settings": state.get("settings", {}), "run_steps": run_steps_of(state),
+            "parameters": state.get("parameters"),
+            **({"averaged_from": state["averaged_from"]} if "averaged_from" in state else {}),
+            **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
+
+
 def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool = False) -> dict:
     """Write the shippable part of a run's ``checkpoint`` to ``out`` (atomically); returns what was written
     (without the weights) for the caller to report. ``with_optimizer`` keeps the optimiser's state too (SGD's
@@ -111,18 +129,8 @@ def export_weights(checkpoint: str | Path, out: str | Path, with_optimizer: bool
     if Path(out).resolve() == Path(checkpoint).resolve():
         raise ValueError(f"export-weights: --out {out} is the checkpoint itself: the run's optimiser and run state "
                          f"would be lost; write the weights elsewhere")
-    state = load_checkpoint(checkpoint)
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"checkpoint {checkpoint}: version {state.get('version')} != {CHECKPOINT_VERSION}")
-    settings = state.get("settings", {})
-    cfg = model_config_of(state, str(checkpoint))
-    slim = {"version": CHECKPOINT_VERSION, "model": state["model"], "train_steps": int(state["train_steps"]),
-            "trainer_config": state.get("trainer_config", {}), "model_config": asdict(cfg), "width": cfg.width,
-            "settings": settings,
-            "run_steps": run_steps_of(state),
-            "parameters": state.get("parameters"),
-            **({"averaged_from": state["averaged_from"]} if "averaged_from" in state else {}),
-            **({"run_format_version": state["run_format_version"]} if "run_format_version" in state else {})}
+    state = _load_versioned(checkpoint)
+    slim = _shippable(state, model_config_of(state, str(checkpoint)))
     if with_optimizer:
         if "optimizer" not in state:
             raise ValueError(f"checkpoint {checkpoint} holds no optimiser state (exported without it?): "
@@ -155,39 +163,30 @@ def average_weights(checkpoints: Sequence[str | Path], out: str | Path) -> dict:
         raise ValueError(f"average-weights: --out {out} is one of the checkpoints averaged; write elsewhere")
     snaps = []
     for p in paths:
-        state = load_checkpoint(p)
-        if state.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"checkpoint {p}: version {state.get('version')} != {CHECKPOINT_VERSION}")
-        model_of_checkpoint(state, str(p))  # a network its config rebuilds, finite weights
-        steps = run_steps_of(state)
-        snaps.append((steps, int(state.get("train_steps", 0)), p, state))
+        state = _load_versioned(p)
+        model_of_checkpoint(state, str(p))  # its weights fit the network its config rebuilds, and are finite
+        snaps.append((run_steps_of(state), int(state.get("train_steps", 0)), p, state))
     snaps.sort(key=lambda s: (s[0], s[1]))
     newest = snaps[-1][3]
-    cfg, method = asdict(model_config_of(newest)), (newest.get("settings") or {}).get("method")
+    cfg, method = model_config_of(newest), (newest.get("settings") or {}).get("method")
     for _, _, p, state in snaps[:-1]:
-        other = asdict(model_config_of(state, str(p)))
+        # one config and weights that fit it: the same tensor names and shapes as the newest's
+        other = model_config_of(state, str(p))
         if other != cfg:
-            diff = sorted(k for k in cfg if cfg[k] != other.get(k))
+            diff = sorted(k for k, v in asdict(cfg).items() if v != asdict(other)[k])
             raise ValueError(f"average-weights: {p} is another network than {snaps[-1][2]} (model config differs "
                              f"in {diff}): only snapshots of one run can be averaged")
         if (state.get("settings") or {}).get("method") != method:
             raise ValueError(f"average-weights: {p} was trained as method "
                              f"{(state.get('settings') or {}).get('method')!r}, {snaps[-1][2]} as {method!r}")
-        if state["model"].keys() != newest["model"].keys() or any(
-                tuple(state["model"][k].shape) != tuple(t.shape) for k, t in newest["model"].items()):
-            raise ValueError(f"average-weights: {p} holds other tensors than {snaps[-1][2]} (names or shapes)")
     model = {}
     for k, t in newest["model"].items():
         if torch.is_tensor(t) and t.is_floating_point():
             model[k] = (sum(s[3]["model"][k].double() for s in snaps) / len(snaps)).to(t.dtype)
         else:
             model[k] = t
-    run_steps, train_steps = snaps[-1][0], snaps[-1][1]
-    avg = {"version": CHECKPOINT_VERSION, "model": model, "train_steps": train_steps,
-           "trainer_config": newest.get("trainer_config", {}), "model_config": cfg, "width": cfg["width"],
-           "settings": newest.get("settings", {}), "run_steps": run_steps, "parameters": newest.get("parameters"),
-           "averaged_from": [{"path": str(p), "run_steps": rs, "train_steps": ts} for rs, ts, p, _ in snaps],
-           **({"run_format_version": newest["run_format_version"]} if "run_format_version" in newest else {})}
+    avg = {**_shippable(newest, cfg), "model": model,
+           "averaged_from": [{"path": str(p), "run_steps": rs, "train_steps": ts} for rs, ts, p, _ in snaps]}
     save_checkpoint(out, avg)
     return {k: v for k, v in avg.items() if k != "model"} | {"path": str(out), "bytes": Path(out).stat().st_size,
                                                              "optimizer": False}
