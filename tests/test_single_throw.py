@@ -24,17 +24,37 @@ def test_centre_of_mass_grasps_hold_through_the_lift(cell, obj):
 
 
 def test_the_loops_grasp_height_holds_a_hammers_handle_and_a_flat_disc(cell):
-    """At the loop's grasp height (2 cm below the surface) the fingertips' floor clearance decides whether a hammer
-    grasped 6 cm along its 2 cm handle, or a 1.2 cm disc, is held: at the default 1.2 cm the fingertips stop above
-    the handle's axis and on the disc's top; at 0.6 cm (``--min-grasp-height 0.006``) they reach below."""
+    """At the loop's grasp height (2 cm below the surface) the fingertips' floor clearance decides whether a 1.2 cm
+    disc is held: at the default 1.2 cm they stop on its top, at 0.6 cm (``--min-grasp-height 0.006``) they reach
+    its sides. A hammer grasped 6 cm along its 2 cm handle is held at both: at 1.2 cm the pads press the handle
+    just above its axis, and their torsional friction keeps the heavy head from turning it out of the fingers
+    (before 2026-12-24, without it, the default held such a grasp 2 times in 10)."""
     from tossingbot.loop.config import LoopConfig
 
     old, new = LoopConfig().min_grasp_height, 0.006
-    for obj, offset in (("hammer", -0.06), ("disc", 0.0)):
+    for obj, offset, held_at_old in (("hammer", -0.06, True), ("disc", 0.0, False)):
         at_old = [grasp_trial(cell, obj, seed, offset=offset, min_grasp_height=old) for seed in range(3)]
         at_new = [grasp_trial(cell, obj, seed, offset=offset, min_grasp_height=new) for seed in range(3)]
-        assert sum(r["held"] for r in at_old) <= 1, obj
+        assert (sum(r["held"] for r in at_old) == 3) if held_at_old else (sum(r["held"] for r in at_old) <= 1), obj
         assert all(r["held"] and not r["protective_stop"] for r in at_new), obj
+
+
+def test_a_hammer_held_off_its_centre_of_mass_stays_put_in_the_fingers(cell, tmp_path):
+    """The finger pads' torsional friction (``GripperSpec.spinning_friction``) keeps a hammer held 4 cm from its
+    centre of mass from swinging in the fingers through the throw; without it (what runs before 2026-12-24 had:
+    the cell file's ``[sim] finger_spinning_friction = 0``) it turns by tens of degrees before the release."""
+    from tossingbot.cell.config import load_cell
+
+    firm = run_single_throw(cell, "hammer", 3, seed=0, offset=-0.04)
+    assert firm.grasped and not firm.lost_before_open and firm.in_hand_turn < 15.0
+    text = cell.path.read_text()
+    assert "\n[sim]\n" in text
+    bare = tmp_path / "bare_pads.toml"
+    bare.write_text(text.replace("\n[sim]\n", "\n[sim]\nfinger_spinning_friction = 0.0\n"))
+    loose = run_single_throw(load_cell(bare), "hammer", 3, seed=0, offset=-0.04)
+    assert loose.grasped and loose.in_hand_turn > 45.0
+    with pytest.raises(ValueError, match="offset"):
+        run_single_throw(cell, "hammer", 3, offset=float("nan"))
 
 
 def test_single_throw_is_deterministic(cell):

@@ -27,7 +27,8 @@ def test_truth_and_tracker_side_by_side_with_their_agreement():
     assert s["tracker_agreement"] == pytest.approx(0.9) and s["success_agreement"] == pytest.approx(0.9)
     assert s["tracker_disagreements"] == [{"step": 3, "target_box": 1, "tracked_box": None, "truth_box": 1}]
     assert s["tracker_warning"] and s["tracker_agreement_se"] == pytest.approx((0.9 * 0.1 / 10) ** 0.5)
-    assert s["per_object"]["ball"] == {"throws": 10, "throw_success": 0.5, "throw_success_truth": 0.6}
+    assert s["per_object"]["ball"] == {"throws": 10, "throw_success": 0.5, "throw_success_truth": 0.6,
+                                       "dropped": None}  # a truth from before it logged the crossing
     assert s["grasps_at_no_object"] is None  # a log from before grasps named their object
     assert s["precisions"] is None  # nor their arithmetic
     mixed = [{**r, "learner": {"precision": p}} for r, p in zip(recs, ["bf16"] * 6 + ["fp32"] * 5, strict=True)]
@@ -59,6 +60,15 @@ def test_per_object_grasp_success_counts_the_failed_grasps_by_what_they_went_for
     assert s["per_object"]["rod"]["throws"] == 1 and s["per_object"]["ball"]["throws"] == 3
     never_held = summarize([aimed(0, "cube", False)])["per_object"]["cube"]
     assert never_held["throws"] == 0 and never_held["throw_success"] is None and never_held["grasp_success"] == 0
+
+
+def test_a_throw_that_never_came_down_through_the_box_tops_counts_as_dropped():
+    def thrown(k, crossing):
+        r = step(k, 1, None if crossing is None else 1, None if crossing is None else 1, obj="hammer")
+        return {**r, "throw": {"speed_xy": 1.5}, "truth": {**r["truth"], "crossing_point": crossing}}
+
+    s = summarize([thrown(0, [1.0, 0.5, 0.0]), thrown(1, None), thrown(2, None), thrown(3, [1.0, 0.4, 0.0])])
+    assert s["per_object"]["hammer"]["dropped"] == 2 and s["per_object"]["hammer"]["throws"] == 4
 
 
 def test_without_truth_a_real_cell_has_the_tracker_only():

@@ -67,7 +67,8 @@ class SimCell:
         for link in range(-1, p.getNumJoints(self.body, physicsClientId=c)):
             p.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         for f in ("finger_left", "finger_right"):
-            p.changeDynamics(self.body, links[f], lateralFriction=spec.gripper.friction, physicsClientId=c)
+            p.changeDynamics(self.body, links[f], lateralFriction=spec.gripper.friction,
+                             spinningFriction=spec.gripper.spinning_friction, physicsClientId=c)
         for j, q in zip(joints, spec.home, strict=True):
             p.resetJointState(self.body, j, q, physicsClientId=c)
         fingers = (names["finger_left_joint"], names["finger_right_joint"])

@@ -24,6 +24,17 @@ def _finite(name: str, values) -> None:
         raise ValueError(f"{name} must be finite, got {a.tolist()}")
 
 
+#: m: each finger pad's torsional ("spinning") friction, Bullet's torque limit about the contact normal per newton of
+#: normal force. Bullet's point contacts have none of their own, so a pad without it lets a held object turn
+#: freely about the closing axis: a hammer held 4 cm from its centre of mass swung 64 degrees in the fingers during
+#: the throw, and 7 cm from it left them before the release (2026-12-24, ``docs/RESULTS.md``). A soft pad's contact
+#: patch resists that turn: a patch of radius a at friction coefficient mu holds about (2/3) mu a per newton, and
+#: 0.003 m is a 4.5 mm patch at the pads' mu = 1 (a 2 cm handle pressed into rubber at 40 N makes a strip about 2 cm
+#: by 5 mm). Runs before 2026-12-24 had 0 on the pads (1e-4 m in all, the objects' own: the cell file's ``[sim]
+#: finger_spinning_friction = 0``).
+FINGER_SPINNING_FRICTION = 0.003
+
+
 @dataclass(frozen=True)
 class GripperSpec:
     """The parallel-jaw gripper built on tool0. ``from_geometry`` takes its dimensions and open latency from a
@@ -40,11 +51,14 @@ class GripperSpec:
     finger_speed: float = 0.25  # m/s per finger
     command_delay: float = 0.055  # s from a command to the fingers starting to move (tool IO + controller)
     friction: float = 1.0  # lateral friction of the finger pads
+    spinning_friction: float = FINGER_SPINNING_FRICTION  # m: the pads' torsional friction (torque limit / normal force)
 
     def __post_init__(self) -> None:
         _finite("GripperSpec", [getattr(self, f) for f in self.__dataclass_fields__])
         if abs(self.body_length + self.finger_length - self.tcp_offset) > 1e-9:
             raise ValueError("GripperSpec: body_length + finger_length must equal tcp_offset")
+        if self.spinning_friction < 0:
+            raise ValueError(f"GripperSpec: spinning_friction = {self.spinning_friction} m must be >= 0")
         if self.finger_speed <= 0 or self.command_delay < 0:
             raise ValueError(f"GripperSpec: finger_speed = {self.finger_speed} m/s must be > 0 and command_delay = "
                              f"{self.command_delay} s >= 0")
@@ -58,7 +72,8 @@ class GripperSpec:
     @classmethod
     def from_geometry(cls, g: GripperGeometry, **actuation) -> GripperSpec:
         """The simulated gripper of ``g``: its dimensions, and the command delay that makes ``open_latency``
-        equal ``g.open_latency``. ``actuation``: other fields (masses, force, finger_speed, friction).
+        equal ``g.open_latency``. ``actuation``: other fields (masses, force, finger_speed, friction,
+        spinning_friction).
         ``ValueError`` when ``g.open_latency`` is shorter than the fingers take to open ``RELEASE_OPENING``."""
         speed = actuation.get("finger_speed", cls.finger_speed)
         opening = RELEASE_OPENING / 2 / speed

@@ -272,16 +272,20 @@ def test_the_cell_files_sim_section_reaches_the_simulator(tmp_path):
     text = re.sub(r"^\[sim\]\n(?:(?!\[).*\n)*", "", DEFAULT_CELL.read_text(), flags=re.MULTILINE)  # its own [sim]
     assert "[sim]" not in text
     good = tmp_path / "fast.toml"
-    good.write_text(text + "\n[sim]\nsubsteps = 1\nobject_sleeping = true\nsleep_threshold = 0.002\n")
+    good.write_text(text + "\n[sim]\nsubsteps = 1\nobject_sleeping = true\nsleep_threshold = 0.002\n"
+                           "finger_spinning_friction = 0.0\n")
     spec = sim_spec(load_cell(good))
     assert (spec.substeps, spec.object_sleeping, spec.sleep_threshold) == (1, True, 0.002)
+    assert spec.gripper.spinning_friction == 0.0 and sim_spec(load_cell()).gripper.spinning_friction > 0
     default = sim_spec(load_cell(DEFAULT_CELL))
     assert (default.substeps, default.object_sleeping) == (2, True)
     plain = tmp_path / "plain.toml"
     plain.write_text(text)
     assert (sim_spec(load_cell(plain)).substeps, sim_spec(load_cell(plain)).object_sleeping) == (2, False)
     for body, match in (("substeps = 0", "sim.substeps"), ("object_sleeping = 1", "sim.object_sleeping"),
-                        ("sleep_threshold = -1.0", "sim.sleep_threshold"), ("sleeping = true", "unknown key")):
+                        ("sleep_threshold = -1.0", "sim.sleep_threshold"), ("sleeping = true", "unknown key"),
+                        ("finger_spinning_friction = -0.001", "sim.finger_spinning_friction"),
+                        ("finger_spinning_friction = nan", "sim.finger_spinning_friction")):
         bad = tmp_path / "bad.toml"
         bad.write_text(text + f"\n[sim]\n{body}\n")
         with pytest.raises(ConfigError, match=match):

@@ -45,6 +45,9 @@ def summarize(records: list[dict]) -> dict:
     ``throw_success_truth`` (None without throws); where the log names what each grasp went for (the step's
     ``grasp["object"]``, logged since 2026-12-22 in the simulator) also ``grasps``, ``grasp_success`` and its
     ``grasp_success_se``, and ``grasps_at_no_object`` counts the grasps that went for no object (else None).
+    In the simulator (a truth that logs ``crossing_point``, since 2026-12-19) also ``dropped``: the throws whose object
+    never came down through the boxes' top height after the open command (no crossing: it fell out of the fingers
+    in the swing, below that height, or stayed in them), a failure of the grip, not of the release speed.
     ``precisions``: the arithmetic the steps were inferred in (``learner.precision``, logged since 2026-12-24), or
     None.
     """
@@ -88,6 +91,8 @@ def summarize(records: list[dict]) -> dict:
         entry["throws"] = len(rs)
         entry["throw_success"] = float(np.mean([r["throw_success"] for r in rs])) if rs else None
         entry["throw_success_truth"] = float(np.mean([_truth_success(r) for r in rs])) if rs else None
+        logged = [r for r in rs if r.get("throw") and "crossing_point" in (r.get("truth") or {})]
+        entry["dropped"] = sum(r["truth"]["crossing_point"] is None for r in logged) if logged else None
         out["per_object"][name] = entry
     return out
 

@@ -14,7 +14,7 @@ import numpy as np
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.objects import resolve_objects
 from tossingbot.bench import check_count, check_length
-from tossingbot.bench.single_throw import place_and_grasp
+from tossingbot.bench.single_throw import MAX_OFFSET, place_and_grasp
 from tossingbot.cell.arm import cell_arm
 from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import sim_spec
@@ -22,7 +22,6 @@ from tossingbot.loop.config import LoopConfig, check_min_grasp_height
 
 HOLD_TIME = 0.3  # s the lifted object is held: a slipping grasp drops it
 LIFTED = 0.05  # m: held means the object's centre of mass rose at least this far
-MAX_OFFSET = 0.5  # m: grasp points farther along an object than this are refused (no object here is that long)
 
 
 def grasp_trial(cell: Cell, object_name: str, seed: int, approach_speed: float = LoopConfig.approach_speed,

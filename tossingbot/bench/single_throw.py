@@ -1,10 +1,11 @@
-"""One scripted pick-and-throw in the simulator: ``tossingbot throw --object NAME --box K``.
+"""One scripted pick-and-throw in the simulator: ``tossingbot throw --object NAME --box K [--offset M]``.
 
-One object lies alone in the bin; the arm grasps it top-down at its centre of mass (the simulator's
-truth), lifts it, and throws it to box K with the physics-only release (no learning), planned by
-``planning`` and executed through ``drivers.streaming``. The object leaves the fingers when they
-open. Reported: where it landed (crossing of the target height, and where it came to rest), whether
-that is box K, and the measured release state of the TCP beside the commanded one.
+One object lies alone in the bin; the arm grasps it top-down across its long axis at its centre of mass (the
+simulator's truth) or ``offset`` m along that axis from it, lifts it, and throws it to box K with the physics-only
+release (no learning), planned by ``planning`` and executed through ``drivers.streaming``. The object leaves the
+fingers when they open. Reported: where it landed (crossing of the target height, and where it came to rest),
+whether that is box K, the measured release state of the TCP beside the commanded one, and how far the object
+turned in the fingers between the grasp and the open command.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from tossingbot.loop.config import LoopConfig
 from tossingbot.loop.grasp_space import grasp_height
 
 GRASP_REGION = 0.10  # m: the object is placed within this of the workspace centre
+MAX_OFFSET = 0.5  # m: grasp points farther along an object than this are refused (no object here is that long)
 FLIGHT_TIMEOUT = 3.0  # s
 
 
@@ -50,6 +52,9 @@ class ThrowResult:
     release_position_error: float | None = None
     release_velocity_error: float | None = None  # relative
     object_release_delay: float | None = None  # s from the release tick until the fingers lost contact
+    offset: float = 0.0  # m along the object's long axis from its centre of mass, where it was grasped
+    in_hand_turn: float | None = None  # deg the object turned against the fingers from the grasp to the open command
+    lost_before_open: bool = False  # the fingers lost it before the open command (it slipped out in the swing)
     protective_stop: str | None = None
 
     def to_dict(self) -> dict:
@@ -107,25 +112,48 @@ def place_and_grasp(sim: SimCell, cell: Cell, arm, object_name: str,
     return body, com, x
 
 
+def in_hand_rotation(sim: SimCell, body: int) -> np.ndarray:
+    """The object's orientation in the left finger's frame (3, 3): constant while it is held rigidly."""
+    finger = p.getLinkState(sim.body, sim.link_index["finger_left"], physicsClientId=sim.client)[5]
+    return np.array(p.getMatrixFromQuaternion(finger)).reshape(3, 3).T @ sim.object_rotation(body)
+
+
+def turn_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle of the rotation from orientation ``a`` to ``b`` (3 x 3 each), degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
+
+
 def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, backend: str = "ruckig",
-                     drag_coefficient: float = 0.0) -> ThrowResult:
+                     drag_coefficient: float = 0.0, offset: float = 0.0) -> ThrowResult:
+    """``offset``: m along the object's long axis from its centre of mass (``place_and_grasp``), grasped at the
+    loop's grasp height (``LoopConfig.min_grasp_height``) when not 0, at the centre of mass's height when 0."""
     if not 0 <= box < len(cell.boxes.targets):
         raise ValueError(f"box {box} is outside 0..{len(cell.boxes.targets) - 1}")
+    if isinstance(offset, bool) or not isinstance(offset, int | float) or not abs(offset) <= MAX_OFFSET:
+        raise ValueError(f"offset {offset!r} must be a number of metres within +-{MAX_OFFSET} of the centre of mass")
     arm = cell_arm(cell)
     target = cell.boxes.targets[box]
-    res = ThrowResult(object=object_name, box=box, seed=seed, grasped=False, target=target.tolist())
+    res = ThrowResult(object=object_name, box=box, seed=seed, grasped=False, target=target.tolist(),
+                      offset=float(offset))
     with SimCell(sim_spec(cell, seed), drag_coefficient=drag_coefficient) as sim:
-        body, _, _ = place_and_grasp(sim, cell, arm, object_name)
+        body, _, _ = place_and_grasp(sim, cell, arm, object_name, offset=offset,
+                                     min_grasp_height=LoopConfig.min_grasp_height if offset else None)
         sim.robot.wait(0.1)
         res.grasped = sim.gripper.is_holding() and sim.in_contact_with_gripper(body)
         if not res.grasped:
             return res
+        held_as = in_hand_rotation(sim, body)
         plan = plan_throw(arm, throw_input(cell, backend=backend), target, np.array(sim.robot.getActualQ()))
         k_rel = plan.trajectory.events["release"]
+        k_open = plan.trajectory.events["gripper_open_command"]
         measured = {}
         contact_lost = []
 
         def after(k: int) -> None:
+            if k < k_open and not res.lost_before_open and not sim.in_contact_with_gripper(body):
+                res.lost_before_open = True
+            if k == k_open:
+                res.in_hand_turn = turn_angle(held_as, in_hand_rotation(sim, body))
             if k == k_rel:
                 measured["pose"] = sim.robot.getActualTCPPose()
                 measured["speed"] = sim.robot.getActualTCPSpeed()

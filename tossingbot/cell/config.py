@@ -173,8 +173,10 @@ class _Reader:
         return float(arr) if shape is None else arr
 
 
-# Optional [sim] keys: simulator settings, passed as they are to drivers.pybullet.spec.SimCellSpec (documented there).
+# Optional [sim] keys: simulator settings, passed as they are to drivers.pybullet.spec.SimCellSpec (documented there;
+# finger_spinning_friction to its GripperSpec's spinning_friction).
 SIM_KEYS = {
+    "finger_spinning_friction": "m: a finger pad's torsional friction per newton of grip (>= 0; 0 before 2026-12-24)",
     "substeps": "physics steps per control period (integer >= 1)",
     "object_sleeping": "true: resting objects may fall asleep (boolean)",
     "sleep_threshold": "(m/s)^2 + (rad/s)^2 below which an object counts as at rest (> 0)",
@@ -197,7 +199,10 @@ def _sim_settings(path: Path, data: dict) -> dict:
         if key == "sleep_threshold" and (isinstance(value, bool) or not isinstance(value, int | float)
                                          or not math.isfinite(value) or value <= 0):
             raise ConfigError(f"{where} must be a number > 0")
-        out[key] = float(value) if key == "sleep_threshold" else value
+        if key == "finger_spinning_friction" and (isinstance(value, bool) or not isinstance(value, int | float)
+                                                  or not math.isfinite(value) or value < 0):
+            raise ConfigError(f"{where} must be a number of metres >= 0")
+        out[key] = float(value) if key in ("sleep_threshold", "finger_spinning_friction") else value
     return out
 
 

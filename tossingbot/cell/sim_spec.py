@@ -17,7 +17,10 @@ D415_PIXEL_NOISE = 2.0  # std on the 0-255 scale
 def sim_spec(cell: Cell, seed: int = 0) -> SimCellSpec:
     """The simulator's description of ``cell``."""
     g = gripper_geometry(cell.gripper)
-    gripper = GripperSpec.from_geometry(g)  # dimensions and open latency: the planner's numbers
+    settings = dict(cell.sim)  # the cell file's optional [sim] settings
+    pads = {"spinning_friction": settings.pop("finger_spinning_friction")} if "finger_spinning_friction" in settings \
+        else {}
+    gripper = GripperSpec.from_geometry(g, **pads)  # dimensions and open latency: the planner's numbers
     b = cell.boxes
     boxes = tuple(BoxSpec(float(t[0]), float(t[1]), float(y), b.size[0], b.size[1], b.size[2], b.wall)
                   for t, y in zip(b.targets, b.yaw, strict=True))
@@ -30,7 +33,7 @@ def sim_spec(cell: Cell, seed: int = 0) -> SimCellSpec:
                        boxes=boxes, cameras=cams, gripper=gripper, dt=cell.dt,
                        joint_position_min=tuple(lim.position_min), joint_position_max=tuple(lim.position_max),
                        joint_velocity_max=tuple(lim.velocity), home=tuple(cell.home), gravity=cell.release.gravity,
-                       seed=seed, **cell.sim)  # the cell file's optional [sim] settings
+                       seed=seed, **settings)
 
 
 def build_sim_cell(cell_path: str | Path | None = None, seed: int = 0, noise: bool = False,

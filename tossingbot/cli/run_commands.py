@@ -224,10 +224,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
     rules = eval_rules(settings)
     print("  rules: " + ", ".join(f"{k} {v}" for k, v in rules.items()))
     print(f"  {'object':14s} {'grasps':>7s} {'grasping %':>11s} {'throws':>7s} {'throwing %':>11s}"
-          + (f" {'truth %':>8s}" if truth else ""))
+          + (f" {'truth %':>8s} {'dropped':>8s}" if truth else ""))
     for name, r in s["per_object"].items():
+        dropped = "-" if r.get("dropped") is None else str(r["dropped"])
         print(f"  {name:14s} {r.get('grasps', '-'):>7} {percent(r.get('grasp_success')):>11s} {r['throws']:7d} "
-              f"{percent(r['throw_success']):>11s}" + (f" {percent(r['throw_success_truth']):>8s}" if truth else ""))
+              f"{percent(r['throw_success']):>11s}"
+              + (f" {percent(r['throw_success_truth']):>8s} {dropped:>8s}" if truth else ""))
+    if truth and any(r.get("dropped") for r in s["per_object"].values()):
+        print("  dropped: throws whose object never came down through the boxes' top height after the open command "
+              "(out of the fingers in the swing)")
     if s.get("grasps_at_no_object"):
         print(f"  {s['grasps_at_no_object']} grasps went for no object (none within "
               f"{100 * AIM_RADIUS:.0f} cm of the grasp point)")

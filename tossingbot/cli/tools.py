@@ -44,7 +44,7 @@ def cmd_throw(args: argparse.Namespace) -> int:
 
     cell = load_cell(args.cell)
     res = run_single_throw(cell, args.object, args.box, seed=args.seed, backend=args.backend,
-                           drag_coefficient=args.drag)
+                           drag_coefficient=args.drag, offset=args.offset)
     d = res.to_dict()
     print(f"throw {args.object} -> box {args.box} (seed {args.seed}): grasped {res.grasped}, "
           f"landed in box {res.landed_box}: {'SUCCESS' if res.success else 'MISS'}")
@@ -57,6 +57,9 @@ def cmd_throw(args: argparse.Namespace) -> int:
               f"(error {res.release_position_error * 1e3:.2f} mm)")
         print(f"  release velocity commanded {np.round(res.commanded_release_velocity, 4).tolist()} m/s, measured "
               f"{np.round(res.measured_release_velocity, 4).tolist()} m/s (error {res.release_velocity_error:.2%})")
+    if res.in_hand_turn is not None:
+        print(f"  it turned {res.in_hand_turn:.1f} deg in the fingers from the grasp to the open command"
+              + (" and slipped out of them before it" if res.lost_before_open else ""))
     if res.object_release_delay is not None:
         print(f"  the object left the fingers {res.object_release_delay * 1e3:+.0f} ms from the release tick")
     if res.protective_stop:
@@ -230,16 +233,20 @@ def add_tool_commands(sub) -> None:
     p.add_argument("--json", metavar="PATH", help="write the planned throw here")
     p.set_defaults(func=cmd_plan_throw)
 
-    p = sub.add_parser("throw", help="simulator: grasp one isolated object at its centre of mass and throw it to a box",
+    p = sub.add_parser("throw", help="simulator: grasp one isolated object (at its centre of mass, or --offset from "
+                                     "it) and throw it to a box",
                        description="One scripted pick and physics-only throw in the simulated cell; prints the "
-                                   "landing point, whether it landed in the box, and the measured release state "
-                                   "beside the commanded one.")
+                                   "landing point, whether it landed in the box, the measured release state "
+                                   "beside the commanded one, and how far the object turned in the fingers.")
     p.add_argument("--object", default="ball", help="object name (ball, cube, rod, hammer, screwdriver, dumbbell, "
                                                      "bracket, disc) or a URDF path")
     p.add_argument("--box", type=int, default=0, metavar="K", help="target box index")
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--backend", choices=("ruckig", "toppra"), default="ruckig")
     p.add_argument("--drag", type=float, default=0.0, metavar="CD", help="aerodynamic drag coefficient (0 = off)")
+    p.add_argument("--offset", type=float, default=0.0, metavar="M",
+                   help="grasp M metres along the object's long axis from its centre of mass (default 0), at the "
+                        "loop's grasp height (the centre of mass's height at 0)")
     p.add_argument("--cell", default=str(DEFAULT_CELL))
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_throw)

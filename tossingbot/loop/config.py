@@ -40,8 +40,9 @@ class LoopConfig:
     grasp_depth: float = 0.02  # the grasp point sits this far below the pixel's top surface
     approach_speed: float = 0.5  # m/s: the TCP runs into the grasp's descent at this speed, straight down, not
     #                              stopping above it first (planning.grasp.plan_grasp; 0: stop, as before 2026-12-19)
-    # and the fingertips at least this far above the bin floor. At 0.012 they stop above the axis of a hammer's 2 cm
-    # handle and on a 1.2 cm disc's top, where scripted grasps hold at 0.006 (docs/BENCHMARKS.md); yet a training
+    # and the fingertips at least this far above the bin floor. At 0.012 they stop on a 1.2 cm disc's top and just
+    # above the axis of a hammer's 2 cm handle (held since the pads' torsional friction of 2026-12-24; before it, 2
+    # grasps in 10 6 cm along the handle), where scripted grasps hold at 0.006 (docs/BENCHMARKS.md); yet a training
     # pair on the seen mix grasped less at 0.006, and one from scratch on hammers grasped less and had four times the
     # protective stops (docs/RESULTS.md, "The grasp's floor clearance"), so 0.012 stays
     min_grasp_height: float = 0.012

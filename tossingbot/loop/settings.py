@@ -226,8 +226,9 @@ class RunSettings:
         "flag": "--min-grasp-height", "type": float, "metavar": "M",
         "help": "the lowest a grasp takes the fingertips above the bin floor, m (default {default}; the grasp point "
                 "is " + str(LoopConfig.grasp_depth) + " m below the pixel's surface, no lower than this). At the "
-                "default a hammer's 2 cm handle and a 1.2 cm disc are all but ungraspable: scripted grasps 6 cm along "
-                "a hammer's handle held 2 of 10 at 0.012 and 9 of 10 at 0.006, a disc 0 and 10 of 10; but in a "
+                "default a 1.2 cm disc is all but ungraspable (scripted grasps held it 0 of 10 at 0.012, 10 of 10 at "
+                "0.006; a hammer's 2 cm handle 6 cm along it is held at both since the finger pads' torsional "
+                "friction of 2026-12-24, 2 of 10 at 0.012 before it); but in a "
                 "training pair on the seen mix (1,000 steps from the same weights) 0.006 grasped less in training (47 "
                 "against 53 %% of greedy grasps) and more in the test (77 against 67 %%), with picks alike, and from "
                 "scratch on hammers it grasped less (50 against 55 %%) and stopped the robot four times as often, so "
