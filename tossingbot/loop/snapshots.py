@@ -5,7 +5,9 @@ config, settings and step counts, no optimiser) to ``<run>/snapshots/weights_<st
 checkpoint of that step is written. A run of one cell checkpoints at every multiple of N, so its snapshots are at
 N, 2N, ...; a run of several actors checkpoints every ``checkpoint_every`` logged lines, so its snapshot is the
 first checkpoint at or after each multiple, named by its own step count. Nothing is kept of the steps before a
-resume: the schedule counts from where the run stands.
+resume: the schedule counts from where the run stands. A snapshot's ``run_steps`` can be one less than the step in
+its name: when the step before the checkpoint was still tracking its landing, its sample was not stored yet, and
+the checkpoint holds the run as a resume would take it up, that step to be done again.
 """
 
 from __future__ import annotations
