@@ -14,7 +14,7 @@ import numpy as np
 from drivers.pybullet.cell import SimCell
 from drivers.pybullet.objects import resolve_objects
 from tossingbot.bench import check_count, check_length
-from tossingbot.bench.single_throw import MAX_OFFSET, place_and_grasp
+from tossingbot.bench.single_throw import check_offset, place_and_grasp
 from tossingbot.cell.arm import cell_arm
 from tossingbot.cell.config import Cell, load_cell
 from tossingbot.cell.sim_spec import sim_spec
@@ -48,8 +48,7 @@ def bench_grasps(cell: Cell, objects: list[str], trials: int = 20, seed: int = 0
     check_count("--trials", trials)
     check_length("--approach-speed", approach_speed, positive=True)
     for o in offsets:
-        if isinstance(o, bool) or not isinstance(o, int | float) or not abs(o) <= MAX_OFFSET:
-            raise ValueError(f"--offsets: {o!r} must be a number within +-{MAX_OFFSET} m of the centre of mass")
+        check_offset(o, "--offsets")
     for h in min_grasp_heights:
         if h is not None:
             check_min_grasp_height(h, "--min-grasp-heights")

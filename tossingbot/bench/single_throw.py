@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pybullet as p
 
+from calibration.solve import rotation_angle
 from drivers.pybullet.cell import SimCell
 from drivers.streaming import StreamLimits, stream_trajectory
 from planning.grasp import plan_grasp
@@ -28,6 +29,13 @@ from tossingbot.loop.grasp_space import grasp_height
 
 GRASP_REGION = 0.10  # m: the object is placed within this of the workspace centre
 MAX_OFFSET = 0.5  # m: grasp points farther along an object than this are refused (no object here is that long)
+
+
+def check_offset(offset, name: str = "offset") -> None:
+    """``ValueError`` naming ``name`` and the bound unless ``offset`` is a number of metres within ``MAX_OFFSET``
+    of the centre of mass."""
+    if isinstance(offset, bool) or not isinstance(offset, int | float) or not abs(offset) <= MAX_OFFSET:
+        raise ValueError(f"{name}: {offset!r} must be a number within +-{MAX_OFFSET} m of the centre of mass")
 FLIGHT_TIMEOUT = 3.0  # s
 
 
@@ -118,19 +126,13 @@ def in_hand_rotation(sim: SimCell, body: int) -> np.ndarray:
     return np.array(p.getMatrixFromQuaternion(finger)).reshape(3, 3).T @ sim.object_rotation(body)
 
 
-def turn_angle(a: np.ndarray, b: np.ndarray) -> float:
-    """The angle of the rotation from orientation ``a`` to ``b`` (3 x 3 each), degrees."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
-
-
 def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, backend: str = "ruckig",
                      drag_coefficient: float = 0.0, offset: float = 0.0) -> ThrowResult:
     """``offset``: m along the object's long axis from its centre of mass (``place_and_grasp``), grasped at the
     loop's grasp height (``LoopConfig.min_grasp_height``) when not 0, at the centre of mass's height when 0."""
     if not 0 <= box < len(cell.boxes.targets):
         raise ValueError(f"box {box} is outside 0..{len(cell.boxes.targets) - 1}")
-    if isinstance(offset, bool) or not isinstance(offset, int | float) or not abs(offset) <= MAX_OFFSET:
-        raise ValueError(f"offset {offset!r} must be a number of metres within +-{MAX_OFFSET} of the centre of mass")
+    check_offset(offset)
     arm = cell_arm(cell)
     target = cell.boxes.targets[box]
     res = ThrowResult(object=object_name, box=box, seed=seed, grasped=False, target=target.tolist(),
@@ -153,7 +155,7 @@ def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, back
             if k < k_open and not res.lost_before_open and not sim.in_contact_with_gripper(body):
                 res.lost_before_open = True
             if k == k_open:
-                res.in_hand_turn = turn_angle(held_as, in_hand_rotation(sim, body))
+                res.in_hand_turn = float(np.degrees(rotation_angle(held_as.T @ in_hand_rotation(sim, body))))
             if k == k_rel:
                 measured["pose"] = sim.robot.getActualTCPPose()
                 measured["speed"] = sim.robot.getActualTCPSpeed()

@@ -16,7 +16,7 @@ import numpy as np
 
 from drivers.pybullet.objects import resolve_objects
 from planning.throw import BACKENDS
-from tossingbot.bench.single_throw import run_single_throw
+from tossingbot.bench.single_throw import check_offset, run_single_throw
 from tossingbot.cell.config import Cell, load_cell
 
 
@@ -27,6 +27,8 @@ def case_name(name: str, offset: float) -> str:
 
 def bench_throws(cell: Cell, objects: list[str], seed: int = 0, backend: str = "ruckig",
                  offsets: tuple[float, ...] = (0.0,)) -> dict:
+    for o in offsets:
+        check_offset(o, "--offsets")
     out = {"bench": "throws", "seed": seed, "backend": backend, "cell": str(cell.path), "offsets": list(offsets),
            "objects": {}}
     for name, offset in ((n, o) for n in objects for o in offsets):

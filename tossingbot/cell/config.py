@@ -196,11 +196,10 @@ def _sim_settings(path: Path, data: dict) -> dict:
             raise ConfigError(f"{where} must be true or false")
         if key == "substeps" and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
             raise ConfigError(f"{where} must be an integer >= 1")
-        if key == "sleep_threshold" and (isinstance(value, bool) or not isinstance(value, int | float)
-                                         or not math.isfinite(value) or value <= 0):
+        number = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
+        if key == "sleep_threshold" and not (number and value > 0):
             raise ConfigError(f"{where} must be a number > 0")
-        if key == "finger_spinning_friction" and (isinstance(value, bool) or not isinstance(value, int | float)
-                                                  or not math.isfinite(value) or value < 0):
+        if key == "finger_spinning_friction" and not (number and value >= 0):
             raise ConfigError(f"{where} must be a number of metres >= 0")
         out[key] = float(value) if key in ("sleep_threshold", "finger_spinning_friction") else value
     return out
