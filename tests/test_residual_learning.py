@@ -66,6 +66,14 @@ said; 2026-12-19; ``STEPS`` was 300 then):
   grasp) and ``tests/test_trainer.py`` (a paired label trains both), the conditioning by
   ``tests/test_trainer.py`` (the grasp loss at the target's condition, the throw loss at the landing's, in one
   pass).
+- a learning test of the conditioning was tried (2026-12-24) and not kept: in this world with a hammer that slips
+  in the fingers above 1.25 m/s (so it lands in the near ring's box whichever ring it is thrown at; targets drawn
+  uniformly), the grasp head should learn to rate grasps higher at the near ring's v-hat than at the far ring's
+  with ``grasp_condition`` "target", and cannot with "landing". At this width it learns no dependence on the
+  condition at all within 600-1,500 steps (probability 0.45-0.50 at both rings, either rule; seeds 0-2); with
+  ``head_condition`` "after-norm" a little on one seed of two, and at lr 1e-3 its output on the handle goes
+  constant on two seeds of three. The concatenated condition image reaches the heads only through batch norm,
+  which removes a per-sample constant when a batch holds one sample (``tossingbot.learning.layers``).
 """
 
 from __future__ import annotations
