@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from planning.ballistics import landing_point, plan_release
-from tossingbot.analysis.throw_labels import format_throw_labels, labels_by_grasp, throw_label_report, throw_labels
+from tossingbot.analysis.throw_labels import (
+    format_throw_labels,
+    labels_by_grasp,
+    labels_by_target,
+    throw_label_report,
+    throw_labels,
+)
 from tossingbot.cell.config import DEFAULT_CELL, load_cell
 from tossingbot.cli import main
 
@@ -176,3 +182,26 @@ def test_a_urdf_objects_grasps_are_binned_from_its_centre_of_mass(cell_):
             for k in range(4)]
     rep = throw_label_report(recs, cell_, window=10)
     assert [(b["object"], b["throws"]) for b in rep["by_grasp"]] == [("/objects/mug.urdf", 2)] * 2
+
+
+def test_the_target_table_counts_greedy_throws_and_the_long_and_short_misses_off_the_boxes(cell_):
+    """By target box: greedy throws only; the true label at the crossing; off-box misses by the side they came
+    down on (a long one past the far boxes carries no label by default)."""
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+
+    def at(k, box, offset, lack, rest_box, explored=False):
+        r = throw(cell_, k, box, offset, lack, rest_box == box, explored)
+        return r | {"truth": {"box": rest_box, "crossing_point": r["landing"]["p_hat"]}}
+
+    recs = [at(0, 7, 0.20, 0.05, 7), at(1, 7, 0.20, -0.30, None), at(2, 7, 0.20, 0.10, 7),  # a long miss
+            at(3, 7, 0.20, 0.60, None), at(4, 7, 0.90, -0.50, None, explored=True),  # a short one; explored
+            at(5, 1, 0.00, 0.50, None) | {"truth": {"box": None}},  # nothing seen of where it came down
+            at(6, 1, 0.00, 0.00, 1)]
+    far, near = sorted(labels_by_target(recs, *args), key=lambda b: -b.box)
+    assert (far.box, far.throws, far.off_box_long, far.off_box_short, far.true_labels) == (7, 4, 1, 1, 4)
+    assert far.hit_rate == pytest.approx(0.5) and far.greedy_offset_mean == pytest.approx(0.20)
+    assert far.label_true_median == pytest.approx(0.075, abs=1e-6)  # of -0.30, 0.05, 0.10, 0.60
+    assert (near.box, near.throws, near.off_box_long, near.off_box_short, near.true_labels) == (1, 2, 0, 0, 1)
+    rep = throw_label_report(recs, cell_, window=10)
+    assert [b["box"] for b in rep["by_target"]] == [1, 7]
+    assert "greedy throws by target box" in format_throw_labels("run", rep)

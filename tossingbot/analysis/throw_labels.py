@@ -236,6 +236,60 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
     return out
 
 
+@dataclass(frozen=True)
+class TargetRow:
+    """The greedy throws (greedy grasp, greedy speed) aimed at one target box. hit_rate: the fraction that landed
+    in it; greedy_offset_mean: their mean v - v_hat(target) (m/s, what the method added to physics);
+    true_labels / label_true_median: those with the simulator's true crossing of the box tops logged, and the
+    median of v - v_hat(crossing) over them (m/s: the residual each throw needed; a greedy offset above it
+    overshoots); off_box_long / off_box_short: the throws that came to rest in no box (simulator truth) and came
+    down beyond / short of the target (at the crossing, else the rest point), counts. A long miss past the last
+    boxes carries no throw label with ``--off-box-label none`` (the default), while a short one that falls into a
+    nearer box is labelled there, faster: a residual trained on what the boxes catch drifts towards overshooting
+    the farthest boxes. None where the count is 0."""
+
+    box: int
+    throws: int
+    hit_rate: float | None
+    greedy_offset_mean: float | None
+    true_labels: int
+    label_true_median: float | None
+    off_box_long: int
+    off_box_short: int
+
+
+def labels_by_target(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float
+                     ) -> list[TargetRow]:
+    """``TargetRow`` per target box of the greedy throws in ``records`` (boxes without one are left out); targets,
+    c_d, c_h, g as in ``throw_labels``."""
+    targets = np.asarray(targets, dtype=float)
+    release, rows = {}, {}
+    for r in records:
+        t = r.get("throw")
+        if not t or not _greedy(r):
+            continue
+        box = int(r["target_box"])
+        if not 0 <= box < len(targets):
+            raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
+        if box not in release:
+            release[box] = plan_release(targets[box], c_d, c_h, g)
+        rel, truth = release[box], r.get("truth") or {}
+        down = truth.get("crossing_point") or truth.get("rest_point")
+        side = None  # +1: came down beyond the target, -1: short of it (horizontal distance from the release)
+        if down is not None and "box" in truth and truth["box"] is None:
+            reach = np.linalg.norm(np.asarray(down, float)[:2] - rel.position[:2])
+            side = 1 if reach > np.linalg.norm(targets[box][:2] - rel.position[:2]) else -1
+        rows.setdefault(box, []).append((bool(r["throw_success"]), t["speed_xy"] - t["physics_speed_xy"],
+                                         _label_at(r, rel, truth.get("crossing_point"), g), side))
+    out = []
+    for box, v in sorted(rows.items()):
+        true = [row[2] for row in v if row[2] is not None]
+        out.append(TargetRow(box, len(v), sum(row[0] for row in v) / len(v), _stat(np.mean, [row[1] for row in v]),
+                             len(true), _stat(np.median, true), sum(row[3] == 1 for row in v),
+                             sum(row[3] == -1 for row in v)))
+    return out
+
+
 def _se(x: list[float]) -> float | None:
     return float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else None
 
@@ -271,7 +325,8 @@ def throw_label_report(records: list[dict], cell, window: int = 500, first_step:
     grasps = labels_by_grasp(chosen, *args, coms)
     return {"method": records[0].get("method"), "steps": len(records), "window": window,
             "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,
-            "by_grasp_until_step": last_step, "by_grasp": [asdict(b) for b in grasps]}
+            "by_grasp_until_step": last_step, "by_grasp": [asdict(b) for b in grasps],
+            "by_target": [asdict(b) for b in labels_by_target(chosen, *args)]}
 
 
 def format_throw_labels(name: str, rep: dict) -> str:
@@ -309,4 +364,14 @@ def format_throw_labels(name: str, rep: dict) -> str:
                          f"      {f(b.get('label_in_box_mean'))} +- {e(b.get('label_in_box_se'))} "
                          f"({b.get('in_box', 0)})      {f(b.get('label_true_mean'))} +- {e(b.get('label_true_se'))} "
                          f"({b.get('true_labels', 0)})")
+    if rep.get("by_target"):
+        until = rep.get("by_grasp_until_step")
+        span = f"{rep['by_grasp_from_step']}-{'' if until is None else until}"
+        lines.append(f"  greedy throws by target box, steps {span} (off the boxes: came to rest in none, by the "
+                     "simulator's truth):")
+        lines.append("  box   throws  hit %   greedy offset   true label median (n)   off the boxes: long  short")
+        for b in rep["by_target"]:
+            lines.append(f"  {b['box']:3d}   {b['throws']:6d}  {100 * b['hit_rate']:5.1f}           "
+                         f"{f(b['greedy_offset_mean'])}            {f(b['label_true_median'])} ({b['true_labels']})"
+                         f"                  {b['off_box_long']:4d}   {b['off_box_short']:4d}")
     return "\n".join(lines)
