@@ -205,3 +205,14 @@ def test_the_target_table_counts_greedy_throws_and_the_long_and_short_misses_off
     rep = throw_label_report(recs, cell_, window=10)
     assert [b["box"] for b in rep["by_target"]] == [1, 7]
     assert "greedy throws by target box" in format_throw_labels("run", rep)
+
+
+def test_without_the_simulators_truth_the_target_table_reads_the_trackers_landing(cell_):
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+    long_miss = throw(cell_, 0, 7, 0.2, -0.3, False)
+    long_miss["landing"]["box"] = None
+    hit = throw(cell_, 1, 7, 0.2, 0.2, True)
+    hit["landing"]["box"] = 7
+    (row,) = labels_by_target([long_miss, hit], *args)
+    assert (row.throws, row.off_box_long, row.off_box_short, row.true_labels) == (2, 1, 0, 0)
+    assert row.label_true_median is None

@@ -66,17 +66,23 @@ def _observed(r: dict, targets: np.ndarray, release: dict, c_d: float, c_h: floa
     t, landing = r.get("throw"), r.get("landing") or {}
     if not t or landing.get("p_hat") is None:
         return None
+    # the point the run's label used (logged from 2026-12-13 on; older logs have the rest point p_hat only)
+    rel = _release(r, targets, release, c_d, c_h, g)
+    p_hat = np.asarray(landing.get("label_point") or landing["p_hat"], float)
+    try:
+        return rel, p_hat, residual_label(t["speed_xy"], rel.position, p_hat, g)
+    except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
+        return None
+
+
+def _release(r: dict, targets: np.ndarray, release: dict, c_d: float, c_h: float, g: float):
+    """The release plan of a logged step's target box (``release`` caches the plans per box)."""
     box = int(r["target_box"])
     if not 0 <= box < len(targets):
         raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
     if box not in release:
         release[box] = plan_release(targets[box], c_d, c_h, g)
-    # the point the run's label used (logged from 2026-12-13 on; older logs have the rest point p_hat only)
-    rel, p_hat = release[box], np.asarray(landing.get("label_point") or landing["p_hat"], float)
-    try:
-        return rel, p_hat, residual_label(t["speed_xy"], rel.position, p_hat, g)
-    except PlanningError:  # landed above the release's 45-degree line: no ballistic speed lands there
-        return None
+    return release[box]
 
 
 def _greedy(r: dict) -> bool:
@@ -242,8 +248,9 @@ class TargetRow:
     in it; greedy_offset_mean: their mean v - v_hat(target) (m/s, what the method added to physics);
     true_labels / label_true_median: those with the simulator's true crossing of the box tops logged, and the
     median of v - v_hat(crossing) over them (m/s: the residual each throw needed; a greedy offset above it
-    overshoots); off_box_long / off_box_short: the throws that came to rest in no box (simulator truth) and came
-    down beyond / short of the target (at the crossing, else the rest point), counts. A long miss past the last
+    overshoots); off_box_long / off_box_short: the throws that came to rest in no box and came down beyond / short
+    of the target, counts: by the simulator's truth where the log has it (at the crossing, else the rest point),
+    else by the landing tracker's estimate. A long miss past the last
     boxes carries no throw label with ``--off-box-label none`` (the default), while a short one that falls into a
     nearer box is labelled there, faster: a residual trained on what the boxes catch drifts towards overshooting
     the farthest boxes. None where the count is 0."""
@@ -268,15 +275,14 @@ def labels_by_target(records: list[dict], targets: np.ndarray, c_d: float, c_h: 
         t = r.get("throw")
         if not t or not _greedy(r):
             continue
-        box = int(r["target_box"])
-        if not 0 <= box < len(targets):
-            raise ValueError(f"step {r['step']}: target_box {box} is not one of the cell's {len(targets)} boxes")
-        if box not in release:
-            release[box] = plan_release(targets[box], c_d, c_h, g)
-        rel, truth = release[box], r.get("truth") or {}
-        down = truth.get("crossing_point") or truth.get("rest_point")
+        box, rel, truth = int(r["target_box"]), _release(r, targets, release, c_d, c_h, g), r.get("truth") or {}
+        if "box" in truth:  # the simulator's truth: where it came to rest, and where it crossed the box tops
+            in_no_box, down = truth["box"] is None, truth.get("crossing_point") or truth.get("rest_point")
+        else:  # the landing tracker's (a real cell)
+            landing = r.get("landing") or {}
+            in_no_box, down = landing.get("box") is None, landing.get("p_hat")
         side = None  # +1: came down beyond the target, -1: short of it (horizontal distance from the release)
-        if down is not None and "box" in truth and truth["box"] is None:
+        if in_no_box and down is not None:
             reach = np.linalg.norm(np.asarray(down, float)[:2] - rel.position[:2])
             side = 1 if reach > np.linalg.norm(targets[box][:2] - rel.position[:2]) else -1
         rows.setdefault(box, []).append((bool(r["throw_success"]), t["speed_xy"] - t["physics_speed_xy"],
@@ -368,7 +374,7 @@ def format_throw_labels(name: str, rep: dict) -> str:
         until = rep.get("by_grasp_until_step")
         span = f"{rep['by_grasp_from_step']}-{'' if until is None else until}"
         lines.append(f"  greedy throws by target box, steps {span} (off the boxes: came to rest in none, by the "
-                     "simulator's truth):")
+                     "simulator's truth, else the tracker's):")
         lines.append("  box   throws  hit %   greedy offset   true label median (n)   off the boxes: long  short")
         for b in rep["by_target"]:
             lines.append(f"  {b['box']:3d}   {b['throws']:6d}  {100 * b['hit_rate']:5.1f}           "
