@@ -250,10 +250,10 @@ class TargetRow:
     median of v - v_hat(crossing) over them (m/s: the residual each throw needed; a greedy offset above it
     overshoots); off_box_long / off_box_short: the throws that came to rest in no box and came down beyond / short
     of the target, counts: by the simulator's truth where the log has it (at the crossing, else the rest point),
-    else by the landing tracker's estimate. A long miss past the last
-    boxes carries no throw label with ``--off-box-label none`` (the default), while a short one that falls into a
-    nearer box is labelled there, faster: a residual trained on what the boxes catch drifts towards overshooting
-    the farthest boxes. None where the count is 0."""
+    else by the landing tracker's estimate. A long miss past the last boxes carries no throw label with
+    ``--off-box-label none`` (the default), while a short one that falls into a nearer box is labelled there,
+    faster: a residual trained on what the boxes catch drifts towards overshooting the farthest boxes. None where
+    the count is 0."""
 
     box: int
     throws: int

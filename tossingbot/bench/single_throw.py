@@ -29,6 +29,7 @@ from tossingbot.loop.grasp_space import grasp_height
 
 GRASP_REGION = 0.10  # m: the object is placed within this of the workspace centre
 MAX_OFFSET = 0.5  # m: grasp points farther along an object than this are refused (no object here is that long)
+FLIGHT_TIMEOUT = 3.0  # s
 
 
 def check_offset(offset, name: str = "offset") -> None:
@@ -36,7 +37,6 @@ def check_offset(offset, name: str = "offset") -> None:
     of the centre of mass."""
     if isinstance(offset, bool) or not isinstance(offset, int | float) or not abs(offset) <= MAX_OFFSET:
         raise ValueError(f"{name}: {offset!r} must be a number within +-{MAX_OFFSET} m of the centre of mass")
-FLIGHT_TIMEOUT = 3.0  # s
 
 
 @dataclass
