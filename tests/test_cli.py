@@ -192,8 +192,9 @@ def test_run_options_come_from_the_run_settings_and_eval_lacks_the_training_ones
                                                  "--finger-landing", "any", "--bin-reset", "empty",
                                                  "--failed-grasps", "scene"])) == RunSettings()
     training = [f.metadata["flag"] for f in fields(RunSettings) if f.metadata.get("training")]
-    assert training == ["--lr", "--throw-lr", "--throw-priority", "--anneal-steps", "--checkpoint-every",
-                        "--updates-per-step", "--publish-every", "--learner-nice", "--pop-updates", "--pop-scenes"]
+    assert training == ["--throw-exploration", "--lr", "--throw-lr", "--throw-priority", "--anneal-steps",
+                        "--checkpoint-every", "--updates-per-step", "--publish-every", "--learner-nice",
+                        "--pop-updates", "--pop-scenes"]
     s = settings_from_args(ap.parse_args(["run", "--grasp-label", "gripper", "--anneal-steps", "5", "--noise"]))
     assert (s.grasp_label, s.anneal_steps, s.noise) == ("gripper", 5, True)
     for command in (["eval"], ["bench", "mpph"]):

@@ -112,6 +112,35 @@ def test_physics_only_draws_no_random_number_for_its_throws():
     assert rng.bit_generator.state == before
 
 
+def test_the_run_can_make_every_method_explore_throws_or_none():
+    """``throw_exploration`` "epsilon": Physics-only explores as the learning methods do (one draw, then a random
+    speed with probability epsilon); "none": no method draws. Physics-only's explored throw still trains nothing."""
+    from tossingbot.learning.methods import THROW_EXPLORATIONS
+
+    rng, ref = np.random.default_rng(3), np.random.default_rng(3)
+    v, explored = get_method("physics").throw_speed(2.0, 0.7, 1.0, rng, 2.5, explore=THROW_EXPLORATIONS["epsilon"])
+    ref.random()
+    assert explored and v == ref.uniform(0.5, 2.5)
+    assert get_method("physics").throw_speed(2.0, 0.7, 0.0, rng, 2.5, explore=True) == (2.0, False)
+    before = rng.bit_generator.state
+    for name in METHODS:
+        assert get_method(name).throw_speed(2.0, 0.3, 1.0, rng, 2.5, explore=THROW_EXPLORATIONS["none"])[1] is False
+    assert rng.bit_generator.state == before  # no method drew
+    assert THROW_EXPLORATIONS["method"] is None  # each method's own explores_throws
+    assert get_method("physics").throw_label(0.9, 2.0) is None
+    with pytest.raises(ValueError, match=r"LoopConfig.throw_exploration must be one of \('method', 'epsilon', "
+                                         r"'none'\), got 'always'"):
+        LoopConfig(throw_exploration="always")
+    from tossingbot.loop.run import loop_config
+    from tossingbot.loop.settings import RunSettings
+
+    assert loop_config(RunSettings(method="physics", throw_exploration="epsilon")).throw_exploration == "epsilon"
+    assert loop_config(RunSettings()).throw_exploration == "method"
+    with pytest.raises(ValueError, match=r"RunSettings.throw_exploration must be one of \('method', 'epsilon', "
+                                         r"'none'\), got 'always'"):
+        RunSettings(throw_exploration="always")  # refused before anything is built, as from a corrupt run.json
+
+
 def test_throw_labels_per_method():
     assert get_method("residual").throw_label(2.2, 2.0) == pytest.approx(0.2)  # the residual delta_bar
     assert get_method("regression").throw_label(2.2, 2.0) == pytest.approx(2.2)  # the speed itself

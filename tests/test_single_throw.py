@@ -62,3 +62,18 @@ def test_single_throw_is_deterministic(cell):
     b = run_single_throw(cell, "hammer", 7, seed=4)
     assert a.to_dict() == b.to_dict()
     assert np.isfinite(a.landing_error)
+
+
+def test_a_residual_lands_a_hammer_held_at_its_handle_end_which_physics_alone_throws_short(cell):
+    """Held 8 cm along its handle, a hammer flies short of where the ballistic release aims it (the centre of mass
+    leaves the fingers slower than the TCP); 0.3 m/s added to the horizontal release speed, as a learned residual
+    would, lands it in the box. What a residual must learn per grasp, scripted."""
+    short = run_single_throw(cell, "hammer", 1, seed=0, offset=-0.08)
+    fixed = run_single_throw(cell, "hammer", 1, seed=0, offset=-0.08, residual=0.3)
+    assert short.grasped and fixed.grasped and not short.success and fixed.success
+    assert fixed.release_speed_xy == pytest.approx(short.release_speed_xy + 0.3)
+    target = np.linalg.norm(short.target[:2])
+    assert np.linalg.norm(short.landing_point[:2]) < target - 0.10  # > 10 cm short
+    assert fixed.landing_error < short.landing_error / 2
+    with pytest.raises(ValueError, match=r"residual: -5.0 m/s must be a finite number above -1\.\d+ m/s"):
+        run_single_throw(cell, "hammer", 1, residual=-5.0)  # refused before the simulator starts

@@ -120,6 +120,42 @@ def test_labels_by_grasp_bin_the_throws_by_the_grasps_distance_from_the_centre_o
         labels_by_grasp(recs, *args, {"hammer": com}, edges=(0.0, 0.0))
 
 
+def test_a_signed_axis_tells_the_two_sides_of_the_centre_of_mass_apart(cell_, tmp_path, capsys):
+    """Two grasps 5 cm from the centre of mass, one each side along the object's x axis, whose throws need
+    opposite residuals: the distance table pools them, the table along x keeps them apart."""
+    args = (cell_.boxes.targets, cell_.release.c_d, cell_.release.c_h, cell_.release.gravity)
+    com = np.array([0.10, 0.0, 0.0])
+
+    def at(k, x, lack):
+        true = throw(cell_, k, 2, 0.0, lack, True)["landing"]["p_hat"]
+        return throw(cell_, k, 2, 0.0, lack, True) | {"truth": {"object": "hammer", "grasp_in_object": [x, 0.0, 0.0],
+                                                                "crossing_point": true}}
+
+    recs = [at(0, 0.05, 0.2), at(1, 0.05, 0.2), at(2, 0.15, -0.2), at(3, 0.15, -0.2)]
+    (pooled,) = labels_by_grasp(recs, *args, {"hammer": com})
+    assert (pooled.near, pooled.far, pooled.throws) == (0.03, 0.06, 4)
+    assert pooled.label_true_mean == pytest.approx(0.0, abs=1e-6)  # the two sides cancel
+    handle, head = labels_by_grasp(recs, *args, {"hammer": com}, axis=0)
+    assert (handle.near, handle.far, handle.throws) == (-0.06, -0.03, 2) and (head.near, head.far) == (0.03, 0.06)
+    assert handle.label_true_mean == pytest.approx(0.2, abs=1e-6)
+    assert head.label_true_mean == pytest.approx(-0.2, abs=1e-6)
+    with pytest.raises(ValueError, match=r"grasp axis must be None \(distance\) or 0, 1, 2"):
+        labels_by_grasp(recs, *args, {"hammer": com}, axis=3)
+    with pytest.raises(ValueError, match=r"grasp bin edges must be increasing, got \[0.0, -0.1\]"):
+        labels_by_grasp(recs, *args, {"hammer": com}, edges=(0.0, -0.1), axis=0)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"cell": str(DEFAULT_CELL)}))
+    (run / "steps.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    out = tmp_path / "labels.json"
+    assert main(["throw-labels", str(run), "--grasp-axis", "x", "--json", str(out)]) == 0
+    assert "offset along the object's x axis" in capsys.readouterr().out
+    rep = json.loads(out.read_text())[str(run)]
+    assert rep["grasp_axis"] == "x" and [b["throws"] for b in rep["by_grasp_axis"]] == [2, 2]
+    assert main(["throw-labels", str(run), "--json", str(out)]) == 0
+    assert "by_grasp_axis" not in json.loads(out.read_text())[str(run)]  # only when asked
+
+
 def test_the_true_landing_error_is_measured_at_the_simulators_crossing_not_the_label_point(cell_):
     """A hit labelled at its box's target has landing error 0 at the label point; at the simulator's true crossing
     (``truth.crossing_point``) it has the speed physics would have needed there. Per window and per grasp bin."""

@@ -176,6 +176,10 @@ class GraspBin:
 
 
 GRASP_BIN_EDGES = (0.0, 0.03, 0.06, 0.10, float("inf"))  # m from the centre of mass (docs/RESULTS.md's bins)
+#: m, signed offset along one axis of the object's frame from its centre of mass (``labels_by_grasp``'s ``axis``)
+GRASP_AXIS_EDGES = (-float("inf"), -0.10, -0.06, -0.03, 0.0, 0.03, 0.06, 0.10, float("inf"))
+#: ``--grasp-axis``: the object-frame axis a signed grasp table bins along
+GRASP_AXES = {"x": 0, "y": 1, "z": 2}
 
 
 def object_centre_of_mass(name) -> np.ndarray | None:
@@ -190,23 +194,31 @@ def object_centre_of_mass(name) -> np.ndarray | None:
     return None if shape is None else np.asarray(shape.center_of_mass)
 
 
-def grasp_bin(grasp_in_object, centre_of_mass, edges=GRASP_BIN_EDGES) -> int | None:
+def grasp_bin(grasp_in_object, centre_of_mass, edges=GRASP_BIN_EDGES, axis: int | None = None) -> int | None:
     """The bin (index into ``edges``, m) of a grasp's distance from the object's centre of mass in the object's x-y
-    plane, or None beyond the last edge."""
-    d = float(np.linalg.norm(np.asarray(grasp_in_object[:2], float) - np.asarray(centre_of_mass[:2], float)))
+    plane (``axis`` None), or of its signed offset from the centre of mass along object-frame axis ``axis``
+    (0, 1, 2: x, y, z); None outside the edges."""
+    off = np.asarray(grasp_in_object, float) - np.asarray(centre_of_mass, float)
+    d = float(np.linalg.norm(off[:2])) if axis is None else float(off[axis])
     k = int(np.searchsorted(np.asarray(edges, float), d, side="right")) - 1
     return k if 0 <= k < len(edges) - 1 else None
 
 
 def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: float, g: float,
-                    centres_of_mass: dict[str, np.ndarray], edges=GRASP_BIN_EDGES) -> list[GraspBin]:
+                    centres_of_mass: dict[str, np.ndarray], edges=None, axis: int | None = None) -> list[GraspBin]:
     """The labels of the observed throws binned by where the fingers held the object: the distance (m) of
-    ``truth.grasp_in_object`` from the object's centre of mass in its x-y plane, bins ``edges``. It says what a
-    residual must learn per grasp: where physics lands one kind of grasp short, the labels there are large.
-    Objects without a centre of mass in ``centres_of_mass`` are skipped."""
-    edges = np.asarray(edges, dtype=float)
-    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0) or edges[0] < 0:
-        raise ValueError(f"grasp bin edges must be >= 0 m and increasing, got {edges.tolist()}")
+    ``truth.grasp_in_object`` from the object's centre of mass in its x-y plane (``axis`` None; ``edges`` default
+    ``GRASP_BIN_EDGES``), or its signed offset from it along object-frame axis ``axis`` (0, 1, 2; default edges
+    ``GRASP_AXIS_EDGES``), which tells the two sides of the centre of mass apart: a hammer held on its handle and
+    one held on its head are the same distance bin but not the same throw. It says what a residual must learn per
+    grasp: where physics lands one kind of grasp short, the labels there are large. Objects without a centre of
+    mass in ``centres_of_mass`` are skipped."""
+    if axis not in (None, 0, 1, 2):
+        raise ValueError(f"grasp axis must be None (distance) or 0, 1, 2 (x, y, z of the object's frame), got {axis!r}")
+    edges = np.asarray((GRASP_BIN_EDGES if axis is None else GRASP_AXIS_EDGES) if edges is None else edges, float)
+    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0) or (axis is None and edges[0] < 0):
+        what = "increasing" if axis is not None else ">= 0 m and increasing"
+        raise ValueError(f"grasp bin edges must be {what}, got {edges.tolist()}")
     targets = np.asarray(targets, dtype=float)
     release, rows = {}, {}
     for r in records:
@@ -217,7 +229,7 @@ def labels_by_grasp(records: list[dict], targets: np.ndarray, c_d: float, c_h: f
         seen = _observed(r, targets, release, c_d, c_h, g)
         if seen is None:
             continue
-        k = grasp_bin(gi, centres_of_mass[name], edges)
+        k = grasp_bin(gi, centres_of_mass[name], edges, axis)
         if k is not None:
             t, greedy, rel = r["throw"], _greedy(r), seen[0]
             box = (r.get("landing") or {}).get("box")
@@ -312,9 +324,12 @@ def _label_at(r: dict, rel, point, g: float) -> float | None:
 
 
 def throw_label_report(records: list[dict], cell, window: int = 500, first_step: int = 0,
-                       last_step: int | None = None) -> dict:
+                       last_step: int | None = None, grasp_axis: str | None = None) -> dict:
     """``throw_labels`` and ``labels_by_grasp`` (over steps ``first_step``..``last_step``, inclusive; None: to the
-    last) for a run logged in ``cell`` (a ``tossingbot.cell.config`` cell), JSON-ready."""
+    last) for a run logged in ``cell`` (a ``tossingbot.cell.config`` cell), JSON-ready; with ``grasp_axis`` ("x",
+    "y" or "z") also ``labels_by_grasp`` along that axis of the object's frame ("by_grasp_axis")."""
+    if grasp_axis is not None and grasp_axis not in GRASP_AXES:
+        raise ValueError(f"grasp axis must be one of {tuple(GRASP_AXES)}, got {grasp_axis!r}")
     if not records:
         raise ValueError("the run's log has no steps")
     if last_step is not None and last_step < first_step:
@@ -329,10 +344,14 @@ def throw_label_report(records: list[dict], cell, window: int = 500, first_step:
     names = {str((r.get("truth") or {}).get("object")) for r in chosen}
     coms = {name: com for name in names | set(SHAPES) if (com := object_centre_of_mass(name)) is not None}
     grasps = labels_by_grasp(chosen, *args, coms)
-    return {"method": records[0].get("method"), "steps": len(records), "window": window,
-            "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,
-            "by_grasp_until_step": last_step, "by_grasp": [asdict(b) for b in grasps],
-            "by_target": [asdict(b) for b in labels_by_target(chosen, *args)]}
+    out = {"method": records[0].get("method"), "steps": len(records), "window": window,
+           "windows": [asdict(w) for w in rows], "by_grasp_from_step": first_step,
+           "by_grasp_until_step": last_step, "by_grasp": [asdict(b) for b in grasps],
+           "by_target": [asdict(b) for b in labels_by_target(chosen, *args)]}
+    if grasp_axis is not None:
+        along = labels_by_grasp(chosen, *args, coms, axis=GRASP_AXES[grasp_axis])
+        out["grasp_axis"], out["by_grasp_axis"] = grasp_axis, [asdict(b) for b in along]
+    return out
 
 
 def format_throw_labels(name: str, rep: dict) -> str:
@@ -355,10 +374,16 @@ def format_throw_labels(name: str, rep: dict) -> str:
                      f"{f(w['label_misses_median'])} {f(w['label_misses_mean'])}     {f(w['misses_short_median'])}"
                      f"    {w['greedy_throws']:6d}   "
                      f"{f(w['greedy_offset_mean'])}     {err}        {true_err}")
+    def true_err(b: dict) -> str:  # a grasp bin's median true landing error (throws)
+        return e(b.get("greedy_true_landing_error_median"), b.get("greedy_true_throws", 0))
+
+    def true_label(b: dict) -> str:  # a grasp bin's mean true label +- SE (throws)
+        return f"{f(b.get('label_true_mean'))} +- {e(b.get('label_true_se'))} ({b.get('true_labels', 0)})"
+
+    until = rep.get("by_grasp_until_step")
+    span = f"{rep.get('by_grasp_from_step')}-{'' if until is None else until}"  # the grasp and target tables' steps
     if rep.get("by_grasp"):
-        until = rep.get("by_grasp_until_step")
-        lines.append(f"  by the grasp's distance from the object's centre of mass (simulator truth), steps "
-                     f"{rep['by_grasp_from_step']}-{'' if until is None else until}:")
+        lines.append(f"  by the grasp's distance from the object's centre of mass (simulator truth), steps {span}:")
         lines.append("  object        grasp (cm)   throws  hit %   hits: median   misses: median   greedy offset"
                      "   true err (n)   in-box label mean +- SE (n)   true label mean +- SE (n)")
         for b in rep["by_grasp"]:
@@ -366,13 +391,22 @@ def format_throw_labels(name: str, rep: dict) -> str:
             lines.append(f"  {b['object']:<12}  {100 * b['near']:4.0f}-{far}      {b['throws']:6d}  "
                          f"{100 * b['hit_rate']:5.1f}          {f(b['label_hits_median'])}            "
                          f"{f(b['label_misses_median'])}           {f(b['greedy_offset_mean'])}"
-                         f"           {e(b.get('greedy_true_landing_error_median'), b.get('greedy_true_throws', 0))}"
-                         f"      {f(b.get('label_in_box_mean'))} +- {e(b.get('label_in_box_se'))} "
-                         f"({b.get('in_box', 0)})      {f(b.get('label_true_mean'))} +- {e(b.get('label_true_se'))} "
-                         f"({b.get('true_labels', 0)})")
+                         f"           {true_err(b)}      {f(b.get('label_in_box_mean'))} +- "
+                         f"{e(b.get('label_in_box_se'))} ({b.get('in_box', 0)})      {true_label(b)}")
+    if rep.get("by_grasp_axis"):
+        lines.append(f"  by the grasp's offset along the object's {rep['grasp_axis']} axis from its centre of mass "
+                     f"(signed; simulator truth), steps {span}:")
+        lines.append("  object        offset (cm)   throws  hit %   greedy offset   true err (n)   "
+                     "true label mean +- SE (n)")
+
+        def cm(x: float) -> str:
+            return "..." if not np.isfinite(x) else f"{100 * x:+.0f}"
+
+        for b in rep["by_grasp_axis"]:
+            lines.append(f"  {b['object']:<12}  {cm(b['near']):>4} to {cm(b['far']):<4}  {b['throws']:6d}  "
+                         f"{100 * b['hit_rate']:5.1f}           {f(b['greedy_offset_mean'])}"
+                         f"           {true_err(b)}      {true_label(b)}")
     if rep.get("by_target"):
-        until = rep.get("by_grasp_until_step")
-        span = f"{rep['by_grasp_from_step']}-{'' if until is None else until}"
         lines.append(f"  greedy throws by target box, steps {span} (off the boxes: came to rest in none, by the "
                      "simulator's truth, else the tracker's):")
         lines.append("  box   throws  hit %   greedy offset   true label median (n)   off the boxes: long  short")

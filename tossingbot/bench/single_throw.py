@@ -1,11 +1,12 @@
-"""One scripted pick-and-throw in the simulator: ``tossingbot throw --object NAME --box K [--offset M]``.
+"""One scripted pick-and-throw in the simulator: ``tossingbot throw --object NAME --box K [--offset M] [--residual V]``.
 
 One object lies alone in the bin; the arm grasps it top-down across its long axis at its centre of mass (the
 simulator's truth) or ``offset`` m along that axis from it, lifts it, and throws it to box K with the physics-only
-release (no learning), planned by ``planning`` and executed through ``drivers.streaming``. The object leaves the
-fingers when they open. Reported: where it landed (crossing of the target height, and where it came to rest),
-whether that is box K, the measured release state of the TCP beside the commanded one, and how far the object
-turned in the fingers between the grasp and the open command.
+release (no learning), or with ``residual`` m/s added to its horizontal speed as Residual-physics adds its delta
+(the release point and direction stay the ballistic ones), planned by ``planning`` and executed through
+``drivers.streaming``. The object leaves the fingers when they open. Reported: where it landed (crossing of the
+target height, and where it came to rest), whether that is box K, the measured release state of the TCP beside the
+commanded one, and how far the object turned in the fingers between the grasp and the open command.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import pybullet as p
 from calibration.solve import rotation_angle
 from drivers.pybullet.cell import SimCell
 from drivers.streaming import StreamLimits, stream_trajectory
+from planning.ballistics import SQRT2, plan_release
 from planning.grasp import plan_grasp
 from planning.throw import plan_throw
 from planning.trajectory import JointTrajectory
@@ -61,6 +63,8 @@ class ThrowResult:
     release_velocity_error: float | None = None  # relative
     object_release_delay: float | None = None  # s from the release tick until the fingers lost contact
     offset: float = 0.0  # m along the object's long axis from its centre of mass, where it was grasped
+    residual: float = 0.0  # m/s added to the ballistic horizontal release speed (Residual-physics' delta)
+    release_speed_xy: float | None = None  # m/s, the commanded horizontal release speed (v_hat + residual)
     in_hand_turn: float | None = None  # deg the object turned against the fingers from the grasp to the open command
     lost_before_open: bool = False  # the fingers lost it before the open command (it slipped out in the swing)
     protective_stop: str | None = None
@@ -127,16 +131,24 @@ def in_hand_rotation(sim: SimCell, body: int) -> np.ndarray:
 
 
 def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, backend: str = "ruckig",
-                     drag_coefficient: float = 0.0, offset: float = 0.0) -> ThrowResult:
+                     drag_coefficient: float = 0.0, offset: float = 0.0, residual: float = 0.0) -> ThrowResult:
     """``offset``: m along the object's long axis from its centre of mass (``place_and_grasp``), grasped at the
-    loop's grasp height (``LoopConfig.min_grasp_height``) when not 0, at the centre of mass's height when 0."""
+    loop's grasp height (``LoopConfig.min_grasp_height``) when not 0, at the centre of mass's height when 0.
+    ``residual``: m/s added to the ballistic horizontal release speed v_hat (the loop's ``speed_xy`` is
+    v_hat + delta); ValueError unless v_hat + residual > 0, and the planner refuses a release speed over the
+    arm's limit (``ReleaseSpeedTooHigh``) before anything moves."""
     if not 0 <= box < len(cell.boxes.targets):
         raise ValueError(f"box {box} is outside 0..{len(cell.boxes.targets) - 1}")
     check_offset(offset)
     arm = cell_arm(cell)
     target = cell.boxes.targets[box]
+    v_hat = plan_release(target, cell.release.c_d, cell.release.c_h, cell.release.gravity).horizontal_speed
+    if isinstance(residual, bool) or not isinstance(residual, int | float) or not np.isfinite(residual) \
+            or not v_hat + residual > 0:
+        raise ValueError(f"residual: {residual!r} m/s must be a finite number above -{v_hat:.3f} m/s (the ballistic "
+                         f"horizontal speed to box {box}), so that the release speed is positive")
     res = ThrowResult(object=object_name, box=box, seed=seed, grasped=False, target=target.tolist(),
-                      offset=float(offset))
+                      offset=float(offset), residual=float(residual), release_speed_xy=float(v_hat + residual))
     with SimCell(sim_spec(cell, seed), drag_coefficient=drag_coefficient) as sim:
         body, _, _ = place_and_grasp(sim, cell, arm, object_name, offset=offset,
                                      min_grasp_height=LoopConfig.min_grasp_height if offset else None)
@@ -145,7 +157,9 @@ def run_single_throw(cell: Cell, object_name: str, box: int, seed: int = 0, back
         if not res.grasped:
             return res
         held_as = in_hand_rotation(sim, body)
-        plan = plan_throw(arm, throw_input(cell, backend=backend), target, np.array(sim.robot.getActualQ()))
+        speed = None if residual == 0 else (v_hat + residual) * SQRT2  # the 45-degree release's |v|
+        plan = plan_throw(arm, throw_input(cell, backend=backend), target, np.array(sim.robot.getActualQ()),
+                          speed=speed)
         k_rel = plan.trajectory.events["release"]
         k_open = plan.trajectory.events["gripper_open_command"]
         measured = {}

@@ -92,7 +92,8 @@ def cmd_throw_labels(args: argparse.Namespace) -> int:
     from tossingbot.loop.log import read_log
 
     def report(d: str) -> dict:
-        return throw_label_report(read_log(Path(d)), _run_cell(d), args.window, args.grasps_from, args.grasps_until)
+        return throw_label_report(read_log(Path(d)), _run_cell(d), args.window, args.grasps_from, args.grasps_until,
+                                  args.grasp_axis)
 
     return _report_runs(args.runs, report, format_throw_labels, args.json)
 
@@ -191,6 +192,10 @@ def add_analysis_commands(sub) -> None:
                         "(default 0)")
     p.add_argument("--grasps-until", dest="grasps_until", type=int, default=None, metavar="STEP",
                    help="... up to step STEP, inclusive (default: the last)")
+    p.add_argument("--grasp-axis", dest="grasp_axis", choices=("x", "y", "z"), default=None,
+                   help="add a table by the grasp's signed offset from the centre of mass along this axis of the "
+                        "object's frame (the long axis of the hammer, rod and screwdriver is x), which tells a "
+                        "grasp on one side of the centre of mass from one on the other")
     p.add_argument("--json", metavar="PATH", help="write the figures here (run directory -> figures)")
     p.set_defaults(func=cmd_throw_labels)
 

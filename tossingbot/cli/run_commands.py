@@ -78,12 +78,12 @@ def checkpoint_to_load(args: argparse.Namespace, method: str) -> str | None:
 
 
 MOVABLE_FILES = {"cell": "--cell", "stats": "--stats", "calibration": "--calibration"}
-# the supervision, learning rates, bin-reset rules and grasp height a continued run may change (an ablation arm
-# from the same weights); the network, the method, the objects and the seed stay the file's
+# the supervision, throw exploration, learning rates, bin-reset rules and grasp height a continued run may change
+# (an ablation arm from the same weights); the network, the method, the objects and the seed stay the file's
 RELABEL_SETTINGS = ("grasp_label", "explored_miss_label", "throw_loss", "off_box_label", "grasp_condition",
                     "landing_estimate", "huber_delta", "lr", "throw_lr", "throw_priority", "bin_reset",
                     "reset_below_probability", "min_grasp_height", "finger_landing", "still_scene",
-                    "failed_grasps")
+                    "failed_grasps", "throw_exploration")
 
 
 def relabelled(settings, args: argparse.Namespace) -> tuple[object, dict]:

@@ -44,10 +44,13 @@ def cmd_throw(args: argparse.Namespace) -> int:
 
     cell = load_cell(args.cell)
     res = run_single_throw(cell, args.object, args.box, seed=args.seed, backend=args.backend,
-                           drag_coefficient=args.drag, offset=args.offset)
+                           drag_coefficient=args.drag, offset=args.offset, residual=args.residual)
     d = res.to_dict()
     print(f"throw {args.object} -> box {args.box} (seed {args.seed}): grasped {res.grasped}, "
           f"landed in box {res.landed_box}: {'SUCCESS' if res.success else 'MISS'}")
+    if res.residual:
+        print(f"  horizontal release speed {res.release_speed_xy:.4f} m/s (ballistic "
+              f"{res.release_speed_xy - res.residual:.4f} {res.residual:+.4f} residual)")
     if res.landing_point is not None:
         print(f"  landing point {np.round(res.landing_point, 4).tolist()} m, target "
               f"{np.round(res.target, 4).tolist()} m, horizontal error {res.landing_error * 100:.1f} cm")
@@ -247,6 +250,10 @@ def add_tool_commands(sub) -> None:
     p.add_argument("--offset", type=float, default=0.0, metavar="M",
                    help="grasp M metres along the object's long axis from its centre of mass (default 0), at the "
                         "loop's grasp height (the centre of mass's height at 0)")
+    p.add_argument("--residual", type=float, default=0.0, metavar="M/S",
+                   help="add M/S to the ballistic horizontal release speed, as Residual-physics adds its delta "
+                        "(default 0: the physics-only throw); the release point and direction stay the ballistic "
+                        "ones")
     p.add_argument("--cell", default=str(DEFAULT_CELL))
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_throw)

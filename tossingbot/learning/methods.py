@@ -29,6 +29,10 @@ from contextlib import contextmanager
 import numpy as np
 
 MIN_SPEED = 1e-3  # m/s: the slowest release speed a method's greedy choice is clipped to
+#: ``throw_speed``'s ``explore`` from the run setting ``throw_exploration``: "method" (the method's own
+#: ``explores_throws``), "epsilon" (every method, Physics-only included: the paper's "when executing a throw, the
+#: robot has an epsilon chance to explore a random positive release velocity", Sec. VI) or "none" (no method)
+THROW_EXPLORATIONS = {"method": None, "epsilon": True, "none": False}
 EXPLORE_FLOOR = 0.2  # an explored speed is drawn uniformly from (EXPLORE_FLOOR v_max, v_max]
 
 
@@ -56,11 +60,12 @@ class Method(ABC):
         speed ``v_hat`` (m/s) and the throwing head's output ``throw_out`` at the chosen grasp."""
 
     def throw_speed(self, v_hat: float, throw_out: float, epsilon: float, rng: np.random.Generator,
-                    v_max: float) -> tuple[float, bool]:
-        """(|v_xy| in m/s, explored). With probability ``epsilon`` (one ``rng.random()`` draw, only if the
-        method explores throws) a random speed ``rng.uniform(0.2 v_max, v_max)``; otherwise ``greedy_speed``
-        clipped to [1e-3, ``v_max``] m/s (no further draw)."""
-        if self.explores_throws and rng.random() < epsilon:
+                    v_max: float, explore: bool | None = None) -> tuple[float, bool]:
+        """(|v_xy| in m/s, explored). With probability ``epsilon`` (one ``rng.random()`` draw, only if throws
+        are explored: ``explore``, or the method's ``explores_throws`` when it is None) a random speed
+        ``rng.uniform(0.2 v_max, v_max)``; otherwise ``greedy_speed`` clipped to [1e-3, ``v_max``] m/s (no further
+        draw)."""
+        if (self.explores_throws if explore is None else explore) and rng.random() < epsilon:
             return float(rng.uniform(EXPLORE_FLOOR * v_max, v_max)), True
         return float(np.clip(self.greedy_speed(v_hat, throw_out), MIN_SPEED, v_max)), False
 

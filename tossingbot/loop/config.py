@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 from tossingbot.learning.exploration import Exploration
 from tossingbot.learning.labels import LabelRules
-from tossingbot.learning.methods import get_method
+from tossingbot.learning.methods import THROW_EXPLORATIONS, get_method
 
 LANDINGS = ("overlap", "wait")  # LoopConfig.landing
 FALL_FRAMES = ("snapshot", "read")  # LoopConfig.fall_frames
@@ -60,6 +60,9 @@ class LoopConfig:
     off_box_label: str = "none"  # a throw landed off the boxes: "none" (no label), "crossing" or "rest" (labels.py)
     grasp_condition: str = "target"  # the grasp loss's scalar: "target" (what inference sees) or "landing"
     exploration: Exploration = field(default_factory=Exploration)
+    # throw_exploration: which methods' throws are epsilon-greedy ("method": each method's own, Physics-only's never;
+    # "epsilon": every method's; "none": none), ``tossingbot.learning.methods.THROW_EXPLORATIONS``
+    throw_exploration: str = "method"
     train: bool = True
     explore_min_height: float = 0.01  # m: random (exploration) grasps go where the heightmap shows something
     reset_after_failures: int = 20  # reset the bin after this many grasp failures in a row (objects out of reach)
@@ -118,6 +121,9 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.landing must be one of {LANDINGS}, got {self.landing!r}")
         if self.fall_frames not in FALL_FRAMES:
             raise ValueError(f"LoopConfig.fall_frames must be one of {FALL_FRAMES}, got {self.fall_frames!r}")
+        if self.throw_exploration not in THROW_EXPLORATIONS:
+            raise ValueError(f"LoopConfig.throw_exploration must be one of {tuple(THROW_EXPLORATIONS)}, got "
+                             f"{self.throw_exploration!r}")
         if self.grasp_wrist not in GRASP_WRISTS:
             raise ValueError(f"LoopConfig.grasp_wrist must be one of {GRASP_WRISTS}, got {self.grasp_wrist!r}")
         if self.bin_reset not in BIN_RESETS:

@@ -44,7 +44,7 @@ from tossingbot.cell.config import Cell
 from tossingbot.cell.io import CellIO
 from tossingbot.learning.exploration import choose_grasp, choose_target
 from tossingbot.learning.labels import label_step
-from tossingbot.learning.methods import get_method
+from tossingbot.learning.methods import THROW_EXPLORATIONS, get_method
 from tossingbot.learning.owner import ModelOwner
 from tossingbot.learning.replay import Sample
 from tossingbot.learning.rotations import rotation_angle
@@ -516,7 +516,8 @@ class PickAndThrow:
         (frames, rest, after frame) unless ``overlap``: then it is returned once the arm is home, to be polled by
         the next step's motions. ``ahead``: the next step's index, whose decision the throw or the return begins."""
         cell_io = self.cell_io
-        v_xy, t_explored = self.method.throw_speed(rel.horizontal_speed, float(out), eps, self.rng, self.v_xy_max)
+        v_xy, t_explored = self.method.throw_speed(rel.horizontal_speed, float(out), eps, self.rng, self.v_xy_max,
+                                                   explore=THROW_EXPLORATIONS[self.cfg.throw_exploration])
         rec.throw = {"speed_xy": v_xy, "physics_speed_xy": rel.horizontal_speed, "network_output": float(out),
                      "explored": t_explored}
         before = cell_io.overhead.read()

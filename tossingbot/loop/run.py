@@ -255,6 +255,7 @@ def loop_config(settings: RunSettings) -> LoopConfig:
     expl = Exploration(anneal_steps=settings.anneal_steps) if settings.explore else NO_EXPLORATION
     return LoopConfig(method=settings.method, grasp_label=settings.grasp_label,
                       explored_miss_label=settings.explored_miss_label, exploration=expl,
+                      throw_exploration=settings.throw_exploration,
                       landing_estimate=settings.landing_estimate, off_box_label=settings.off_box_label,
                       grasp_condition=settings.grasp_condition, train=settings.train, landing=settings.landing,
                       fall_frames=settings.fall_frames, decide=settings.decide, grasp_wrist=settings.grasp_wrist,

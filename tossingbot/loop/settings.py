@@ -26,7 +26,7 @@ from tossingbot.learning.labels import (
 )
 from tossingbot.learning.learner import BN_INFERENCE, PRECISIONS, THROW_LOSSES, TrainerConfig, check_huber_delta
 from tossingbot.learning.learner_process import DEFAULT_PUBLISH_EVERY, LEARNERS, check_nice
-from tossingbot.learning.methods import METHODS, get_method
+from tossingbot.learning.methods import METHODS, THROW_EXPLORATIONS, get_method
 from tossingbot.learning.model import CANVAS_PADDINGS, CONDITIONS, GRASP_SYMMETRIES, floor_pad_values, rotation_config
 from tossingbot.learning.owner import UPDATE_SLACK_STEPS, check_owner_settings
 from tossingbot.learning.pretraining import PhysicsPretraining
@@ -94,6 +94,7 @@ SETTINGS_ADDED = {
     "finger_landing": "any",  # added 2026-12-24: an open finger might come down on an object
     "still_scene": "off",  # added 2026-12-24: decisions were made on the heightmap as captured
     "failed_grasps": "scene",  # added 2026-12-24: a failed grasp could be chosen again once the scene changed
+    "throw_exploration": "method",  # added 2026-12-25 (the default then, too): Physics-only explored no throws
 }
 TEST_LEARNINGS = ("none", "online")  # RunSettings.test_learning
 
@@ -158,6 +159,14 @@ class RunSettings:
                 "360 deg; a label trains r and r + 8, inference reads their mean; also for a 16-rotation "
                 "checkpoint) or none (16 over 360 deg learned apart: what runs begun before 2026-12-18 did). A "
                 "checkpoint keeps its rotations (the shipped weights: 16 over 360 deg, read apart unless pair)"})
+    throw_exploration: str = field(default="method", metadata={  # which methods' throws are epsilon-greedy
+        "flag": "--throw-exploration", "choices": tuple(THROW_EXPLORATIONS), "training": True,
+        "help": "which methods explore throws (a random release speed with probability epsilon): method "
+                "(default: each method's own; the learning methods do, Physics-only does not, since a random "
+                "throw teaches it nothing and its miss labels a good grasp a failure), epsilon (every method, "
+                "Physics-only too: the paper's exploration read for every method, so that its grasp labels carry "
+                "the explored misses the learning methods' do) or none (no method: a residual then learns only "
+                "from its greedy throws)"})
     grasp_wrist: str = field(default="nearest", metadata={  # which of theta, theta + pi a grasp executes
         "flag": "--grasp-wrist", "choices": GRASP_WRISTS,
         "help": "the gripper angle a grasp at theta executes: nearest (default: theta or theta + 180 deg, whichever "
@@ -385,7 +394,7 @@ class RunSettings:
             raise ValueError(f"RunSettings.learner must be one of {LEARNERS}, got {self.learner!r}")
         for name, choices in (("landing", LANDINGS), ("fall_frames", FALL_FRAMES), ("decide", DECIDES),
                               ("grasp_wrist", GRASP_WRISTS), ("bin_reset", BIN_RESETS),
-                              ("test_learning", TEST_LEARNINGS)):
+                              ("test_learning", TEST_LEARNINGS), ("throw_exploration", tuple(THROW_EXPLORATIONS))):
             if getattr(self, name) not in choices:
                 raise ValueError(f"RunSettings.{name} must be one of {choices}, got {getattr(self, name)!r}")
         if isinstance(self.publish_every, bool) or not isinstance(self.publish_every, int) or self.publish_every < 1:
