@@ -149,7 +149,11 @@ class ModelConfig:
 
     ``num_rotations`` over ``rotation_span`` (rad): the grasp angles (see "Rotations" and "Symmetry" in the
     module docstring); 8 over pi by default, the paper's 16 over 2 pi for the shipped weights. ``pad_values``:
-    per input channel, the canvas value outside the heightmap (the normalised empty floor), or None for 0."""
+    per input channel, the canvas value outside the heightmap (the normalised empty floor), or None for 0.
+    ``condition_offset`` and ``condition_scale``: the heads' conditioning image holds (c - offset) / scale, c the
+    method's scalar (v_hat in m/s, or d in m for Regression); 0 and 1 give c itself, as Sec. VI draws it (and every
+    model before 2026-12-25). A run's fresh model may centre it on its cell's boxes (``--condition-scaling cell``),
+    so that the image spans -1..1 over the targets instead of being nearly a constant."""
 
     width: float = PAPER_WIDTH
     in_channels: int = 4            # RGB + height
@@ -163,6 +167,8 @@ class ModelConfig:
     throw_output_init: str = "zeros"  # the throwing head's last C(1,1): "zeros" (delta = 0 at first) or "xavier"
     pad_values: tuple[float, ...] | None = None  # per input channel, the canvas outside the heightmap; None: 0
     condition: str = "concat"  # the heads' conditioning image: "concat" (through batch norm) or "after-norm"
+    condition_offset: float = 0.0  # the heads see (c - condition_offset) / condition_scale (c's unit: m/s, or m)
+    condition_scale: float = 1.0   # > 0; with offset 0 the heads see c itself, as Sec. VI draws it
 
     def channels(self, c: int) -> int:
         """A hidden channel count ``c`` of the paper at this width."""
@@ -173,6 +179,13 @@ class ModelConfig:
             raise ValueError(f"width must be > 0, got {self.width}")
         if self.condition not in CONDITIONS:
             raise ValueError(f"condition must be one of {CONDITIONS}, got {self.condition!r}")
+        for k in ("condition_offset", "condition_scale"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{k} must be a finite number, got {v!r}")
+            object.__setattr__(self, k, float(v))
+        if not self.condition_scale > 0:
+            raise ValueError(f"condition_scale must be > 0, got {self.condition_scale!r}")
         if self.throw_output_init not in ("zeros", "xavier"):
             raise ValueError(f"throw_output_init must be 'zeros' or 'xavier', got {self.throw_output_init!r}")
         if isinstance(self.num_rotations, bool) or not isinstance(self.num_rotations, int) or self.num_rotations < 1:
@@ -328,8 +341,10 @@ class TossingNet(nn.Module):
         mu = self.perception(x)
         b, _, fh, fw = mu.shape
 
-        def image(c: torch.Tensor) -> torch.Tensor:  # the k-channel image holding c at every pixel
-            return c.to(mu.dtype).view(b, 1, 1, 1).expand(b, self.condition_channels, fh, fw)
+        off, scale = self.config.condition_offset, self.config.condition_scale
+
+        def image(c: torch.Tensor) -> torch.Tensor:  # the k-channel image holding (c - off) / scale at every pixel
+            return ((c - off) / scale).to(mu.dtype).view(b, 1, 1, 1).expand(b, self.condition_channels, fh, fw)
 
         cg = image(condition)
         ct = cg if throw_condition is None else image(throw_condition)

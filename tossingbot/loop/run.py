@@ -143,7 +143,7 @@ def run(settings: RunSettings, steps: int, out_dir: Path, checkpoint: str | None
                              f"{model.config.width}")
     else:  # a fresh model: its rotations, canvas padding and heads' conditioning from the settings
         model = build_model(settings.device, settings.width, seed=settings.seed,
-                            **fresh_model_config(settings, stats))
+                            **fresh_model_config(settings, stats, cell))
     learner = Learner(model, functools.partial(normalise, stats=stats),  # picklable: the learner process gets it
                       trainer_config(settings), settings.device)
     start, state, begun = 0, None, {}

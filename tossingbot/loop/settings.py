@@ -11,6 +11,9 @@ import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+import numpy as np
+
+from planning.ballistics import plan_release
 from tossingbot.cell.config import CONFIG_DIR
 from tossingbot.cell.drivers import CELL_IO_DRIVERS, cell_io_driver
 from tossingbot.learning.labels import (
@@ -95,7 +98,11 @@ SETTINGS_ADDED = {
     "still_scene": "off",  # added 2026-12-24: decisions were made on the heightmap as captured
     "failed_grasps": "scene",  # added 2026-12-24: a failed grasp could be chosen again once the scene changed
     "throw_exploration": "method",  # added 2026-12-25 (the default then, too): Physics-only explored no throws
+    "condition_scaling": "none",  # added 2026-12-25: the heads saw the conditioning scalar itself
 }
+#: ``RunSettings.condition_scaling``: a fresh model's conditioning image holds the method's scalar itself ("none")
+#: or centred and scaled over the cell's boxes ("cell": ``cell_condition_scaling``)
+CONDITION_SCALINGS = ("none", "cell")
 TEST_LEARNINGS = ("none", "online")  # RunSettings.test_learning
 
 
@@ -187,6 +194,13 @@ class RunSettings:
                 "of it) or after-norm (the same convolutions, their response to the image added after batch norm; "
                 "it did not help on hammers: docs/RESULTS.md, \"Learning: controlled ablations\"). A checkpoint keeps "
                 "the conditioning it was trained with"})
+    condition_scaling: str = field(default="none", metadata={  # a fresh model's conditioning scalar as the heads see it
+        "flag": "--condition-scaling", "choices": CONDITION_SCALINGS,
+        "help": "what a fresh model's conditioning image holds: none (default: the scalar itself, v_hat in m/s or "
+                "d in m, as Sec. VI draws it) or cell (centred on the middle of the cell's boxes' values and divided "
+                "by half their range, so -1 to 1 over the targets; for one box, or boxes alike, centred only). Only "
+                "with --head-condition after-norm do the heads learn a dependence on it (docs/RESULTS.md, \"The "
+                "conditioning, learned\"). A checkpoint keeps the scaling it was trained with"})
     bn_inference: str = field(default="eval", metadata={  # batch norm statistics at inference
         "flag": "--bn-inference", "choices": BN_INFERENCE,
         "help": "batch norm at inference: eval (default: the running statistics of training) or train (the "
@@ -376,7 +390,7 @@ class RunSettings:
             raise ValueError(f"RunSettings.throw_loss must be one of {THROW_LOSSES}, got {self.throw_loss!r}")
         for name, choices in (("off_box_label", OFF_BOX_LABELS), ("grasp_condition", GRASP_CONDITIONS),
                               ("grasp_symmetry", GRASP_SYMMETRIES), ("canvas_padding", CANVAS_PADDINGS),
-                              ("head_condition", CONDITIONS),
+                              ("head_condition", CONDITIONS), ("condition_scaling", CONDITION_SCALINGS),
                               ("bn_inference", BN_INFERENCE)):
             check_label_choice(f"RunSettings.{name}", getattr(self, name), choices)
         if self.explored_miss_label == "none" and self.throw_loss == "grasp-label" and self.grasp_label == "throw":
@@ -448,13 +462,32 @@ def trainer_config(s: RunSettings) -> TrainerConfig:
                          bn_inference=s.bn_inference)
 
 
-def fresh_model_config(s: RunSettings, stats) -> dict:
+def cell_condition_scaling(method: str, cell) -> tuple[float, float]:
+    """(offset, scale) that map the conditioning scalar of ``method`` (v_hat in m/s, or d in m) over the boxes of
+    ``cell`` (a ``tossingbot.cell.config`` cell) onto -1..1: the middle of their values and half their range
+    (scale 1 when the boxes' values are alike within 1e-6, e.g. one box: centred only)."""
+    m, rel = get_method(method), cell.release
+    values = []
+    for p in cell.boxes.targets:
+        r = plan_release(p, rel.c_d, rel.c_h, rel.gravity)
+        values.append(m.condition(r.horizontal_speed, float(np.linalg.norm(np.asarray(p)[:2] - r.position[:2]))))
+    lo, hi = min(values), max(values)
+    return (lo + hi) / 2, ((hi - lo) / 2 if hi - lo > 1e-6 else 1.0)
+
+
+def fresh_model_config(s: RunSettings, stats, cell=None) -> dict:
     """``ModelConfig`` fields (besides the width) of a fresh model of a run with settings ``s``: its rotations
     (``grasp_symmetry``), its canvas padding (``canvas_padding``: the normalised floor of ``stats``, a
-    ``HeightmapStats``) and its heads' conditioning (``head_condition``). A run from a checkpoint rebuilds the
-    checkpoint's model instead."""
+    ``HeightmapStats``) and its heads' conditioning (``head_condition``, and with ``condition_scaling`` "cell" the
+    offset and scale of ``cell_condition_scaling`` over ``cell``'s boxes, which it then needs). A run from a
+    checkpoint rebuilds the checkpoint's model instead."""
     pad = floor_pad_values(stats) if s.canvas_padding == "floor" else None
-    return {**rotation_config(s.grasp_symmetry), "pad_values": pad, "condition": s.head_condition}
+    out = {**rotation_config(s.grasp_symmetry), "pad_values": pad, "condition": s.head_condition}
+    if s.condition_scaling == "cell":
+        if cell is None:
+            raise ValueError("condition_scaling 'cell' needs the run's cell for its boxes' conditioning values")
+        out["condition_offset"], out["condition_scale"] = cell_condition_scaling(s.method, cell)
+    return out
 
 
 def load_settings(out_dir: Path) -> RunSettings:
