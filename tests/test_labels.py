@@ -196,6 +196,39 @@ def test_the_learning_settings_reach_the_run_and_old_runs_resume_with_what_they_
     assert all(getattr(back, k) == SETTINGS_ADDED[k] for k in asdict(fresh) if k not in old)
 
 
+def test_condition_scaling_cell_maps_the_cell_s_boxes_onto_minus_one_to_one():
+    from dataclasses import replace
+
+    from planning.ballistics import plan_release
+    from tossingbot.cell.config import load_cell
+    from tossingbot.learning.methods import get_method
+    from tossingbot.loop.settings import RunSettings, cell_condition_scaling, fresh_model_config
+    from tossingbot.perception.heightmap import HeightmapStats
+
+    cell, stats = load_cell(), HeightmapStats((0.5, 0.5, 0.5), (0.25, 0.25, 0.25), 0.01, 0.02)
+    rel = cell.release
+    for method in ("residual", "regression"):  # v_hat (m/s), or the distance (m)
+        releases = [plan_release(p, rel.c_d, rel.c_h, rel.gravity) for p in cell.boxes.targets]
+        m = get_method(method)
+        values = np.array([m.condition(r.horizontal_speed, float(np.linalg.norm(p[:2] - r.position[:2])))
+                           for p, r in zip(cell.boxes.targets, releases, strict=True)])
+        off, scale = cell_condition_scaling(method, cell)
+        seen = (values - off) / scale
+        assert seen.min() == pytest.approx(-1.0) and seen.max() == pytest.approx(1.0), (method, seen)
+    assert cell_condition_scaling("residual", cell)[0] == pytest.approx(1.385, abs=0.01)  # 1.14 and 1.63 m/s
+    one = replace(cell, boxes=replace(cell.boxes, targets=cell.boxes.targets[:1], yaw=cell.boxes.yaw[:1]))
+    off, scale = cell_condition_scaling("residual", one)
+    assert scale == 1.0 and off == pytest.approx(1.139, abs=0.01)  # one box: centred only
+    s = RunSettings(condition_scaling="cell", head_condition="after-norm")
+    got = fresh_model_config(s, stats, cell)
+    assert (got["condition_offset"], got["condition_scale"]) == cell_condition_scaling("residual", cell)
+    assert "condition_offset" not in fresh_model_config(RunSettings(condition_scaling="none"), stats, cell)
+    with pytest.raises(ValueError, match="condition_scaling 'cell' needs the run's cell"):
+        fresh_model_config(s, stats)
+    with pytest.raises(ValueError, match=r"RunSettings.condition_scaling must be one of .* got 'std'"):
+        RunSettings(condition_scaling="std")
+
+
 @pytest.mark.parametrize("content, match", [(None, r"run.json is missing: .* is not a run directory"),
                                             ("[1, 2]", r"run.json holds a JSON list, not the object of run settings"),
                                             ('{"lr": ', r"run.json is not JSON"),

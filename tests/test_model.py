@@ -340,6 +340,30 @@ def test_conditioning_image_changes_both_outputs():
     assert (g1 - g2).abs().max() > 1e-4 and (t1 - t2).abs().max() > 1e-4
 
 
+def test_a_scaled_condition_is_the_raw_one_mapped_by_its_offset_and_scale():
+    """A model with condition_offset o and scale s at condition c computes what the same weights at offset 0 and
+    scale 1 compute at (c - o) / s; old checkpoints (no such fields) rebuild at 0 and 1."""
+    from dataclasses import asdict
+
+    from tossingbot.learning.pretrained import model_config_of
+
+    raw = build_model(width=TINY, seed=0, throw_output_init="xavier", condition="after-norm")
+    scaled = build_model(width=TINY, seed=0, throw_output_init="xavier", condition="after-norm",
+                         condition_offset=1.4, condition_scale=0.25)
+    scaled.load_state_dict(raw.state_dict())
+    x = _heightmap(*SMALL_HW, seed=4)
+    with torch.inference_mode():
+        a, b = raw.eval()(x, (1.9 - 1.4) / 0.25, rotations=2), scaled.eval()(x, 1.9, rotations=2)
+    assert torch.allclose(a[0], b[0], atol=1e-6) and torch.allclose(a[1], b[1], atol=1e-6)
+    old = {k: v for k, v in asdict(ModelConfig(width=TINY)).items() if not k.startswith("condition_")}
+    cfg = model_config_of({"model_config": old})
+    assert (cfg.condition_offset, cfg.condition_scale) == (0.0, 1.0)
+    for bad in ({"condition_scale": 0.0}, {"condition_scale": -1.0}, {"condition_offset": float("nan")},
+                {"condition_scale": True}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ModelConfig(width=TINY, **bad)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_forward_on_cuda_matches_cpu():
     cpu = build_model(device="cpu", width=TINY, seed=0).eval()

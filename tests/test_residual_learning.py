@@ -66,100 +66,38 @@ said; 2026-12-19; ``STEPS`` was 300 then):
   grasp) and ``tests/test_trainer.py`` (a paired label trains both), the conditioning by
   ``tests/test_trainer.py`` (the grasp loss at the target's condition, the throw loss at the landing's, in one
   pass).
-- a learning test of the conditioning was tried (2026-12-24) and not kept: in this world with a hammer that slips
-  in the fingers above 1.25 m/s (so it lands in the near ring's box whichever ring it is thrown at; targets drawn
-  uniformly), the grasp head should learn to rate grasps higher at the near ring's v-hat than at the far ring's
-  with ``grasp_condition`` "target", and cannot with "landing". At this width it learns no dependence on the
-  condition at all within 600-1,500 steps (probability 0.45-0.50 at both rings, either rule; seeds 0-2); with
-  ``head_condition`` "after-norm" a little on one seed of two, and at lr 1e-3 its output on the handle goes
-  constant on two seeds of three. The concatenated condition image reaches the heads only through batch norm,
-  which removes a per-sample constant when a batch holds one sample (``tossingbot.learning.layers``).
+- the heads seeing the condition, ``head_condition`` "after-norm" with ``condition_scaling`` "cell" (2026-12-25):
+  74, 37, 46, 55 % over seeds 0-3; 0.00, 0.43, 0.30, 0.27 m/s; and the centre grasps' error, 0 with the defaults,
+  grows to 8-15 cm: two of four pass. This world's offset does not depend on the target, and a head that sees the
+  condition splits what it learns by it (the far-end grasps' far-ring throws come down in the near ring, so their
+  hindsight labels are nearly all at the near ring's v_hat).
+- the conditioning's own learning test is ``tests/test_condition_learning.py``: whether a grasp succeeds depends
+  on the target there, and it guards the grasp-condition fix, with heads that see the condition.
 """
 
 from __future__ import annotations
 
-import math
 import sys
-import tempfile
 
 import numpy as np
 import torch
 
-from planning.ballistics import landing_point, plan_release
-from tossingbot.cell.config import CONFIG_DIR, load_cell
+from tests.hammer_world import COM_U, World, fresh_learner, hammer, holding_rotations
 from tossingbot.learning.exploration import Exploration, choose_target
 from tossingbot.learning.labels import label_step
 from tossingbot.learning.learner import Learner
-from tossingbot.learning.methods import get_method
-from tossingbot.learning.model import build_model
-from tossingbot.learning.replay import ReplayBuffer, Sample
-from tossingbot.loop.settings import RunSettings, fresh_model_config, label_rules, trainer_config
-from tossingbot.perception.heightmap import HeightmapStats, normalise
+from tossingbot.learning.replay import Sample
 
-H, W, RES = 64, 80, 0.005  # heightmap rows (y), columns (x), m per pixel
-PHI = math.radians(30.0)  # the hammer's axis, from +x towards +y
-COM_U = 0.05  # m: the centre of mass, along the axis from the head's outer face
-LENGTH = 0.23  # m: head 3 cm + handle 20 cm
 OFFSET = 0.6  # m/s lost at the far end of the handle
 NEAR, FAR = 0.03, 0.11  # m from the centre of mass: no offset within NEAR, the full OFFSET beyond FAR
 SLIDE = 0.05  # m an object landing on the table slides on along the throw
 CROSSING_NOISE = 0.015  # m (x and y, sigma): the fall frames' crossing estimate (docs/BENCHMARKS.md: 1-2 cm median)
-STEPS, UPDATES_PER_STEP, WIDTH = 600, 2, 0.0625
+STEPS, UPDATES_PER_STEP = 600, 2
 
 
 def offset(u: float) -> float:
     """The speed (m/s) the object loses against the executed |v_xy| when grasped ``u`` m along the axis."""
     return OFFSET * float(np.clip((abs(u - COM_U) - NEAR) / (FAR - NEAR), 0.0, 1.0))
-
-
-def hammer() -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, float]]]:
-    """(colour (H, W, 3) uint8, height (H, W) m, the grasp pixels on the axis as (row, col, u m))."""
-    rows, cols = np.indices((H, W))
-    x, y = (cols + 0.5 - W / 2) * RES, (rows + 0.5 - H / 2) * RES  # from the map centre, m
-    a, b = np.cos(PHI), np.sin(PHI)
-    u = a * x + b * y + LENGTH / 2  # along the axis, from the head's outer face
-    v = -b * x + a * y  # across it
-    head = (u >= 0) & (u < 0.03) & (np.abs(v) <= 0.04)
-    handle = (u >= 0.03) & (u <= LENGTH) & (np.abs(v) <= 0.0125)
-    color = np.full((H, W, 3), 90, np.uint8)  # the bin floor
-    height = np.zeros((H, W), np.float32)
-    color[handle], height[handle] = (150, 100, 50), 0.025
-    color[head], height[head] = (70, 80, 110), 0.04
-    on_axis = handle & (np.abs(v) <= RES / 2)
-    grasps = [(int(i), int(j), float(u[i, j])) for i, j in zip(*np.nonzero(on_axis), strict=True)]
-    return color, height, grasps
-
-
-def holding_rotations(angles: list[float]) -> list[int]:
-    """The rotations whose fingers close across the axis (within 25 deg of perpendicular): the grasps that hold."""
-    return [r for r, th in enumerate(angles) if abs(math.sin(th - PHI)) > math.cos(math.radians(25.0))]
-
-
-class World:
-    """The cell's boxes and release, and the ballistic landing of an object thrown with a grasp offset."""
-
-    def __init__(self):
-        self.cell = load_cell()
-        self.targets = self.cell.boxes.targets
-        rel = self.cell.release
-        self.releases = [plan_release(p, rel.c_d, rel.c_h, rel.gravity) for p in self.targets]
-
-    def land(self, box: int, speed: float, off: float) -> tuple[np.ndarray, int | None]:
-        """Where an object thrown at ``box`` with |v_xy| = ``speed`` (m/s) losing ``off`` comes down (m), and the
-        box it is in (None: off the boxes)."""
-        rel = self.releases[box]
-        v_eff = max(speed - off, 1e-3)
-        p = landing_point(rel.position, rel.velocity / rel.horizontal_speed * v_eff, 0.0, self.cell.release.gravity)
-        b = self.cell.boxes
-        d = p[None, :2] - self.targets[:, :2]
-        c, s = np.cos(b.yaw), np.sin(b.yaw)
-        inside = ((np.abs(c * d[:, 0] + s * d[:, 1]) <= b.size[0] / 2)
-                  & (np.abs(-s * d[:, 0] + c * d[:, 1]) <= b.size[1] / 2))
-        return p, (int(np.argmax(inside)) if inside.any() else None)
-
-    def error(self, box: int, speed: float, off: float) -> float:
-        """Horizontal distance (m) from the target to where the throw comes down."""
-        return float(np.linalg.norm(self.land(box, speed, off)[0][:2] - self.targets[box, :2]))
 
 
 def _outputs(learner: Learner, x: torch.Tensor, condition: float, rotations: list[int], pixels) -> np.ndarray:
@@ -194,15 +132,12 @@ def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER
     greedy landing errors (m) of far-end and centre grasps before and after, and what was stored."""
     torch.manual_seed(seed)
     torch.set_num_threads(1)
-    settings = RunSettings(method="residual", width=WIDTH, precision="fp32", seed=seed, **overrides)
-    stats = HeightmapStats.load(CONFIG_DIR / "heightmap_stats_sim.json")
-    model = build_model("cpu", WIDTH, seed=seed, **fresh_model_config(settings, stats))
-    learner = Learner(model, lambda c, h: normalise(c, h, stats), trainer_config(settings))
-    rules, method = label_rules(settings), get_method(settings.method)
-    replay = ReplayBuffer(tempfile.mkdtemp(prefix="residual-learning-"), alpha=learner.cfg.replay_alpha, seed=seed)
+    world = World()
+    learner, method, rules, replay = fresh_learner(world, seed, **overrides)
+    model = learner.model
     rng = np.random.default_rng(seed)
     seen = np.random.default_rng(seed + 1000)  # the crossing estimate's noise, apart from the run's draws
-    world, expl = World(), Exploration()
+    expl = Exploration()
     color, height, grasps = hammer()
     x = learner._input(color, height)
     held = holding_rotations(model.angles())
@@ -267,6 +202,8 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "lr=1e-3": {"lr": 1e-3}, "throw_priority=10": {"throw_priority": 10.0},
             "throw_priority=30": {"throw_priority": 30.0},
             "head_condition=after-norm": {"head_condition": "after-norm"},
+            "after-norm+cell": {"head_condition": "after-norm", "condition_scaling": "cell"},
+            "concat": {"head_condition": "concat", "condition_scaling": "none"},
             "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
