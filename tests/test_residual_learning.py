@@ -67,8 +67,8 @@ said; 2026-12-19; ``STEPS`` was 300 then):
   ``tests/test_trainer.py`` (the grasp loss at the target's condition, the throw loss at the landing's, in one
   pass).
 - the heads seeing the condition, ``head_condition`` "after-norm" with ``condition_scaling`` "cell" (2026-12-25):
-  74, 37, 46, 55 % over seeds 0-3; 0.00, 0.43, 0.30, 0.27 m/s; and the centre grasps' error, 0 with the defaults,
-  grows to 8-15 cm: two of four pass. This world's offset does not depend on the target, and a head that sees the
+  74, 37, 46, 55 % over seeds 0-3; 0.00, 0.43, 0.30, 0.27 m/s; the centre grasps' error after 8-15 cm (the defaults: 6
+  and 5 cm at seeds 0-1, where their far-end error is 16 and 39 %): two of four pass. This world's offset does not depend on the target, and a head that sees the
   condition splits what it learns by it (the far-end grasps' far-ring throws come down in the near ring, so their
   hindsight labels are nearly all at the near ring's v_hat).
 - the conditioning's own learning test is ``tests/test_condition_learning.py``: whether a grasp succeeds depends
