@@ -16,10 +16,11 @@ import numpy as np
 
 from planning.ballistics import landing_point, plan_release
 from tossingbot.cell.config import CONFIG_DIR, load_cell
+from tossingbot.learning.labels import StepLabels, label_step
 from tossingbot.learning.learner import Learner
 from tossingbot.learning.methods import get_method
 from tossingbot.learning.model import build_model
-from tossingbot.learning.replay import ReplayBuffer
+from tossingbot.learning.replay import ReplayBuffer, Sample
 from tossingbot.loop.settings import RunSettings, fresh_model_config, label_rules, trainer_config
 from tossingbot.perception.heightmap import HeightmapStats, normalise
 
@@ -89,3 +90,36 @@ def fresh_learner(world: World, seed: int, **overrides):
     learner = Learner(model, lambda c, h: normalise(c, h, stats), trainer_config(settings))
     replay = ReplayBuffer(tempfile.mkdtemp(prefix="hammer-world-"), alpha=learner.cfg.replay_alpha, seed=seed)
     return learner, get_method(settings.method), label_rules(settings), replay
+
+
+def label_throw(method, rules, world: World, box: int, target_condition: float, speed: float, explored: bool,
+                in_box: int | None, p_hat: np.ndarray, crossing: np.ndarray) -> StepLabels:
+    """The labels (``label_step``, the run's rules) of a held object thrown at ``box`` with |v_xy| = ``speed``
+    (m/s) that came down in box ``in_box`` (None: off the boxes), its landing estimate ``p_hat`` and the fall frames'
+    crossing ``crossing`` (m)."""
+    return label_step(method, rules, target_condition=target_condition, holding=True, throw_success=in_box == box,
+                      throw_explored=explored, executed_speed=speed, landing_box=in_box, p_hat=p_hat,
+                      targets=world.targets, release_position=world.releases[box].position,
+                      gravity=world.cell.release.gravity, crossing=crossing)
+
+
+def store_and_train(learner: Learner, replay: ReplayBuffer, labels: StepLabels, color: np.ndarray,
+                    height: np.ndarray, rotation: int, row: int, col: int, updates: int) -> bool:
+    """Store the grasp (``rotation``, ``row``, ``col``) on the heightmap with ``labels`` and run ``updates`` SGD
+    updates on prioritised samples, as a run's learner does; False (nothing stored) when nothing is labelled."""
+    if labels.grasp_label is None and labels.throw_label is None:
+        return False
+    replay.add(Sample(color, height, rotation, row, col, labels.grasp_condition, labels.grasp_label,
+                      labels.throw_label, throw_condition=labels.throw_condition))
+    for _ in range(updates):
+        s = replay.sample()
+        replay.update_priority(s.id, learner.train_step(s)["priority"])
+    return True
+
+
+def command_line(argv: list[str], arms: dict, steps: int) -> tuple[list[str], list[int], int]:
+    """(arm names, seeds, steps) of a learning test's command line ``[ARM ...] [seed=N ...] [steps=N]``: every arm,
+    seed 0 and ``steps`` unless given."""
+    seeds = [int(a[5:]) for a in argv if a.startswith("seed=")] or [0]
+    steps = next((int(a[6:]) for a in argv if a.startswith("steps=")), steps)
+    return [a for a in argv if not a.startswith(("seed=", "steps="))] or list(arms), seeds, steps

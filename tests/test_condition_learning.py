@@ -37,11 +37,18 @@ import sys
 import numpy as np
 import torch
 
-from tests.hammer_world import COM_U, World, fresh_learner, hammer, holding_rotations
+from tests.hammer_world import (
+    COM_U,
+    World,
+    command_line,
+    fresh_learner,
+    hammer,
+    holding_rotations,
+    label_throw,
+    store_and_train,
+)
 from tossingbot.learning.exploration import choose_target
-from tossingbot.learning.labels import label_step
 from tossingbot.learning.learner import Learner
-from tossingbot.learning.replay import Sample
 
 SLIP_SPEED = 1.4  # m/s: a far-end grasp slips when released faster than this
 SLIP_LOSS = 0.45  # m/s it then loses: a far-ring throw comes down in the near ring
@@ -90,19 +97,9 @@ def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER
         speed = rel.horizontal_speed
         landed, in_box = world.land(box, speed, slip(u, speed))
         p_hat = np.array([landed[0], landed[1], world.targets[in_box, 2]]) if in_box is not None else landed
-        success = in_box == box
-        counts[box] += success
-        labels = label_step(method, rules, target_condition=c_target, holding=True, throw_success=success,
-                            throw_explored=False, executed_speed=speed, landing_box=in_box, p_hat=p_hat,
-                            targets=world.targets, release_position=rel.position, gravity=world.cell.release.gravity,
-                            crossing=landed)
-        if labels.grasp_label is None and labels.throw_label is None:
-            continue
-        replay.add(Sample(color, height, r, i, j, labels.grasp_condition, labels.grasp_label, labels.throw_label,
-                          throw_condition=labels.throw_condition))
-        for _ in range(updates_per_step):
-            s = replay.sample()
-            replay.update_priority(s.id, learner.train_step(s)["priority"])
+        counts[box] += in_box == box
+        labels = label_throw(method, rules, world, box, c_target, speed, False, in_box, p_hat, landed)
+        store_and_train(learner, replay, labels, color, height, r, i, j, updates_per_step)
     rings = {"near": world.releases[0], "far": world.releases[6]}  # box 6 is in line with box 0, one ring out
     far = [(i, j) for i, j, u in grasps if abs(u - COM_U) > SLIP_FROM + 0.01]
     centre = [(i, j) for i, j, u in grasps if abs(u - COM_U) <= 0.03]
@@ -123,9 +120,7 @@ if __name__ == "__main__":  # the test's arms
     arms = {"conditioned": CONDITIONED, "grasp_condition=landing": {**CONDITIONED, "grasp_condition": "landing"},
             "head_condition=concat": {**CONDITIONED, "head_condition": "concat"},
             "condition_scaling=none": {**CONDITIONED, "condition_scaling": "none"}, "defaults": {}}
-    seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]
-    steps = next((int(a[6:]) for a in sys.argv[1:] if a.startswith("steps=")), STEPS)
-    names = [a for a in sys.argv[1:] if not a.startswith(("seed=", "steps="))] or list(arms)
+    names, seeds, steps = command_line(sys.argv[1:], arms, STEPS)
     for name in names:
         for seed in seeds:
             res = learn(steps=steps, seed=seed, **arms[name])

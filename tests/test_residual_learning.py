@@ -67,10 +67,11 @@ said; 2026-12-19; ``STEPS`` was 300 then):
   ``tests/test_trainer.py`` (the grasp loss at the target's condition, the throw loss at the landing's, in one
   pass).
 - the heads seeing the condition, ``head_condition`` "after-norm" with ``condition_scaling`` "cell" (2026-12-25):
-  74, 37, 46, 55 % over seeds 0-3; 0.00, 0.43, 0.30, 0.27 m/s; the centre grasps' error after 8-15 cm (the defaults: 6
-  and 5 cm at seeds 0-1, where their far-end error is 16 and 39 %): two of four pass. This world's offset does not depend on the target, and a head that sees the
-  condition splits what it learns by it (the far-end grasps' far-ring throws come down in the near ring, so their
-  hindsight labels are nearly all at the near ring's v_hat).
+  74, 37, 46, 55 % over seeds 0-3; 0.00, 0.43, 0.30, 0.27 m/s; the centre grasps' error after 8-15 cm (the
+  defaults: 6 and 5 cm at seeds 0-1, where their far-end error is 16 and 39 %): two of four pass. This world's
+  offset does not depend on the target, and a head that sees the condition splits what it learns by it (the
+  far-end grasps' far-ring throws come down in the near ring, so their hindsight labels are nearly all at the near
+  ring's v_hat).
 - the conditioning's own learning test is ``tests/test_condition_learning.py``: whether a grasp succeeds depends
   on the target there, and it guards the grasp-condition fix, with heads that see the condition.
 """
@@ -82,11 +83,18 @@ import sys
 import numpy as np
 import torch
 
-from tests.hammer_world import COM_U, World, fresh_learner, hammer, holding_rotations
+from tests.hammer_world import (
+    COM_U,
+    World,
+    command_line,
+    fresh_learner,
+    hammer,
+    holding_rotations,
+    label_throw,
+    store_and_train,
+)
 from tossingbot.learning.exploration import Exploration, choose_target
-from tossingbot.learning.labels import label_step
 from tossingbot.learning.learner import Learner
-from tossingbot.learning.replay import Sample
 
 OFFSET = 0.6  # m/s lost at the far end of the handle
 NEAR, FAR = 0.03, 0.11  # m from the centre of mass: no offset within NEAR, the full OFFSET beyond FAR
@@ -162,20 +170,11 @@ def learn(steps: int = STEPS, seed: int = 0, updates_per_step: int = UPDATES_PER
         crossing = landed + np.append(seen.normal(0.0, CROSSING_NOISE, 2), 0.0)
         success = in_box == box
         counts[box] += success
-        labels = label_step(method, rules, target_condition=c_target, holding=True, throw_success=success,
-                            throw_explored=explored, executed_speed=speed, landing_box=in_box, p_hat=p_hat,
-                            targets=world.targets, release_position=rel.position, gravity=world.cell.release.gravity,
-                            crossing=crossing)
+        labels = label_throw(method, rules, world, box, c_target, speed, explored, in_box, p_hat, crossing)
         hits += success
-        if labels.grasp_label is None and labels.throw_label is None:
-            continue
-        labelled += labels.throw_label is not None
-        replay.add(Sample(color, height, r, i, j, labels.grasp_condition, labels.grasp_label, labels.throw_label,
-                          throw_condition=labels.throw_condition))
-        stored += 1
-        for _ in range(updates_per_step):
-            s = replay.sample()
-            replay.update_priority(s.id, learner.train_step(s)["priority"])
+        if store_and_train(learner, replay, labels, color, height, r, i, j, updates_per_step):
+            labelled += labels.throw_label is not None
+            stored += 1
     after = {"far": landing_errors(learner, world, x, held, far, method),
              "centre": landing_errors(learner, world, x, held, centre, method)}
     c_mid = method.condition(world.releases[0].horizontal_speed, 0.0)  # v_hat of the near boxes
@@ -207,9 +206,7 @@ if __name__ == "__main__":  # the test's arms: the defaults, and each fix revert
             "landing_estimate=crossing": {"off_box_label": "crossing", "landing_estimate": "crossing"},
             "today's defaults": {"throw_loss": "grasp-label", "grasp_symmetry": "none", "grasp_condition": "landing",
                                  "off_box_label": "rest", "canvas_padding": "zero"}}
-    seeds = [int(a[5:]) for a in sys.argv[1:] if a.startswith("seed=")] or [0]
-    steps = next((int(a[6:]) for a in sys.argv[1:] if a.startswith("steps=")), STEPS)
-    names = [a for a in sys.argv[1:] if not a.startswith(("seed=", "steps="))] or list(arms)
+    names, seeds, steps = command_line(sys.argv[1:], arms, STEPS)
     for name in names:
         for seed in seeds:
             res = learn(steps=steps, seed=seed, **arms[name])
