@@ -199,8 +199,8 @@ class RunSettings:
         "help": "what a fresh model's conditioning image holds: none (default: the scalar itself, v_hat in m/s or "
                 "d in m, as Sec. VI draws it) or cell (centred on the middle of the cell's boxes' values and divided "
                 "by half their range, so -1 to 1 over the targets; for one box, or boxes alike, centred only). Only "
-                "with --head-condition after-norm do the heads learn a dependence on it; on hammers the two did not help "
-                "(docs/RESULTS.md, \"Heads that see the condition\"). A checkpoint keeps the scaling it was "
+                "with --head-condition after-norm do the heads learn a dependence on it; on hammers the two did not "
+                "help (docs/RESULTS.md, \"Heads that see the condition\"). A checkpoint keeps the scaling it was "
                 "trained with"})
     bn_inference: str = field(default="eval", metadata={  # batch norm statistics at inference
         "flag": "--bn-inference", "choices": BN_INFERENCE,
