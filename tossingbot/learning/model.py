@@ -137,6 +137,8 @@ MODEL_CONFIG_ADDED: dict[str, object] = {
     "rotation_span": FULL_TURN,  # added 2026-12-18: ... over 360 deg
     "pad_values": None,  # added 2026-12-18: the canvas padded with 0 after normalisation
     "condition": "concat",  # added 2026-12-20: the conditioning image concatenated to mu, through batch norm
+    "condition_offset": 0.0,  # added 2026-12-25 (with condition_scale): the conditioning image held the scalar itself
+    "condition_scale": 1.0,
 }
 
 #: ``ModelConfig.condition``: how the heads see the conditioning image (see ``Head``).
