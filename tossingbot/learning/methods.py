@@ -28,6 +28,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from planning.ballistics import BallisticRelease, plan_release
+
 MIN_SPEED = 1e-3  # m/s: the slowest release speed a method's greedy choice is clipped to
 #: ``throw_speed``'s ``explore`` from the run setting ``throw_exploration``: "method" (the method's own
 #: ``explores_throws``), "epsilon" (every method, Physics-only included: the paper's "when executing a throw, the
@@ -53,6 +55,14 @@ class Method(ABC):
         conditions inference and the grasp loss; at a labelled throw's landing point (that landing's v_hat and d)
         the throw loss (``tossingbot.learning.labels.label_step``)."""
         return float(d) if self.conditions_on_distance else float(v_hat)
+
+    def target_condition(self, target, release) -> tuple[BallisticRelease, float]:
+        """The physics release that lands on ``target`` (m, base frame) under the cell's release constants
+        ``release`` (``c_d``, ``c_h`` in m, ``gravity`` in m/s^2), and the network's condition for a throw there
+        (``condition`` of its v_hat and of the horizontal distance from the release point to the target)."""
+        p = np.asarray(target, dtype=float)
+        rel = plan_release(p, release.c_d, release.c_h, release.gravity)
+        return rel, self.condition(rel.horizontal_speed, float(np.linalg.norm(p[:2] - rel.position[:2])))
 
     @abstractmethod
     def greedy_speed(self, v_hat: float, throw_out: float) -> float:

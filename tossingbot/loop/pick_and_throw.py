@@ -32,7 +32,6 @@ import numpy as np
 from drivers import profile
 from drivers.interface import DriverError, ProtectiveStop
 from drivers.streaming import StreamLimits
-from planning.ballistics import plan_release
 from planning.errors import PlanningError
 from planning.grasp import plan_grasp, plan_transfer
 from planning.release import optimal_release
@@ -296,9 +295,8 @@ class PickAndThrow:
         """The target box (drawn on ``rng``), its target point, physics release and the network's condition."""
         box = choose_target(self.box_counts, rng)
         p = self.cell.boxes.targets[box]
-        rel = plan_release(p, self.cell.release.c_d, self.cell.release.c_h, self.cell.release.gravity)
-        d = float(np.linalg.norm(p[:2] - rel.position[:2]))
-        return box, p, rel, self.method.condition(rel.horizontal_speed, d)
+        rel, condition = self.method.target_condition(p, self.cell.release)
+        return box, p, rel, condition
 
     def execute(self, dec: Decision) -> tuple[StepRecord, Sample | None]:
         """Carry out a decided step: the grasp, then (if the fingers hold something) the throw and the landing's

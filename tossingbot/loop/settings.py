@@ -11,9 +11,6 @@ import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-import numpy as np
-
-from planning.ballistics import plan_release
 from tossingbot.cell.config import CONFIG_DIR
 from tossingbot.cell.drivers import CELL_IO_DRIVERS, cell_io_driver
 from tossingbot.learning.labels import (
@@ -467,11 +464,8 @@ def cell_condition_scaling(method: str, cell) -> tuple[float, float]:
     """(offset, scale) that map the conditioning scalar of ``method`` (v_hat in m/s, or d in m) over the boxes of
     ``cell`` (a ``tossingbot.cell.config`` cell) onto -1..1: the middle of their values and half their range
     (scale 1 when the boxes' values are alike within 1e-6, e.g. one box: centred only)."""
-    m, rel = get_method(method), cell.release
-    values = []
-    for p in cell.boxes.targets:
-        r = plan_release(p, rel.c_d, rel.c_h, rel.gravity)
-        values.append(m.condition(r.horizontal_speed, float(np.linalg.norm(np.asarray(p)[:2] - r.position[:2]))))
+    m = get_method(method)
+    values = [m.target_condition(p, cell.release)[1] for p in cell.boxes.targets]
     lo, hi = min(values), max(values)
     return (lo + hi) / 2, ((hi - lo) / 2 if hi - lo > 1e-6 else 1.0)
 
